@@ -1,0 +1,168 @@
+"""Pinhole camera geometry: intrinsics, projection, back-projection and particle RoIs.
+
+Convention:
+    OpenCV camera frame (x right, y down, z forward), metres. Pixel coordinates are continuous with the
+    centre of pixel (column i, row j) at (u, v) = (i, j); so a pixel spans [i - 0.5, i + 0.5]. A RoI box is
+    ``(x0, y0, x1, y1)`` in the same continuous coordinates, edge to edge: a box of side L centred on
+    (uc, vc) spans [uc - L/2, uc + L/2].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+__all__ = [
+    "Intrinsics",
+    "project",
+    "backproject",
+    "roi_side",
+    "roi_boxes",
+    "depth_from_box_size",
+    "box_centre_and_size",
+]
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """OpenCV pinhole intrinsics of an image of ``width`` × ``height`` pixels.
+
+    Convention: see the module docstring (pixel centres at integer coordinates).
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"Intrinsics.{name} must be > 0, got {getattr(self, name)}")
+        for name in ("width", "height"):
+            if int(getattr(self, name)) <= 0:
+                raise ValueError(f"Intrinsics.{name} must be a positive integer, got {getattr(self, name)}")
+
+    @classmethod
+    def from_matrix(cls, K, width: int, height: int) -> "Intrinsics":
+        """Build from a 3×3 matrix ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``."""
+        K = np.asarray(K, dtype=np.float64)
+        if K.shape != (3, 3):
+            raise ValueError(f"intrinsic matrix must be 3x3, got shape {K.shape}")
+        return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(width), int(height))
+
+    @property
+    def K(self) -> np.ndarray:
+        """The 3×3 intrinsic matrix (float64)."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def tensor(self, dtype: torch.dtype = torch.float32, device=None) -> Tensor:
+        """The 3×3 intrinsic matrix as a tensor."""
+        return torch.as_tensor(self.K, dtype=dtype, device=device)
+
+    def crop(self, box, out_width: int, out_height: int | None = None) -> "Intrinsics":
+        """Intrinsics of the image obtained by resampling ``box`` to ``out_width`` × ``out_height``.
+
+        Rendering with the returned intrinsics gives the same picture as rendering the full image and
+        cropping/resizing ``box`` (up to resampling), at a fraction of the cost.
+
+        Args:
+            box: ``(x0, y0, x1, y1)`` continuous pixel coordinates, edge to edge.
+            out_width, out_height: output size in pixels (square when ``out_height`` is omitted).
+        """
+        out_height = out_width if out_height is None else out_height
+        x0, y0, x1, y1 = (float(b) for b in box)
+        if not (x1 > x0 and y1 > y0):
+            raise ValueError(f"crop box must have x1 > x0 and y1 > y0, got {box}")
+        sx, sy = out_width / (x1 - x0), out_height / (y1 - y0)
+        return Intrinsics(
+            self.fx * sx,
+            self.fy * sy,
+            (self.cx - x0) * sx - 0.5,
+            (self.cy - y0) * sy - 0.5,
+            int(out_width),
+            int(out_height),
+        )
+
+
+def _K_parts(K: Tensor):
+    return K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2]
+
+
+def project(points: Tensor, K: Tensor) -> Tensor:
+    """Project camera-frame points to pixels, eq. (projection) of the paper: u = fx x/z + cx, v = fy y/z + cy.
+
+    Args:
+        points: camera-frame points in metres.
+        K: intrinsic matrix, broadcastable to ``points[..., None, :]``.
+
+    Returns:
+        pixel coordinates (u, v).
+
+    Shape: points (..., 3), K (3, 3) or (..., 3, 3) → (..., 2)
+    """
+    fx, fy, cx, cy = _K_parts(K)
+    z = points[..., 2]
+    return torch.stack((fx * points[..., 0] / z + cx, fy * points[..., 1] / z + cy), dim=-1)
+
+
+def backproject(uv: Tensor, z: Tensor, K: Tensor) -> Tensor:
+    """Inverse of :func:`project` for a given depth ``z`` (metres along the optical axis).
+
+    Shape: uv (..., 2), z (...) → (..., 3)
+    """
+    fx, fy, cx, cy = _K_parts(K)
+    z = torch.as_tensor(z, dtype=uv.dtype, device=uv.device)
+    return torch.stack(((uv[..., 0] - cx) / fx * z, (uv[..., 1] - cy) / fy * z, z.expand(uv.shape[:-1])), dim=-1)
+
+
+def roi_side(z: Tensor, z0: float, side0: float, f: float | Tensor, f0: float) -> Tensor:
+    """Side of a particle's square RoI in pixels: ``side0 · (z0 / z) · (f / f0)``.
+
+    ``side0`` is the RoI side the auto-encoder was trained with at the canonical distance ``z0`` under the
+    training focal length ``f0``; ``f`` is the focal length of the image being cropped. (The paper writes
+    the ratio as z_k/z; the object's image shrinks as it recedes, so the side is proportional to z0/z.)
+
+    Shape: z (...) → (...)
+    """
+    return side0 * (z0 / z) * (f / f0)
+
+
+def roi_boxes(t: Tensor, K: Tensor, z0: float, side0: float, f0: float) -> Tensor:
+    """Square RoI boxes of translation hypotheses: centre = projection of ``t``, side = :func:`roi_side`.
+
+    Uses the mean of fx and fy as the focal length of the image.
+
+    Returns:
+        boxes ``(x0, y0, x1, y1)`` in continuous pixel coordinates.
+
+    Shape: t (N, 3), K (3, 3) → (N, 4)
+    """
+    uv = project(t, K)
+    f = 0.5 * (K[..., 0, 0] + K[..., 1, 1])
+    half = 0.5 * roi_side(t[..., 2], z0, side0, f, f0)
+    return torch.stack((uv[..., 0] - half, uv[..., 1] - half, uv[..., 0] + half, uv[..., 1] + half), dim=-1)
+
+
+def box_centre_and_size(boxes: Tensor) -> tuple[Tensor, Tensor]:
+    """Centre (u, v) and size ``max(w, h)`` of boxes ``(x0, y0, x1, y1)``.
+
+    Shape: boxes (..., 4) → centre (..., 2), size (...)
+    """
+    centre = 0.5 * (boxes[..., :2] + boxes[..., 2:])
+    size = torch.maximum(boxes[..., 2] - boxes[..., 0], boxes[..., 3] - boxes[..., 1])
+    return centre, size
+
+
+def depth_from_box_size(size: Tensor, z0: float, size0: float, f: float | Tensor, f0: float) -> Tensor:
+    """Depth at which an object whose box side is ``size0`` pixels at ``z0`` (focal ``f0``) has side ``size``
+    under focal length ``f``: ``z = z0 · (size0 / size) · (f / f0)``; the inverse of :func:`roi_side`.
+
+    Shape: size (...) → (...)
+    """
+    return z0 * (size0 / size) * (f / f0)
