@@ -1,0 +1,213 @@
+"""Compare the runs of a Hydra multirun: a markdown table, a CSV, and one plot per swept override.
+
+Usage::
+
+    python -m trainers.compare outputs/multirun/2026-12-13/10-00-00 [--metric add_auc] [--out DIR]
+
+Each run folder of a sweep holds ``.hydra/overrides.yaml`` and either ``metrics.json`` (a finished run) or
+``status.json`` with ``{"status": "failed", "error": ...}``; a run with neither is reported as incomplete.
+Failed and incomplete runs appear in the table with their status and are left out of the plots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+__all__ = ["Run", "collect_runs", "markdown_table", "write_csv", "plot_metric", "main"]
+
+
+@dataclass
+class Run:
+    """One job of a sweep: its folder, its overrides (``key=value``), status and scalar metrics."""
+
+    path: Path
+    overrides: dict[str, str]
+    status: str
+    metrics: dict[str, float] = field(default_factory=dict)
+    error: str = ""
+
+    @property
+    def label(self) -> str:
+        return " ".join(f"{k}={v}" for k, v in self.overrides.items()) or self.path.name
+
+
+def _flatten(d: dict, prefix: str = "") -> dict[str, float]:
+    flat: dict[str, float] = {}
+    for key, value in d.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(_flatten(value, name + "/"))
+        elif isinstance(value, bool):
+            flat[name] = float(value)
+        elif isinstance(value, (int, float)):
+            flat[name] = float(value)
+    return flat
+
+
+def _read_overrides(run_dir: Path) -> dict[str, str]:
+    path = run_dir / ".hydra" / "overrides.yaml"
+    if not path.is_file():
+        return {}
+    items = yaml.safe_load(path.read_text()) or []
+    out = {}
+    for item in items:
+        key, _, value = str(item).partition("=")
+        out[key.lstrip("+~")] = value
+    return out
+
+
+def collect_runs(sweep_dir: str | Path) -> list[Run]:
+    """Every job folder under ``sweep_dir`` (those with a ``.hydra`` folder), in job order.
+
+    Raises:
+        FileNotFoundError: ``sweep_dir`` does not exist or holds no Hydra job folder.
+    """
+    root = Path(sweep_dir)
+    if not root.is_dir():
+        raise FileNotFoundError(f"compare: sweep folder {root} does not exist")
+    job_dirs = sorted({p.parent.parent for p in root.rglob(".hydra/overrides.yaml")},
+                      key=lambda p: (len(p.parts), int(p.name) if p.name.isdigit() else p.name))
+    if not job_dirs:
+        raise FileNotFoundError(f"compare: no Hydra job folders (with .hydra/overrides.yaml) under {root}")
+    runs = []
+    for job in job_dirs:
+        overrides = _read_overrides(job)
+        metrics_path, status_path = job / "metrics.json", job / "status.json"
+        status = json.loads(status_path.read_text()) if status_path.is_file() else {}
+        if status.get("status") == "failed":
+            runs.append(Run(job, overrides, "failed", error=str(status.get("error", ""))))
+        elif metrics_path.is_file():
+            runs.append(Run(job, overrides, "ok", _flatten(json.loads(metrics_path.read_text()))))
+        else:
+            runs.append(Run(job, overrides, "incomplete"))
+    return runs
+
+
+def _metric_names(runs: list[Run], metrics: list[str] | None) -> list[str]:
+    if metrics:
+        return metrics
+    names: list[str] = []
+    for run in runs:
+        names += [m for m in run.metrics if m not in names and "/" not in m]
+    return names
+
+
+def _fmt(value: float | None) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    return f"{value:.4g}"
+
+
+def markdown_table(runs: list[Run], metrics: list[str] | None = None) -> str:
+    """A markdown table: one row per run (its overrides), one column per metric, plus the status."""
+    names = _metric_names(runs, metrics)
+    keys = list(dict.fromkeys(k for r in runs for k in r.overrides))
+    header = keys + names + ["status"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    for run in runs:
+        cells = [run.overrides.get(k, "") for k in keys] + [_fmt(run.metrics.get(m)) for m in names]
+        status = run.status if run.status != "failed" else f"failed: {run.error.splitlines()[0] if run.error else ''}"
+        lines.append("| " + " | ".join(cells + [status]) + " |")
+    return "\n".join(lines)
+
+
+def write_csv(runs: list[Run], path: str | Path, metrics: list[str] | None = None) -> Path:
+    """Write the comparison as CSV (overrides, metrics, status, run folder)."""
+    names = _metric_names(runs, metrics)
+    keys = list(dict.fromkeys(k for r in runs for k in r.overrides))
+    path = Path(path)
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(keys + names + ["status", "run_dir"])
+        for run in runs:
+            writer.writerow([run.overrides.get(k, "") for k in keys] + [run.metrics.get(m, "") for m in names]
+                            + [run.status, str(run.path)])
+    return path
+
+
+def _as_number(value: str) -> float | None:
+    try:
+        return float(value)
+    except ValueError:
+        return None
+
+
+def plot_metric(runs: list[Run], metric: str, out_dir: str | Path) -> list[Path]:
+    """For each swept override, plot ``metric`` against its values (one line per setting of the others).
+
+    Numeric overrides give line plots on a numeric axis; others give points on a categorical axis.
+    Returns the PNG paths written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = [r for r in runs if r.status == "ok" and metric in r.metrics]
+    keys = list(dict.fromkeys(k for r in runs for k in r.overrides))
+    swept = [k for k in keys if len({r.overrides.get(k) for r in runs}) > 1]
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for key in swept:
+        values = list(dict.fromkeys(r.overrides.get(key, "") for r in ok))
+        numeric = all(_as_number(v) is not None for v in values)
+        order = sorted(values, key=_as_number) if numeric else values
+        groups: dict[str, list[Run]] = {}
+        for r in ok:
+            rest = " ".join(f"{k}={v}" for k, v in r.overrides.items() if k != key and k in swept)
+            groups.setdefault(rest, []).append(r)
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for rest, members in groups.items():
+            members = sorted(members, key=lambda r: order.index(r.overrides.get(key, "")))
+            xs = [(_as_number(r.overrides[key]) if numeric else order.index(r.overrides.get(key, ""))) for r in members]
+            ax.plot(xs, [r.metrics[metric] for r in members], marker="o", label=rest or None)
+        if not numeric:
+            ax.set_xticks(range(len(order)), order)
+        ax.set_xlabel(key)
+        ax.set_ylabel(metric)
+        ax.grid(alpha=0.3)
+        if len(groups) > 1:
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        path = out_dir / f"{metric.replace('/', '_')}_vs_{key.replace('/', '_')}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m trainers.compare", description=__doc__.splitlines()[0])
+    parser.add_argument("sweep_dir", help="a Hydra multirun folder (outputs/multirun/<date>/<time>)")
+    parser.add_argument("--metric", default="add_auc", help="metric to plot against each swept override")
+    parser.add_argument("--metrics", nargs="*", default=None, help="columns of the table (default: all scalar ones)")
+    parser.add_argument("--out", default=None, help="where to write compare.csv, compare.md and plots (default: sweep_dir)")
+    args = parser.parse_args(argv)
+    try:
+        runs = collect_runs(args.sweep_dir)
+    except FileNotFoundError as err:
+        parser.exit(2, f"{err}\n")
+    out = Path(args.out or args.sweep_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    table = markdown_table(runs, args.metrics)
+    (out / "compare.md").write_text(table + "\n")
+    write_csv(runs, out / "compare.csv", args.metrics)
+    plots = plot_metric(runs, args.metric, out)
+    print(table)
+    failed = [r for r in runs if r.status != "ok"]
+    if failed:
+        print(f"\n{len(failed)} of {len(runs)} runs did not finish: " + ", ".join(f"{r.path.name} ({r.status})" for r in failed))
+    print(f"\nwrote {out / 'compare.md'}, {out / 'compare.csv'}" + "".join(f", {p}" for p in plots))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
