@@ -1,0 +1,178 @@
+"""Per-sequence evaluation of a tracker's estimates: ADD / ADD-S AUC, accuracy under 10 % of the diameter,
+VSD recall, re-initialisations, frame rate, and the rotation-coverage-percentile curves of the paper.
+
+Convention:
+    Metres; poses object-to-camera; rotations egocentric unless named ``_allo``. A frame without an
+    estimate (the tracker was lost) counts as a failure (distance ∞, VSD error 1).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from rbpf.metrics import (
+    accuracy_below,
+    add,
+    adds,
+    auc_ycbv,
+    gaussian_baseline_distribution,
+    rotation_coverage,
+    rotation_error,
+    tless_vsd_recall,
+    translation_error,
+    vsd_sixd17,
+)
+from rbpf.rotations import EulerGrid, egocentric_to_allocentric
+
+__all__ = ["FrameRecord", "CoverageSpec", "SequenceEvaluation", "frame_coverage", "evaluate_sequence", "vsd_errors"]
+
+#: Percentiles (in %) and angle thresholds (degrees) of the paper's rotation-coverage figure.
+DEFAULT_PERCENTILES = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
+DEFAULT_THRESHOLDS_DEG = (0.0, 10.0, 20.0)
+
+
+@dataclass
+class FrameRecord:
+    """What a tracker reports for one frame.
+
+    Shape: R (3, 3), t (3,); coverage / baseline_coverage (P, T) bool or None
+    """
+
+    im_id: int
+    R: np.ndarray | None
+    t: np.ndarray | None
+    score: float = 0.0
+    time_s: float = 0.0
+    lost: bool = False
+    reinit: bool = False
+    coverage: np.ndarray | None = None
+    baseline_coverage: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class CoverageSpec:
+    """Which coverage curves to compute, and the spread of the Gaussian-around-the-estimate baseline."""
+
+    percentiles: Sequence[float] = DEFAULT_PERCENTILES
+    thresholds_deg: Sequence[float] = DEFAULT_THRESHOLDS_DEG
+    baseline_sigma_deg: float = 10.0
+
+
+def frame_coverage(summary: torch.Tensor, grid: EulerGrid, R_gt: np.ndarray, t_ref: np.ndarray,
+                   R_est: np.ndarray, spec: CoverageSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Coverage flags of one frame for the filter's rotation summary and for the Gaussian baseline.
+
+    The summary distribution lives on the allocentric grid of the RoI at ``t_ref`` (the mean translation), so
+    the ground truth and the estimate are converted to that frame first. Evaluation only: uses ground truth.
+
+    Shape: summary (M,), R_gt, R_est (3, 3), t_ref (3,) → two (P, T) bool arrays
+    """
+    t = torch.as_tensor(np.asarray(t_ref, dtype=np.float64))
+    gt_allo = egocentric_to_allocentric(torch.as_tensor(np.asarray(R_gt, dtype=np.float64)), t)
+    est_allo = egocentric_to_allocentric(torch.as_tensor(np.asarray(R_est, dtype=np.float64)), t)
+    grid_R = grid.matrices(torch.float64)
+    thresholds = np.radians(np.asarray(spec.thresholds_deg, dtype=np.float64))
+    covered = rotation_coverage(summary.detach().double().cpu(), grid_R, gt_allo, spec.percentiles, thresholds)
+    baseline = gaussian_baseline_distribution(est_allo, grid_R, math.radians(spec.baseline_sigma_deg))
+    covered_baseline = rotation_coverage(baseline, grid_R, gt_allo, spec.percentiles, thresholds)
+    return covered, covered_baseline
+
+
+def vsd_errors(records: Sequence[FrameRecord], gt_poses: np.ndarray, depth_images: Sequence[np.ndarray],
+               render_depth, delta: float = 0.015, tau: float = 0.02) -> np.ndarray:
+    """SIXD-17 VSD error per frame (step cost), 1 where the tracker gave no estimate.
+
+    Args:
+        render_depth: ``callable(pose 4×4) -> depth (H, W)`` rendering the object model in the frame's camera.
+
+    Shape: gt_poses (K, 4, 4), depth_images K × (H, W) → (K,)
+    """
+    errors = np.ones(len(records))
+    for i, (rec, gt, depth_test) in enumerate(zip(records, gt_poses, depth_images)):
+        if rec.R is None or depth_test is None:
+            continue
+        est = np.eye(4)
+        est[:3, :3], est[:3, 3] = rec.R, rec.t
+        errors[i] = vsd_sixd17(render_depth(est), render_depth(gt), depth_test, delta=delta, tau=tau)
+    return errors
+
+
+def _distances(records: Sequence[FrameRecord], gt_poses: np.ndarray, points: np.ndarray, fn) -> np.ndarray:
+    out = np.full(len(records), np.inf)
+    for i, (rec, gt) in enumerate(zip(records, gt_poses)):
+        if rec.R is not None:
+            out[i] = fn(points, rec.R, rec.t, gt[:3, :3], gt[:3, 3])
+    return out
+
+
+@dataclass
+class SequenceEvaluation:
+    """The metrics of one sequence (``metrics``: flat scalars for tables) and per-frame arrays for plots."""
+
+    metrics: dict
+    add: np.ndarray
+    adds: np.ndarray
+    coverage: dict = field(default_factory=dict)
+
+
+def evaluate_sequence(records: Sequence[FrameRecord], gt_poses: np.ndarray, points: np.ndarray, diameter: float,
+                      visib_fract: Sequence[float] | None = None, vsd: np.ndarray | None = None,
+                      spec: CoverageSpec | None = None) -> SequenceEvaluation:
+    """Score a tracked sequence against its ground truth.
+
+    Args:
+        records: one :class:`FrameRecord` per evaluated frame.
+        gt_poses: ground-truth object-to-camera poses of those frames.
+        points: model points for ADD / ADD-S (metres, object frame).
+        diameter: object diameter (metres) for the 10 %-of-diameter accuracy.
+        visib_fract: visible fraction per frame (for the VSD recall's 10 % visibility rule).
+        vsd: VSD errors per frame (:func:`vsd_errors`), when depth was available.
+        spec: the coverage curves' percentiles and thresholds (those of the records' flags).
+
+    Returns:
+        :class:`SequenceEvaluation` whose ``metrics`` has ``add_auc``, ``adds_auc`` (×100, ≤ 10 cm),
+        ``add_acc_10`` / ``adds_acc_10`` (share with distance < 0.1 · diameter), ``rot_err_deg`` /
+        ``trans_err_cm`` (medians over frames with an estimate), ``n_frames``, ``n_lost``, ``reinit_count``,
+        ``fps`` and, with ``vsd``, ``vsd_recall``.
+
+    Shape: gt_poses (K, 4, 4), points (P, 3)
+    """
+    gt_poses = np.asarray(gt_poses, dtype=np.float64)
+    if len(records) != len(gt_poses):
+        raise ValueError(f"evaluate_sequence: {len(records)} records but {len(gt_poses)} ground-truth poses")
+    d_add = _distances(records, gt_poses, points, add)
+    d_adds = _distances(records, gt_poses, points, adds)
+    have = [i for i, r in enumerate(records) if r.R is not None]
+    rot = [math.degrees(rotation_error(records[i].R, gt_poses[i, :3, :3])) for i in have]
+    trans = [100 * translation_error(records[i].t, gt_poses[i, :3, 3]) for i in have]
+    total_time = sum(r.time_s for r in records)
+    metrics = {
+        "add_auc": auc_ycbv(d_add),
+        "adds_auc": auc_ycbv(d_adds),
+        "add_acc_10": accuracy_below(d_add, 0.1 * diameter),
+        "adds_acc_10": accuracy_below(d_adds, 0.1 * diameter),
+        "rot_err_deg": float(np.median(rot)) if rot else float("nan"),
+        "trans_err_cm": float(np.median(trans)) if trans else float("nan"),
+        "n_frames": len(records),
+        "n_lost": int(sum(r.lost for r in records)),
+        "reinit_count": int(sum(r.reinit for r in records)),
+        "fps": len(records) / total_time if total_time > 0 else float("nan"),
+    }
+    if vsd is not None:
+        visib = np.ones(len(records)) if visib_fract is None else np.asarray(visib_fract, dtype=np.float64)
+        metrics["vsd_recall"] = tless_vsd_recall(vsd, visib)
+    coverage = {}
+    spec = spec or CoverageSpec()
+    for name, attr in (("filter", "coverage"), ("gaussian_baseline", "baseline_coverage")):
+        flags = [getattr(r, attr) for r in records if getattr(r, attr) is not None]
+        if flags:
+            share = np.mean(np.stack(flags), axis=0)  # (P, T)
+            coverage[name] = {f"{thr:g}deg": share[:, j].tolist() for j, thr in enumerate(spec.thresholds_deg)}
+    if coverage:
+        coverage["percentiles"] = list(spec.percentiles)
+    return SequenceEvaluation(metrics, d_add, d_adds, coverage)

@@ -1,0 +1,65 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from rbpf.evaluation import CoverageSpec, FrameRecord, evaluate_sequence, frame_coverage
+from rbpf.rotations import EulerGrid, euler_to_matrix
+
+CUBE = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64) * 0.05
+
+
+def _pose(R=np.eye(3), t=(0, 0, 1.0)):
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def test_evaluate_sequence_hand_values():
+    gt = np.stack([_pose() for _ in range(4)])
+    records = [
+        FrameRecord(0, np.eye(3), np.array([0, 0, 1.0]), time_s=0.5),
+        FrameRecord(1, np.eye(3), np.array([0.02, 0, 1.0]), time_s=0.5),  # 2 cm off
+        FrameRecord(2, np.eye(3), np.array([0.2, 0, 1.0]), time_s=0.5, reinit=True),  # 20 cm: failure
+        FrameRecord(3, None, None, time_s=0.5, lost=True),
+    ]
+    ev = evaluate_sequence(records, gt, CUBE, diameter=0.1 * math.sqrt(3))
+    m = ev.metrics
+    # AUC (VOCap): successes 0 and 0.02 of 4 → 0·.25 + .02·.5 + .08·.5 = 0.05 → 50.0
+    assert m["add_auc"] == pytest.approx(50.0)
+    assert m["add_acc_10"] == pytest.approx(0.25)  # only the exact frame is < 1.7 cm
+    assert m["n_lost"] == 1 and m["reinit_count"] == 1 and m["n_frames"] == 4
+    assert m["fps"] == pytest.approx(2.0)
+    assert m["trans_err_cm"] == pytest.approx(2.0)
+    assert np.isinf(ev.add[3])
+    with pytest.raises(ValueError, match="records but"):
+        evaluate_sequence(records[:2], gt, CUBE, 0.1)
+
+
+def test_frame_coverage_delta_at_the_truth_covers_and_baseline_centred_covers():
+    grid = EulerGrid(15)
+    t = np.array([0.1, -0.05, 0.6])
+    R_allo = euler_to_matrix(grid.angles(torch.tensor([777]))[0])
+    R_gt = (torch.as_tensor(_ray(t)) @ R_allo).numpy()
+    summary = torch.zeros(grid.size)
+    summary[777] = 1.0
+    spec = CoverageSpec(percentiles=(0.1, 1.0, 100.0), thresholds_deg=(0.0, 10.0))
+    cov, base = frame_coverage(summary, grid, R_gt, t, R_gt, spec)
+    assert cov.all() and base.all()
+    # a delta 90° away from the truth is not covered at small p
+    far = grid.ravel(*(torch.as_tensor(v) for v in _shift(grid, 777)))
+    summary = torch.zeros(grid.size)
+    summary[far] = 1.0
+    cov, _ = frame_coverage(summary, grid, R_gt, t, R_gt, spec)
+    assert not cov[0].any() and cov[2].all()
+
+
+def _ray(t):
+    from rbpf.rotations import ray_rotation
+    return ray_rotation(torch.as_tensor(t, dtype=torch.float64))
+
+
+def _shift(grid, idx):
+    ia, ie, ig = grid.unravel(torch.tensor(idx))
+    return ia + 6, ie, ig  # +90° azimuth
