@@ -1,0 +1,8 @@
+# The embedded procedural demo object (rbpf.objects.default_object): textured, asymmetric, no file.
+name: default
+path: null
+scale: 1.0
+missing_texture: error
+uniform_color: [0.7, 0.7, 0.7]
+symmetry: null
+textured: null

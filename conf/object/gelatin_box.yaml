@@ -1,0 +1,8 @@
+# YCB 009_gelatin_box: texture missing from the shared assets → uniform colour, textureless AE loss.
+name: 009_gelatin_box
+path: ../shared/assets/ycb_models/009_gelatin_box/textured_simple_reoriented.obj
+scale: 1.0
+missing_texture: uniform
+uniform_color: [0.85, 0.2, 0.25]
+symmetry: null
+textured: null

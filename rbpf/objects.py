@@ -1,0 +1,427 @@
+"""Object models: meshes with texture or vertex colours, metric points, diameter and symmetry metadata.
+
+Convention:
+    Metres, object frame as stored in the mesh file (after ``scale``). Texture coordinates follow trimesh
+    (``(0, 0)`` at the bottom-left of the image). Symmetry transforms are 4×4 object-frame transforms
+    ``S`` with ``model(S · x) == model(x)``, the identity first (BOP convention); they are metadata for the
+    metrics and never change rendering.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import hashlib
+import logging
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from PIL import Image
+from scipy.spatial.distance import pdist
+
+__all__ = [
+    "MissingTextureError",
+    "Symmetry",
+    "ObjectModel",
+    "default_object",
+    "distractor_objects",
+    "load_object",
+    "resolve_path",
+    "REPO_ROOT",
+]
+
+log = logging.getLogger(__name__)
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+_MAX_EXTENT_M = 3.0
+_SPEC_KEYS = {"name", "path", "scale", "missing_texture", "uniform_color", "symmetry", "textured"}
+
+
+class MissingTextureError(FileNotFoundError):
+    """A mesh names a texture image (e.g. an .obj's ``map_Kd``) that does not exist."""
+
+
+def _rotation_about(axis: np.ndarray, angle: float, centre: np.ndarray) -> np.ndarray:
+    axis = axis / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    R = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = centre - R @ centre
+    return T
+
+
+@dataclass(frozen=True)
+class Symmetry:
+    """Symmetry of an object (metadata for the metrics only).
+
+    Args:
+        kind: ``'none'``, ``'discrete'`` or ``'continuous'``.
+        transforms: discrete symmetry transforms, identity first (``[identity]`` for ``'none'``).
+        axis: unit axis of a continuous symmetry (object frame), else None.
+        centre: a point on the symmetry axis (object frame, metres).
+
+    Shape: transforms (K, 4, 4); axis (3,); centre (3,)
+    """
+
+    kind: str = "none"
+    transforms: np.ndarray = field(default_factory=lambda: np.eye(4)[None])
+    axis: np.ndarray | None = None
+    centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @classmethod
+    def from_spec(cls, spec: Mapping | None) -> "Symmetry":
+        """Build from a config mapping ``{kind, axis, order (discrete), centre (optional)}`` or None.
+
+        ``order: n`` gives the n rotations by ``2πk/n`` about ``axis`` through ``centre``.
+        """
+        if spec is None:
+            return cls()
+        kind = spec.get("kind", "none")
+        if kind == "none":
+            return cls()
+        if kind not in ("discrete", "continuous"):
+            raise ValueError(f"symmetry.kind must be 'none', 'discrete' or 'continuous', got {kind!r}")
+        axis = np.asarray(list(spec.get("axis", (0.0, 0.0, 1.0))), dtype=np.float64)
+        if axis.shape != (3,) or not np.linalg.norm(axis) > 0:
+            raise ValueError(f"symmetry.axis must be a non-zero 3-vector, got {list(axis)}")
+        axis = axis / np.linalg.norm(axis)
+        centre = np.asarray(list(spec.get("centre", (0.0, 0.0, 0.0))), dtype=np.float64)
+        if kind == "continuous":
+            return cls("continuous", np.eye(4)[None], axis, centre)
+        order = int(spec.get("order", 2))
+        if order < 2:
+            raise ValueError(f"symmetry.order must be >= 2 for a discrete symmetry, got {order}")
+        transforms = np.stack([_rotation_about(axis, 2 * np.pi * k / order, centre) for k in range(order)])
+        return cls("discrete", transforms, None, centre)
+
+
+def _texture_image(visual) -> Image.Image | None:
+    material = getattr(visual, "material", None)
+    if material is None:
+        return None
+    image = getattr(material, "image", None)
+    if image is None:
+        image = getattr(material, "baseColorTexture", None)
+    return image
+
+
+def _has_colour(mesh: trimesh.Trimesh) -> bool:
+    """True when the mesh carries a texture image or non-uniform vertex/face colours."""
+    visual = mesh.visual
+    if isinstance(visual, trimesh.visual.TextureVisuals):
+        return _texture_image(visual) is not None and visual.uv is not None
+    if visual.kind in ("vertex", "face"):
+        colours = visual.vertex_colors if visual.kind == "vertex" else visual.face_colors
+        return bool(np.ptp(colours[:, :3], axis=0).max() > 0)
+    return False
+
+
+def _uniform_visual(mesh: trimesh.Trimesh, color) -> None:
+    rgba = np.array([*(np.clip(np.asarray(list(color), dtype=np.float64), 0, 1) * 255), 255], dtype=np.uint8)
+    mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(rgba, (len(mesh.vertices), 1)))
+
+
+def _digest(mesh: trimesh.Trimesh, scale: float) -> str:
+    h = hashlib.sha1()
+    h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    visual = mesh.visual
+    if isinstance(visual, trimesh.visual.TextureVisuals):
+        if visual.uv is not None:
+            h.update(np.ascontiguousarray(visual.uv, dtype=np.float64).tobytes())
+        image = _texture_image(visual)
+        if image is not None:
+            h.update(np.asarray(image).tobytes())
+    elif visual.kind is not None:
+        h.update(np.ascontiguousarray(visual.vertex_colors).tobytes())
+    h.update(repr(float(scale)).encode())
+    return h.hexdigest()
+
+
+def _missing_obj_textures(path: Path) -> list[Path]:
+    """Material libraries and ``map_Kd`` images an .obj names but that do not exist."""
+    missing = []
+    for line in path.read_text(errors="replace").splitlines():
+        if not line.startswith("mtllib"):
+            continue
+        mtl = path.parent / line.split(maxsplit=1)[1].strip()
+        if not mtl.is_file():
+            missing.append(mtl)
+            continue
+        for mline in mtl.read_text(errors="replace").splitlines():
+            match = re.match(r"\s*map_Kd\s+(.+)", mline)
+            if match:
+                image = mtl.parent / match.group(1).split()[-1]
+                if not image.is_file():
+                    missing.append(image)
+    return missing
+
+
+@dataclass
+class ObjectModel:
+    """A rigid object: render mesh plus metric metadata.
+
+    Args:
+        name: object name.
+        mesh: render mesh in metres with TextureVisuals or vertex colours.
+        points: surface points sampled for the metrics (ADD/ADD-S).
+        diameter: largest distance between two mesh points (metres).
+        bbox: ``(min, max)`` corners of the axis-aligned bounding box (metres).
+        textured: whether the appearance carries texture (selects the textured AE loss).
+        symmetry: symmetry metadata.
+        digest: sha1 of vertices, faces, uv, texture/colours and scale; a provenance key for caches.
+
+    Shape: points (P, 3) float32; bbox ((3,), (3,))
+    """
+
+    name: str
+    mesh: trimesh.Trimesh
+    points: np.ndarray
+    diameter: float
+    bbox: tuple[np.ndarray, np.ndarray]
+    textured: bool
+    symmetry: Symmetry
+    digest: str
+
+    @classmethod
+    def from_mesh(
+        cls,
+        mesh: trimesh.Trimesh,
+        name: str,
+        textured: bool | None = None,
+        symmetry: Symmetry | None = None,
+        n_points: int = 2000,
+        seed: int = 0,
+        scale: float = 1.0,
+    ) -> "ObjectModel":
+        """Wrap a metre-unit mesh, computing points, diameter, bbox and digest.
+
+        ``textured`` defaults to whether the mesh carries a texture image or non-uniform colours.
+        """
+        if len(mesh.faces) == 0:
+            raise ValueError(f"object {name!r}: mesh has no faces")
+        points, _ = trimesh.sample.sample_surface(mesh, n_points, seed=np.random.default_rng(seed))
+        hull = mesh.convex_hull.vertices
+        return cls(
+            name=name,
+            mesh=mesh,
+            points=np.asarray(points, dtype=np.float32),
+            diameter=float(pdist(hull).max()),
+            bbox=(mesh.bounds[0].copy(), mesh.bounds[1].copy()),
+            textured=_has_colour(mesh) if textured is None else bool(textured),
+            symmetry=symmetry if symmetry is not None else Symmetry(),
+            digest=_digest(mesh, scale),
+        )
+
+    @classmethod
+    def load(
+        cls,
+        path: str | Path,
+        name: str | None = None,
+        scale: float = 1.0,
+        missing_texture: str = "error",
+        uniform_color=(0.7, 0.7, 0.7),
+        symmetry: Symmetry | None = None,
+        textured: bool | None = None,
+        n_points: int = 2000,
+        seed: int = 0,
+    ) -> "ObjectModel":
+        """Load an .obj/.ply/.glb mesh (scene geometry merged) and scale it to metres.
+
+        Args:
+            path: mesh file.
+            name: object name (default: the parent folder name for ``textured*.obj`` files, else the stem).
+            scale: factor applied to the vertices (0.001 for millimetre meshes).
+            missing_texture: ``'error'`` raises :class:`MissingTextureError` when an .obj's material names a
+                texture that does not exist; ``'uniform'`` warns and paints the mesh ``uniform_color``.
+            uniform_color: RGB in [0, 1] for the uniform fallback and for meshes without any colour.
+            symmetry: symmetry metadata.
+            textured: overrides the detected textured flag.
+            n_points, seed: metric surface points and the seed of their sampling.
+
+        Raises:
+            FileNotFoundError, MissingTextureError, ValueError (unsupported type, extent > 3 m).
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"mesh file not found: {path}")
+        if path.suffix.lower() not in (".obj", ".ply", ".glb", ".gltf"):
+            raise ValueError(f"{path}: unsupported mesh type {path.suffix!r}; expected .obj, .ply or .glb")
+        if missing_texture not in ("error", "uniform"):
+            raise ValueError(f"missing_texture must be 'error' or 'uniform', got {missing_texture!r}")
+        if name is None:
+            name = path.parent.name if path.stem.startswith("textured") else path.stem
+        missing = _missing_obj_textures(path) if path.suffix.lower() == ".obj" else []
+        if missing and missing_texture == "error":
+            raise MissingTextureError(
+                f"{path}: texture file {missing[0].name} is missing ({missing[0]}); "
+                "set `missing_texture: uniform` to render it in a uniform colour"
+            )
+        mesh = trimesh.load(path, force="mesh")
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+            raise ValueError(f"{path}: no triangle mesh found")
+        mesh.apply_scale(float(scale))
+        extent = float(mesh.extents.max())
+        if extent > _MAX_EXTENT_M:
+            raise ValueError(
+                f"{path}: mesh extent is {extent:.1f} m after scale {scale}; it is almost surely in "
+                "millimetres — set `scale: 0.001`"
+            )
+        if missing:
+            log.warning("%s: texture %s is missing; rendering a uniform colour %s", path, missing[0].name,
+                        tuple(uniform_color))
+            _uniform_visual(mesh, uniform_color)
+        elif not isinstance(mesh.visual, trimesh.visual.TextureVisuals) and mesh.visual.kind is None:
+            _uniform_visual(mesh, uniform_color)  # no colour at all (e.g. a plain .ply)
+        return cls.from_mesh(mesh, name, textured, symmetry, n_points, seed, scale)
+
+
+def _atlas_uv(mesh: trimesh.Trimesh, part: np.ndarray, n_parts: int, margin: float = 0.08) -> np.ndarray:
+    """Per-corner UVs of an unmerged mesh: each face maps into tile (direction, part) of a 6 × n_parts atlas.
+
+    The direction is the dominant axis and sign of the face normal; inside the tile the face is projected
+    on the two other axes, normalised to the part's bounding box.
+    """
+    normals = mesh.face_normals
+    axis = np.abs(normals).argmax(1)
+    direction = 2 * axis + (normals[np.arange(len(axis)), axis] < 0)
+    uv = np.zeros((len(mesh.vertices), 2))
+    corners = mesh.faces
+    for p in range(n_parts):
+        faces = np.flatnonzero(part == p)
+        verts = mesh.vertices[corners[faces]]  # (F, 3, 3)
+        lo, hi = verts.reshape(-1, 3).min(0), verts.reshape(-1, 3).max(0)
+        rel = (verts - lo) / np.maximum(hi - lo, 1e-9)
+        other = np.array([[1, 2], [0, 2], [0, 1]])[axis[faces]]  # (F, 2)
+        ab = np.take_along_axis(rel, other[:, None, :].repeat(3, 1), axis=2)  # (F, 3, 2)
+        ab = margin + (1 - 2 * margin) * ab
+        col = direction[faces][:, None, None]
+        uv[corners[faces]] = np.concatenate(((col + ab[..., :1]) / 6, (p + ab[..., 1:]) / n_parts), axis=-1)
+    return uv
+
+
+def _atlas_image(colours: np.ndarray, tile: int = 128, checks=None) -> Image.Image:
+    """A 6 × n_parts atlas; tile (d, p) is a two-tone checker of ``colours[p, d]`` (RGB in [0, 1])."""
+    n_parts = colours.shape[0]
+    image = np.zeros((n_parts * tile, 6 * tile, 3), dtype=np.uint8)
+    yy, xx = np.mgrid[0:tile, 0:tile]
+    for p in range(n_parts):
+        for d in range(6):
+            n = 2 + (p + d) % 3 if checks is None else checks
+            checker = ((xx * n // tile + yy * n // tile) % 2).astype(bool)
+            base = colours[p, d]
+            tone = np.where(checker[..., None], base, 0.45 * base + 0.1)
+            # Image rows run top-down while v runs bottom-up: part p occupies rows from the bottom.
+            r0 = (n_parts - 1 - p) * tile
+            image[r0:r0 + tile, d * tile:(d + 1) * tile] = (tone * 255).astype(np.uint8)
+    return Image.fromarray(image)
+
+
+def _textured_union(parts: list[trimesh.Trimesh], colours: np.ndarray, checks=None) -> trimesh.Trimesh:
+    part_ids = np.concatenate([np.full(len(m.faces), i) for i, m in enumerate(parts)])
+    mesh = trimesh.util.concatenate(parts)
+    mesh.unmerge_vertices()
+    uv = _atlas_uv(mesh, part_ids, len(parts))
+    mesh.visual = trimesh.visual.TextureVisuals(uv=uv, image=_atlas_image(colours, checks=checks))
+    return mesh
+
+
+def _translated(mesh: trimesh.Trimesh, xyz) -> trimesh.Trimesh:
+    mesh.apply_translation(xyz)
+    return mesh
+
+
+def default_object(n_points: int = 2000, seed: int = 0) -> ObjectModel:
+    """The embedded demo object: a textured, clearly asymmetric "toy" built in code (no file).
+
+    A 10 × 6 × 4 cm box body, an off-centre cylinder standing on it, a cone pointing out of one side and a
+    small sphere on one corner; every (part, face direction) has its own colour and checker pattern, so
+    every view is distinguishable. Origin at the surface centroid; diameter ≈ 0.13 m. Deterministic.
+    """
+    body = trimesh.creation.box(extents=(0.10, 0.06, 0.04))
+    cylinder = _translated(trimesh.creation.cylinder(radius=0.016, height=0.06, sections=32), (0.028, 0.012, 0.04))
+    cone = trimesh.creation.cone(radius=0.014, height=0.04, sections=32)
+    cone.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, (1, 0, 0)))
+    cone = _translated(cone, (-0.02, -0.028, 0.0))
+    sphere = _translated(trimesh.creation.icosphere(subdivisions=2, radius=0.014), (-0.05, 0.03, -0.02))
+    parts = [body, cylinder, cone, sphere]
+    hues = (np.arange(6 * len(parts)) * 7 % 24) / 24.0
+    colours = np.array([colorsys.hsv_to_rgb(h, 0.8, 0.95) for h in hues]).reshape(len(parts), 6, 3)
+    mesh = _textured_union(parts, colours)
+    mesh.apply_translation(-mesh.centroid)
+    return ObjectModel.from_mesh(mesh, "default", textured=True, n_points=n_points, seed=seed)
+
+
+def distractor_objects(rng: np.random.Generator, n: int, n_points: int = 200) -> list[ObjectModel]:
+    """Random procedural occluders for AE training: boxes, cylinders, spheres and capsules of 3–8 cm.
+
+    Half of them (at random) carry a random checker texture, the others random per-vertex colours.
+    """
+    models = []
+    for i in range(n):
+        kind = rng.choice(["box", "cylinder", "sphere", "capsule"])
+        if kind == "box":
+            mesh = trimesh.creation.box(extents=rng.uniform(0.03, 0.08, 3))
+        elif kind == "cylinder":
+            mesh = trimesh.creation.cylinder(radius=rng.uniform(0.015, 0.04), height=rng.uniform(0.03, 0.08))
+        elif kind == "sphere":
+            mesh = trimesh.creation.icosphere(subdivisions=2, radius=rng.uniform(0.015, 0.04))
+        else:
+            radius = rng.uniform(0.01, 0.015)
+            mesh = trimesh.creation.capsule(height=rng.uniform(0.03, 0.08) - 2 * radius, radius=radius)
+        if rng.random() < 0.5:
+            mesh = _textured_union([mesh], rng.uniform(0.05, 1.0, (1, 6, 3)), checks=int(rng.integers(1, 6)))
+        else:
+            base = rng.uniform(0.05, 1.0, 3)
+            noise = rng.uniform(-0.15, 0.15, (len(mesh.vertices), 3))
+            rgb = np.clip(base + noise, 0, 1) * 255
+            rgba = np.concatenate((rgb, np.full((len(rgb), 1), 255)), 1).astype(np.uint8)
+            mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=rgba)
+        models.append(ObjectModel.from_mesh(mesh, f"distractor_{i}_{kind}", n_points=n_points,
+                                            seed=int(rng.integers(2**31))))
+    return models
+
+
+def resolve_path(path: str | Path) -> Path:
+    """A relative path as given if it exists from the working directory, else relative to the repo root."""
+    path = Path(path)
+    if path.is_absolute() or path.exists():
+        return path
+    return REPO_ROOT / path
+
+
+def load_object(spec: Mapping) -> ObjectModel:
+    """Build an :class:`ObjectModel` from a config mapping (``conf/object/*.yaml``).
+
+    Keys (all optional except ``name``): ``name``; ``path`` (mesh file, relative paths resolved against
+    the working directory, then the repo root; null → :func:`default_object`); ``scale`` (to metres);
+    ``missing_texture`` (``error``/``uniform``); ``uniform_color`` (RGB in [0, 1]); ``symmetry`` (see
+    :meth:`Symmetry.from_spec`); ``textured`` (null → detected from the mesh; selects the AE loss).
+    """
+    unknown = set(spec.keys()) - _SPEC_KEYS
+    if unknown:
+        raise ValueError(f"object config: unknown keys {sorted(unknown)}; expected a subset of {sorted(_SPEC_KEYS)}")
+    if "name" not in spec:
+        raise ValueError("object config: missing key 'name'")
+    symmetry = Symmetry.from_spec(spec.get("symmetry"))
+    textured = spec.get("textured")
+    if spec.get("path") is None:
+        model = default_object()
+        model.name = str(spec["name"])
+        model.symmetry = symmetry
+        if textured is not None:
+            model.textured = bool(textured)
+        return model
+    return ObjectModel.load(
+        resolve_path(spec["path"]),
+        name=str(spec["name"]),
+        scale=float(spec.get("scale", 1.0)),
+        missing_texture=str(spec.get("missing_texture", "error")),
+        uniform_color=tuple(spec.get("uniform_color", (0.7, 0.7, 0.7))),
+        symmetry=symmetry,
+        textured=textured,
+    )
