@@ -1,0 +1,10 @@
+# T-LESS in BOP format (tless_base/models/test_primesense_bop19 from https://bop.felk.cvut.cz/datasets/).
+# hydra.utils.instantiate → datamodules.bop.BopSequence. Grey Primesense images are read as RGB.
+_target_: datamodules.bop.BopSequence
+root: ${oc.env:BOP_ROOT,datasets/bop}/tless
+split: test_primesense
+scene_id: 1
+obj_id: 2
+load_depth: true
+load_masks: false
+box: obj

@@ -1,0 +1,10 @@
+# YCB-Video in BOP format (download ycbv_base/models/test_bop19 from https://bop.felk.cvut.cz/datasets/).
+# hydra.utils.instantiate → datamodules.bop.BopSequence. Meshes: <root>/models/obj_<id:06d>.ply in mm.
+_target_: datamodules.bop.BopSequence
+root: ${oc.env:BOP_ROOT,datasets/bop}/ycbv
+split: test
+scene_id: 48
+obj_id: 1           # 002_master_chef_can
+load_depth: true
+load_masks: false
+box: obj            # obj: full silhouette box; visib: visible-part box

@@ -1,0 +1,330 @@
+"""Reader for datasets in the BOP format (YCB-V, T-LESS, ... and our synthetic sequences).
+
+Where to get the data:
+    The BOP benchmark website, https://bop.felk.cvut.cz/datasets/ — per dataset a ``<name>_base.zip``
+    (``models_info.json``, camera files), ``<name>_models.zip`` and the split archives such as
+    ``<name>_test_bop19.zip`` (``ycbv``, ``tless`` with split ``test_primesense``, ...). Unzip them all into
+    one folder per dataset.
+
+Expected layout::
+
+    <root>/models/models_info.json            diameter (mm), symmetries_discrete / _continuous
+    <root>/models/obj_000001.ply              meshes, millimetres
+    <root>/<split>/<scene_id:06d>/
+        scene_camera.json                     {im_id: {cam_K (9 floats, row-major), depth_scale}}
+        scene_gt.json                         {im_id: [{obj_id, cam_R_m2c (9), cam_t_m2c (3, mm)}, ...]}
+        scene_gt_info.json                    {im_id: [{bbox_obj, bbox_visib (x, y, w, h), visib_fract}, ...]}
+        rgb/<im_id:06d>.png | .jpg            (T-LESS Primesense and YCB-V: .png; PBR renders: .jpg)
+        depth/<im_id:06d>.png                 uint16; millimetres = value · depth_scale
+        mask_visib/<im_id:06d>_<gt_idx:06d>.png
+
+Convention:
+    Everything is converted to metres on reading (translations, depth, diameters, symmetry offsets); poses
+    are object-to-camera 4×4 matrices. Boxes become ``(x0, y0, x1, y1)`` edge to edge in the continuous pixel
+    coordinates of :mod:`rbpf.camera` (pixel i spans [i − 0.5, i + 0.5]). The BOP toolkit writes a mask box
+    as ``x = min column, w = max column − min column`` (pixel indices, no +1), so the edge-to-edge box is
+    ``(x − 0.5, y − 0.5, x + w + 0.5, y + h + 0.5)``; :func:`bop_box_to_xyxy` / :func:`mask_bop_box` are exact
+    inverses of each other. A box of ``[-1, -1, -1, -1]`` (object not visible) reads as None.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+
+from rbpf.camera import Intrinsics
+from rbpf.frame import Frame, ObjectAnnotation
+
+__all__ = [
+    "DatasetFormatError",
+    "require_file",
+    "load_json",
+    "ModelInfo",
+    "read_models_info",
+    "bop_box_to_xyxy",
+    "mask_bop_box",
+    "BopSequence",
+    "BopDataset",
+]
+
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif")
+
+
+class DatasetFormatError(ValueError):
+    """A dataset file exists but does not contain what the reader expects."""
+
+
+def require_file(path: Path, what: str) -> Path:
+    """Return ``path`` or raise a one-line FileNotFoundError naming it and ``what`` it should hold."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"missing {path}: expected {what}")
+    return path
+
+
+def load_json(path: Path, what: str):
+    """Parse a JSON file, with one-line errors for a missing or malformed file."""
+    require_file(path, what)
+    try:
+        return json.loads(Path(path).read_text())
+    except json.JSONDecodeError as err:
+        raise DatasetFormatError(f"{path} is not valid JSON ({err}); expected {what}") from None
+
+
+def _field(record: dict, key: str, path: Path, where: str, size: int | None = None) -> np.ndarray:
+    """A numeric field of a JSON record as float64, checked for presence and length."""
+    if key not in record:
+        raise DatasetFormatError(f"{path}: {where} has no field '{key}'")
+    value = np.asarray(record[key], dtype=np.float64).reshape(-1)
+    if size is not None and value.size != size:
+        raise DatasetFormatError(f"{path}: {where} field '{key}' must have {size} numbers, got {value.size}")
+    return value
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """Metadata of one BOP object model, in metres.
+
+    Args:
+        obj_id: BOP object id.
+        diameter: largest distance between two model vertices (metres).
+        extents: model bounding-box size (size_x, size_y, size_z) in metres, or None when not given.
+        symmetries_discrete: object-frame transforms mapping the model onto itself (translation in metres).
+        symmetries_continuous: ``(axis, offset)`` pairs: rotation about ``axis`` through ``offset`` (metres).
+
+    Shape: extents (3,); symmetries_discrete (K, 4, 4); axis, offset (3,)
+    """
+
+    obj_id: int
+    diameter: float
+    extents: np.ndarray | None
+    symmetries_discrete: np.ndarray
+    symmetries_continuous: tuple[tuple[np.ndarray, np.ndarray], ...]
+
+
+def read_models_info(path: str | Path) -> dict[int, ModelInfo]:
+    """Read ``models_info.json`` (BOP, millimetres) into :class:`ModelInfo` records in metres.
+
+    Args:
+        path: the JSON file, or a ``models`` folder containing it.
+
+    Returns:
+        ``{obj_id: ModelInfo}``.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "models_info.json"
+    raw = load_json(path, "BOP models_info.json: {obj_id: {diameter (mm), ...}}")
+    infos = {}
+    for key, rec in raw.items():
+        where = f"object {key}"
+        diameter = _field(rec, "diameter", path, where, 1)[0] / 1000.0
+        sizes = ("size_x", "size_y", "size_z")
+        extents = np.array([rec[s] for s in sizes], dtype=np.float64) / 1000.0 if all(s in rec for s in sizes) else None
+        discrete = []
+        for sym in rec.get("symmetries_discrete", []):
+            T = np.asarray(sym, dtype=np.float64).reshape(-1)
+            if T.size != 16:
+                raise DatasetFormatError(f"{path}: {where} symmetries_discrete entries must have 16 numbers")
+            T = T.reshape(4, 4)
+            T[:3, 3] /= 1000.0
+            discrete.append(T)
+        continuous = tuple(
+            (_field(sym, "axis", path, where, 3), _field(sym, "offset", path, where, 3) / 1000.0)
+            for sym in rec.get("symmetries_continuous", [])
+        )
+        infos[int(key)] = ModelInfo(
+            int(key), float(diameter), extents, np.asarray(discrete, dtype=np.float64).reshape(-1, 4, 4), continuous
+        )
+    return infos
+
+
+def bop_box_to_xyxy(box) -> np.ndarray | None:
+    """BOP ``(x, y, w, h)`` (pixel indices of the extreme mask pixels) → edge-to-edge ``(x0, y0, x1, y1)``.
+
+    Returns None for BOP's "not visible" box ``[-1, -1, -1, -1]``.
+
+    Shape: (4,) → (4,)
+    """
+    x, y, w, h = (float(v) for v in box)
+    if w < 0 or h < 0:
+        return None
+    return np.array([x - 0.5, y - 0.5, x + w + 0.5, y + h + 0.5])
+
+
+def mask_bop_box(mask: np.ndarray) -> list[int]:
+    """BOP box ``[x, y, w, h]`` of a boolean mask as the BOP toolkit computes it; ``[-1] * 4`` when empty.
+
+    Shape: mask (H, W) → 4 ints
+    """
+    ys, xs = np.nonzero(mask)
+    if xs.size == 0:
+        return [-1, -1, -1, -1]
+    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min()), int(ys.max() - ys.min())]
+
+
+class BopSequence:
+    """One BOP scene as an indexable, iterable sequence of :class:`~rbpf.frame.Frame` (frames load lazily).
+
+    Args:
+        root: dataset folder (holds ``models/`` and ``<split>/``).
+        split: split folder name, e.g. ``"test"`` or ``"test_primesense"``.
+        scene_id: scene number (folder ``<split>/<scene_id:06d>``).
+        obj_id: keep only annotations of this object id (all objects when None).
+        load_depth: read ``depth/`` (Frame.depth is None otherwise).
+        load_masks: read ``mask_visib/`` into ``ObjectAnnotation.mask``.
+        box: which BOP box becomes ``ObjectAnnotation.box``: ``"obj"`` (full silhouette, may leave the image)
+            or ``"visib"`` (visible part).
+
+    Convention: see the module docstring (metres; edge-to-edge boxes).
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        split: str,
+        scene_id: int,
+        obj_id: int | None = None,
+        load_depth: bool = True,
+        load_masks: bool = False,
+        box: str = "obj",
+    ) -> None:
+        if box not in ("obj", "visib"):
+            raise ValueError(f"BopSequence box must be 'obj' or 'visib', got {box!r}")
+        self.root, self.split, self.scene_id = Path(root), str(split), int(scene_id)
+        self.obj_id = None if obj_id is None else int(obj_id)
+        self.load_depth, self.load_masks, self.box = bool(load_depth), bool(load_masks), box
+        self.scene_dir = self.root / self.split / f"{self.scene_id:06d}"
+        if not self.scene_dir.is_dir():
+            raise FileNotFoundError(
+                f"missing {self.scene_dir}: expected a BOP scene folder <root>/<split>/<scene_id:06d>"
+            )
+        self._camera = load_json(self.scene_dir / "scene_camera.json", "{im_id: {cam_K, depth_scale}}")
+        self._gt = load_json(self.scene_dir / "scene_gt.json", "{im_id: [{obj_id, cam_R_m2c, cam_t_m2c}]}")
+        self._gt_info = load_json(
+            self.scene_dir / "scene_gt_info.json", "{im_id: [{bbox_obj, bbox_visib, visib_fract}]}"
+        )
+        self.im_ids = sorted(int(k) for k in self._gt)
+        for name, table in (("scene_camera.json", self._camera), ("scene_gt_info.json", self._gt_info)):
+            missing = [i for i in self.im_ids if str(i) not in table]
+            if missing:
+                raise DatasetFormatError(
+                    f"{self.scene_dir / name} lacks image ids {missing[:5]} listed in scene_gt.json"
+                )
+        if self.obj_id is not None and not any(
+            rec.get("obj_id") == self.obj_id for recs in self._gt.values() for rec in recs
+        ):
+            raise ValueError(f"object {self.obj_id} is not annotated in {self.scene_dir / 'scene_gt.json'}")
+
+    @classmethod
+    def from_scene_dir(cls, scene_dir: str | Path, **kwargs) -> "BopSequence":
+        """Open ``<root>/<split>/<scene_id:06d>`` directly (e.g. the path :func:`generate_sequence` returns)."""
+        scene_dir = Path(scene_dir)
+        if not scene_dir.name.isdigit():
+            raise ValueError(f"{scene_dir} is not a BOP scene folder (its name must be the 6-digit scene id)")
+        return cls(scene_dir.parent.parent, scene_dir.parent.name, int(scene_dir.name), **kwargs)
+
+    def __len__(self) -> int:
+        return len(self.im_ids)
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    def intrinsics(self, index: int, width: int, height: int) -> Intrinsics:
+        """Intrinsics of frame ``index`` (position in the sequence) for an image of the given size."""
+        im_id = self.im_ids[index]
+        path = self.scene_dir / "scene_camera.json"
+        K = _field(self._camera[str(im_id)], "cam_K", path, f"image {im_id}", 9).reshape(3, 3)
+        return Intrinsics.from_matrix(K, width, height)
+
+    def _image_path(self, folder: str, im_id: int, extensions=IMAGE_EXTENSIONS) -> Path:
+        for ext in extensions:
+            path = self.scene_dir / folder / f"{im_id:06d}{ext}"
+            if path.is_file():
+                return path
+        stem = self.scene_dir / folder / f"{im_id:06d}"
+        raise FileNotFoundError(f"missing {stem}{{{','.join(extensions)}}}: expected the {folder} image")
+
+    def __getitem__(self, index: int) -> Frame:
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"frame index {index} out of range for {len(self)} frames in {self.scene_dir}")
+        index %= len(self)
+        im_id = self.im_ids[index]
+        key = str(im_id)
+        image = iio.imread(self._image_path("rgb", im_id))
+        if image.ndim == 2:  # T-LESS Canon/Primesense grey images → RGB
+            image = np.repeat(image[..., None], 3, axis=2)
+        image = np.ascontiguousarray(image[..., :3]).astype(np.uint8, copy=False)
+        height, width = image.shape[:2]
+        depth = None
+        if self.load_depth:
+            cam_path = self.scene_dir / "scene_camera.json"
+            scale = _field(self._camera[key], "depth_scale", cam_path, f"image {im_id}", 1)[0]
+            raw = iio.imread(self._image_path("depth", im_id, (".png", ".tif")))
+            depth = (raw.astype(np.float64) * (scale / 1000.0)).astype(np.float32)
+        objects = []
+        gt_path, info_path = self.scene_dir / "scene_gt.json", self.scene_dir / "scene_gt_info.json"
+        infos = self._gt_info[key]
+        if len(infos) != len(self._gt[key]):
+            raise DatasetFormatError(
+                f"{info_path}: image {im_id} has {len(infos)} entries, scene_gt.json has {len(self._gt[key])}"
+            )
+        for gt_idx, (rec, info) in enumerate(zip(self._gt[key], infos)):
+            where = f"image {im_id} instance {gt_idx}"
+            obj_id = int(_field(rec, "obj_id", gt_path, where, 1)[0])
+            if self.obj_id is not None and obj_id != self.obj_id:
+                continue
+            pose = np.eye(4)
+            pose[:3, :3] = _field(rec, "cam_R_m2c", gt_path, where, 9).reshape(3, 3)
+            pose[:3, 3] = _field(rec, "cam_t_m2c", gt_path, where, 3) / 1000.0
+            box = bop_box_to_xyxy(_field(info, f"bbox_{self.box}", info_path, where, 4))
+            visib = float(_field(info, "visib_fract", info_path, where, 1)[0])
+            mask = None
+            if self.load_masks:
+                mask_path = require_file(
+                    self.scene_dir / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png", f"the visible mask of {where}"
+                )
+                mask = iio.imread(mask_path) > 0
+            objects.append(ObjectAnnotation(obj_id, pose, box, visib, mask))
+        intrinsics = self.intrinsics(index, width, height)
+        return Frame(image, intrinsics, depth, objects, scene_id=self.scene_id, im_id=im_id)
+
+
+class BopDataset:
+    """A BOP dataset split: lists its scenes and opens them as :class:`BopSequence`.
+
+    Args:
+        root: dataset folder (holds ``models/`` and ``<split>/``).
+        split: split folder name.
+    """
+
+    def __init__(self, root: str | Path, split: str) -> None:
+        self.root, self.split = Path(root), str(split)
+        split_dir = self.root / self.split
+        if not split_dir.is_dir():
+            raise FileNotFoundError(f"missing {split_dir}: expected a BOP split folder of <scene_id:06d> scenes")
+        self.scene_ids = sorted(int(p.name) for p in split_dir.iterdir() if p.is_dir() and p.name.isdigit())
+        if not self.scene_ids:
+            raise DatasetFormatError(f"{split_dir} holds no <scene_id:06d> scene folders")
+
+    def __len__(self) -> int:
+        return len(self.scene_ids)
+
+    def __iter__(self):
+        return (self.sequence(s) for s in self.scene_ids)
+
+    def sequence(self, scene_id: int, **kwargs) -> BopSequence:
+        """Open one scene; ``kwargs`` go to :class:`BopSequence`."""
+        return BopSequence(self.root, self.split, scene_id, **kwargs)
+
+    def models_info(self) -> dict[int, ModelInfo]:
+        """``models/models_info.json`` of the dataset, in metres."""
+        return read_models_info(self.root / "models" / "models_info.json")
+
+    def model_path(self, obj_id: int) -> Path:
+        """Mesh file ``models/obj_<obj_id:06d>.ply`` (BOP meshes are in millimetres)."""
+        return require_file(self.root / "models" / f"obj_{int(obj_id):06d}.ply", f"the mesh of object {obj_id}")

@@ -1,0 +1,103 @@
+"""YCB-Video reader against the real sample frame in ../shared/assets/ycb_video_sample."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.io
+import torch
+
+from datamodules.bop import DatasetFormatError
+from datamodules.ycbv import YcbvSequence, read_meta, read_points_xyz
+from rbpf.camera import project
+
+ASSETS = Path(__file__).resolve().parents[1].parent / "shared" / "assets"
+SAMPLE = ASSETS / "ycb_video_sample"
+META = SAMPLE / "data" / "0000" / "000001-meta.mat"
+
+pytestmark = pytest.mark.skipif(not SAMPLE.is_dir(), reason=f"real YCB-Video sample not found at {SAMPLE}")
+
+
+@pytest.fixture(scope="module")
+def frame():
+    return YcbvSequence(SAMPLE, "0000")[0]
+
+
+def test_poses_and_intrinsics_match_raw_meta(frame):
+    raw = scipy.io.loadmat(META)
+    assert [a.obj_id for a in frame.objects] == [8, 14, 21]
+    for k, ann in enumerate(frame.objects):
+        np.testing.assert_array_equal(ann.pose[:3, :], raw["poses"][:, :, k])
+        np.testing.assert_array_equal(ann.pose[3], [0, 0, 0, 1])
+    np.testing.assert_array_equal(frame.intrinsics.K, raw["intrinsic_matrix"])
+    assert (frame.intrinsics.width, frame.intrinsics.height) == (640, 480)
+    assert frame.image.shape == (480, 640, 3) and frame.image.dtype == np.uint8
+
+
+def test_depth_in_metres_and_boxes(frame):
+    import imageio.v3 as iio
+
+    raw = iio.imread(SAMPLE / "data" / "0000" / "000001-depth.png")
+    np.testing.assert_allclose(frame.depth, raw / 10000.0, rtol=1e-6)
+    # The foam brick sits at z ≈ 0.534 m; the median depth inside its mask is its front surface.
+    brick = frame.annotation(21)
+    assert abs(np.median(frame.depth[brick.mask & (frame.depth > 0)]) - brick.pose[2, 3]) < 0.03
+    np.testing.assert_allclose(brick.box, [378.89, 214.97, 539.54, 404.11])
+    assert frame.annotation(8).box[0] == pytest.approx(185.27)
+
+
+def _fraction_in_mask(frame, obj_id):
+    ann = frame.annotation(obj_id)
+    seq = YcbvSequence(SAMPLE, "0000", load_depth=False)
+    pts = torch.as_tensor(seq.model_points(obj_id))
+    cam = pts @ torch.as_tensor(ann.pose[:3, :3]).T + torch.as_tensor(ann.pose[:3, 3])
+    uv = project(cam, frame.intrinsics.tensor(torch.float64)).round().long().numpy()
+    h, w = ann.mask.shape
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    hits = np.zeros(len(uv), dtype=bool)
+    hits[inside] = ann.mask[uv[inside, 1], uv[inside, 0]]
+    return hits.mean()
+
+
+def test_projected_model_points_land_in_label_masks(frame):
+    fractions = {name: _fraction_in_mask(frame, i) for name, i in (("gelatin", 8), ("mug", 14), ("brick", 21))}
+    print("fraction of projected points.xyz inside label mask:", fractions)
+    assert fractions["brick"] >= 0.95
+    assert fractions["gelatin"] >= 0.95
+    assert 0.6 < fractions["mug"] < 0.9  # the mug is partly occluded in this frame
+
+
+def test_projected_origin_equals_center(frame):
+    raw = scipy.io.loadmat(META)
+    t = torch.as_tensor(np.stack([a.pose[:3, 3] for a in frame.objects]))
+    uv = project(t, frame.intrinsics.tensor(torch.float64)).numpy()
+    np.testing.assert_allclose(uv, raw["center"], atol=1e-6)
+
+
+def test_obj_id_filter_and_class_names():
+    seq = YcbvSequence(SAMPLE, "0000", obj_id=14, load_depth=False, load_masks=False)
+    f = seq[0]
+    assert [a.obj_id for a in f.objects] == [14] and f.objects[0].mask is None and f.depth is None
+    assert seq.class_name(14) == "025_mug" and len(seq) == 1
+    with pytest.raises(IndexError):
+        seq[1]
+
+
+def test_points_xyz_shape():
+    pts = read_points_xyz(SAMPLE / "models" / "061_foam_brick" / "points.xyz")
+    assert pts.shape == (2621, 3)
+    # Foam brick is about 5 × 7.5 × 5 cm.
+    assert 0.04 < np.ptp(pts, axis=0).max() < 0.1
+
+
+def test_clear_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="data/9999"):
+        YcbvSequence(SAMPLE, "9999")
+    with pytest.raises(FileNotFoundError, match="points.xyz"):
+        read_points_xyz(tmp_path / "points.xyz")
+    scipy.io.savemat(tmp_path / "bad-meta.mat", {"cls_indexes": np.array([[1]])})
+    with pytest.raises(DatasetFormatError, match="lacks fields"):
+        read_meta(tmp_path / "bad-meta.mat")
+    (tmp_path / "pts.xyz").write_text("1 2\n3 4\n")
+    with pytest.raises(DatasetFormatError, match="3 numbers"):
+        read_points_xyz(tmp_path / "pts.xyz")
