@@ -1,0 +1,108 @@
+"""Pose expectation (paper, "6D Object Pose Tracking Framework"): mean translation, rotation summary (max over
+particles per bin), neighbourhood of the previous estimate, Markley average; entropy for diagnostics.
+
+Convention:
+    Distributions are over allocentric grid rotations (as the codebook is rendered, object on the optical
+    axis). The estimate converts them to egocentric (object-to-camera) rotations with the viewing ray of the
+    mean translation: ``R_ego = ray_rotation(t) · R_allo`` (:func:`rbpf.rotations.allocentric_to_egocentric`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from rbpf.rotations import markley_average, matrix_to_quaternion, quaternion_to_matrix, ray_rotation
+
+__all__ = ["Estimate", "mean_translation", "rotation_summary", "summary_entropy", "rotation_estimate"]
+
+
+@dataclass
+class Estimate:
+    """One frame's pose estimate with its diagnostics.
+
+    Args:
+        R: egocentric object-to-camera rotation.
+        t: translation (metres, camera frame).
+        lost: tracking failure flagged (max similarity below the threshold).
+        diagnostics: ``ess``, ``max_similarity``, ``entropy`` (nats, of the rotation summary), ``unique``
+            (distinct distributions), ``initialized`` (this frame (re-)initialised the filter), ``timings``
+            (seconds per stage).
+
+    Shape: R (3, 3), t (3,)
+    """
+
+    R: Tensor
+    t: Tensor
+    lost: bool
+    diagnostics: dict = field(default_factory=dict)
+
+    @property
+    def T(self) -> Tensor:
+        """4×4 ``T_cam_obj`` (float64)."""
+        T = torch.eye(4, dtype=torch.float64)
+        T[:3, :3] = self.R.detach().double().cpu()
+        T[:3, 3] = self.t.detach().double().cpu()
+        return T
+
+
+def mean_translation(translations: Tensor, weights: Tensor) -> Tensor:
+    """Weighted mean of the particle translations (uni-modal in tracking).
+
+    Shape: translations (N, 3), weights (N,) → (3,)
+    """
+    w = weights / weights.sum()
+    return (w[:, None] * translations).sum(0)
+
+
+def rotation_summary(distributions: Tensor) -> Tensor:
+    """``P(R^E)``: the maximum over the particles' (normalised) distributions, bin by bin.
+
+    Shape: distributions (U, M) → (M,)
+    """
+    return distributions.amax(dim=0)
+
+
+def summary_entropy(summary: Tensor) -> Tensor:
+    """Entropy (nats) of the normalised summary distribution; ``log M`` when uniform.
+
+    Shape: summary (M,) → ()
+    """
+    p = summary.float() / summary.float().sum()
+    return torch.special.entr(p).sum(dtype=torch.float64)
+
+
+def rotation_estimate(summary: Tensor, quaternions: Tensor, t: Tensor, previous: Tensor | None,
+                      neighbourhood: float) -> Tensor:
+    """Rotation expectation: the Markley average of the (egocentric) grid rotations within ``neighbourhood``
+    of the previous estimate, weighted by the summary; around the summary's argmax on the first frame (or
+    when the neighbourhood holds no mass).
+
+    Args:
+        summary: summary distribution over allocentric bins.
+        quaternions: unit quaternions (w, x, y, z) of the allocentric grid bins.
+        t: mean translation (its viewing ray converts allocentric ↔ egocentric).
+        previous: previous egocentric estimate ``(3, 3)`` or None.
+        neighbourhood: radius (radians, geodesic).
+
+    Returns:
+        egocentric rotation.
+
+    Shape: summary (M,), quaternions (M, 4), t (3,), previous (3, 3) → (3, 3)
+    """
+    ray = ray_rotation(t.double())
+    half_cos = math.cos(0.5 * neighbourhood)
+    mask = None
+    if previous is not None:
+        ref = matrix_to_quaternion(ray.T @ previous.double()).to(quaternions)
+        mask = (quaternions @ ref).abs() >= half_cos
+        if not (summary[mask] > 0).any():
+            mask = None
+    if mask is None:
+        ref = quaternions[summary.argmax()]
+        mask = (quaternions @ ref).abs() >= half_cos
+    q = markley_average(quaternions[mask].double(), summary[mask].double(), reference=ref.double())
+    return (ray @ quaternion_to_matrix(q)).to(t.dtype)

@@ -1,0 +1,184 @@
+"""Observation likelihoods (paper, "Observation Likelihoods" and "RGB-D Extension"): RoI crops → codes →
+cosine similarities → rotation likelihoods; translation likelihood; rotation posterior; depth likelihood.
+
+Convention:
+    Boxes ``(x0, y0, x1, y1)`` in continuous pixel coordinates, pixel i centred at i (:mod:`rbpf.camera`);
+    crops resample a box edge to edge onto an ``S × S`` grid (``align_corners=False``), exactly the picture
+    that rendering with ``Intrinsics.crop(box, S)`` gives. Depth in metres, 0 = missing. Similarities are
+    cosines in [-1, 1].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from rbpf.camera import Intrinsics
+
+__all__ = ["roi_affine", "crop_rois", "image_tensor", "rotation_likelihood", "translation_likelihood",
+           "rotation_posterior", "depth_likelihood", "MeshDepthRenderer", "LIKELIHOOD_FLOOR_LOG"]
+
+#: the Gaussian exponent is clamped here so every likelihood stays a normal float (no underflow to 0,
+#: no slow denormal exp) and every particle keeps a positive weight: φ ≥ exp(−64).
+LIKELIHOOD_FLOOR_LOG = -64.0
+
+
+def image_tensor(image: np.ndarray | Tensor, device=None) -> Tensor:
+    """uint8 ``(H, W, C)`` (or ``(H, W)`` depth) → float ``(1, C, H, W)`` on ``device``; colour scaled to [0, 1].
+
+    Shape: (H, W, 3) uint8 → (1, 3, H, W); (H, W) float → (1, 1, H, W)
+    """
+    t = torch.as_tensor(np.ascontiguousarray(image) if isinstance(image, np.ndarray) else image, device=device)
+    if t.ndim == 2:
+        return t.float()[None, None]
+    if t.ndim != 3:
+        raise ValueError(f"image must be (H, W, C) or (H, W), got shape {tuple(t.shape)}")
+    scale = 1.0 / 255.0 if t.dtype == torch.uint8 else 1.0
+    return (t.permute(2, 0, 1).float() * scale)[None]
+
+
+def roi_affine(boxes: Tensor, width: int, height: int) -> Tensor:
+    """Affine matrices (``F.affine_grid``, ``align_corners=False``) mapping an output crop onto each box.
+
+    Output normalised x ∈ [-1, 1] (crop edges) ↦ input pixel x0 … x1 (box edges), and input pixel u sits at
+    normalised ``(2u + 1) / W − 1``.
+
+    Shape: boxes (N, 4) → (N, 2, 3)
+    """
+    x0, y0, x1, y1 = boxes.unbind(-1)
+    theta = boxes.new_zeros(boxes.shape[0], 2, 3)
+    theta[:, 0, 0] = (x1 - x0) / width
+    theta[:, 0, 2] = (x0 + x1 + 1.0) / width - 1.0
+    theta[:, 1, 1] = (y1 - y0) / height
+    theta[:, 1, 2] = (y0 + y1 + 1.0) / height - 1.0
+    return theta
+
+
+def crop_rois(image: Tensor, boxes: Tensor, size: int, mode: str = "bilinear") -> Tensor:
+    """Crop and resample every box of ``image`` to ``size × size`` in one ``grid_sample`` (zeros outside).
+
+    Args:
+        image: one image ``(1, C, H, W)`` (or ``(C, H, W)``).
+        boxes: RoI boxes (continuous pixel coordinates, edge to edge).
+        size: output side S.
+        mode: ``'bilinear'`` for colour, ``'nearest'`` for depth (no mixing across depth edges).
+
+    Shape: image (1, C, H, W), boxes (N, 4) → (N, C, S, S)
+    """
+    if image.ndim == 3:
+        image = image[None]
+    n = boxes.shape[0]
+    _, c, h, w = image.shape
+    theta = roi_affine(boxes.to(image), w, h)
+    grid = F.affine_grid(theta, [n, c, size, size], align_corners=False)
+    return F.grid_sample(image.expand(n, c, h, w), grid, mode=mode, padding_mode="zeros", align_corners=False)
+
+
+def rotation_likelihood(similarities: Tensor, sigma: float, out: Tensor | None = None):
+    """Eq. (similarity): ``P(R_c^j | Z, T^i) ∝ φ(cos_ij)``, φ a Gaussian of std ``sigma`` centred at the
+    maximum similarity over all codes and all particles. Computed in place when ``out is similarities``.
+
+    Args:
+        similarities: cosine similarities to every codebook entry (float32 or bfloat16).
+        sigma: std of φ (the paper uses 0.03–0.1).
+        out: float32 result buffer (may be ``similarities`` itself).
+
+    Returns:
+        ``(likelihood, best, best_bin, global_max)``: likelihood ``(N, M)`` with maximum 1 and floor
+        ``exp(LIKELIHOOD_FLOOR_LOG)``, per-particle maximum similarity and its bin, and the overall maximum.
+
+    Shape: similarities (N, M) → (N, M), (N,), (N,) int64, ()
+    """
+    if sigma <= 0:
+        raise ValueError(f"similarity sigma must be > 0, got {sigma}")
+    best, best_bin = similarities.max(dim=1)
+    best = best.float()
+    top = best.max()
+    if out is None:
+        out = torch.empty(similarities.shape, dtype=torch.float32, device=similarities.device)
+    k = 1.0 / (sigma * 2.0**0.5)
+    # d = (s - max) / (σ√2) ≤ 0, clamped so that d² ≤ 64; φ = exp(−d²)
+    torch.add((-k * top).reshape(()), similarities, alpha=k, out=out)
+    out.clamp_(min=-(-LIKELIHOOD_FLOOR_LOG) ** 0.5)
+    out.square_().neg_().exp_()
+    return out, best, best_bin, top
+
+
+def translation_likelihood(likelihood: Tensor) -> Tensor:
+    """``P(Z | T^i) = Σ_j P(R_c^j | Z, T^i)``: the sum of a particle's rotation likelihood over all bins.
+
+    Shape: likelihood (N, M) → (N,)
+    """
+    return likelihood.sum(dim=1)
+
+
+def rotation_posterior(likelihood: Tensor, prior: Tensor, prior_index: Tensor, out: Tensor):
+    """Eq. (rotation update): ``P(R | T^i, Z_1:k) ∝ P(R | T^i, Z_k) · P(R | R_{k-1})`` per bin, and its sum
+    ``Σ_R`` — the factor of the translation posterior (the particle's weight).
+
+    Args:
+        likelihood: rotation likelihoods of the N particles.
+        prior: the blurred priors of the distinct distributions (normalised rows).
+        prior_index: row of ``prior`` that each particle carries.
+        out: result buffer ``(N, M)`` (unnormalised posterior).
+
+    Returns:
+        ``(posterior, mass)`` with ``mass = posterior.sum(1)`` (> 0: likelihoods have a positive floor).
+
+    Shape: likelihood (N, M), prior (U, M), prior_index (N,) → (N, M), (N,)
+    """
+    # advanced indexing + mul: ~4x faster than index_select(out=) for (N, 191808) rows on CPU
+    torch.mul(likelihood, prior[prior_index], out=out)
+    return out, out.sum(dim=1)
+
+
+def depth_likelihood(rendered: Tensor, observed: Tensor, margin: float, tau: float, sigma: float):
+    """RGB-D extension: visibility mask ``V = {p : Ẑ(p) − Z(p) < m}`` over rendered pixels, visible depth
+    discrepancy ``Δ = avg_{p∈V} min(|Z(p) − Ẑ(p)| / τ, 1)``, depth score ``s = v (1 − Δ)`` with ``v`` the
+    visible fraction of rendered pixels, and ``P(Z^D | T^i) = φ'(s)``, φ' a Gaussian of std ``sigma``
+    centred at the best score of all particles. Missing measurements (0) count as not visible; a particle
+    with nothing rendered or nothing visible scores 0.
+
+    Returns:
+        ``(likelihood, score, visibility, discrepancy)``.
+
+    Shape: rendered (N, h, w), observed (N, h, w) metres → (N,) each
+    """
+    if margin <= 0 or tau <= 0 or sigma <= 0:
+        raise ValueError(f"depth likelihood needs margin, tau, sigma > 0, got {margin}, {tau}, {sigma}")
+    drawn = rendered > 0
+    visible = drawn & (observed > 0) & (rendered - observed < margin)
+    n_drawn = drawn.flatten(1).sum(1)
+    n_vis = visible.flatten(1).sum(1)
+    err = ((observed - rendered).abs() / tau).clamp_(max=1.0) * visible
+    discrepancy = torch.where(n_vis > 0, err.flatten(1).sum(1) / n_vis.clamp_min(1), torch.ones_like(err[:, 0, 0]))
+    visibility = n_vis / n_drawn.clamp_min(1)
+    score = visibility * (1.0 - discrepancy)
+    d = (score - score.max()) / sigma
+    likelihood = torch.exp((-0.5 * d * d).clamp_min(LIKELIHOOD_FLOOR_LOG))
+    return likelihood, score, visibility, discrepancy
+
+
+class MeshDepthRenderer:
+    """Depth of an object model at particle poses, one RoI each, via a reused :class:`rbpf.render.Renderer`.
+
+    Args:
+        renderer: the (reused) renderer.
+        model: the :class:`rbpf.objects.ObjectModel` being tracked.
+    """
+
+    def __init__(self, renderer, model) -> None:
+        self.renderer, self.model = renderer, model
+
+    def __call__(self, R: Tensor, t: Tensor, intrinsics: list[Intrinsics]) -> Tensor:
+        """Render depth at ``(R_i, t_i)`` under ``intrinsics[i]`` (e.g. ``K.crop(box_i, S)``).
+
+        Shape: R (N, 3, 3), t (N, 3) → (N, h, w) float32 metres on ``t``'s device
+        """
+        T = np.tile(np.eye(4), (len(intrinsics), 1, 1))
+        T[:, :3, :3] = R.detach().double().cpu().numpy()
+        T[:, :3, 3] = t.detach().double().cpu().numpy()
+        depth = [self.renderer.render([(self.model, T[i])], K, depth_only=True).depth for i, K in enumerate(intrinsics)]
+        return torch.from_numpy(np.stack(depth)).to(t.device)

@@ -1,0 +1,400 @@
+"""PoseRBPF (paper, "Rao-Blackwellized Particle Filter Formulation" … "RGB-D Extension"): one filter class,
+variants by config; filterpy-style ``predict`` / ``update`` / ``resample`` / ``estimate`` and ``step``.
+
+Variants:
+    ``rgb``       the paper's filter (codebook likelihoods only).
+    ``rgbd``      × the depth likelihood of each particle rendered at its most likely rotation.
+    ``plusplus``  PoseRBPF++: each frame ``plusplus_fraction`` of the particles are redrawn around an external
+                  pose (a :class:`~rbpf.filter.sources.PoseSource`): translation + noise, rotation
+                  distribution = the rotation prior blur of the bin nearest the external rotation.
+    ``gt_box``    rotation tracked by the filter, translation from the given 2D box of every frame.
+
+Convention:
+    Randomness only from the filter's ``torch.Generator`` (CPU, seeded by ``seed``): same seed, same
+    outputs. No ground truth enters the filter; external poses come only through a pose source.
+    Initialisation: all N particles start at the best translation hypothesis with its rotation likelihood
+    as their (shared) distribution; the first ``predict`` spreads them with the motion noise.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, fields
+
+import torch
+from torch import Tensor
+
+from rbpf.camera import backproject, box_centre_and_size, roi_boxes
+from rbpf.codebook import encode_images
+from rbpf.frame import Frame
+from rbpf.rotations import allocentric_to_egocentric, egocentric_to_allocentric
+from rbpf.filter.estimate import Estimate, mean_translation, rotation_estimate, rotation_summary, summary_entropy
+from rbpf.filter.motion import constant_velocity_prior, rotation_blur_operators, rotation_prior_blur
+from rbpf.filter.observation import (crop_rois, depth_likelihood, image_tensor, rotation_likelihood,
+                                     rotation_posterior, translation_likelihood)
+from rbpf.filter.resample import effective_sample_size, stratified_resample, systematic_resample
+from rbpf.filter.sources import box_translation
+from rbpf.filter.state import ParticleState
+
+__all__ = ["FilterConfig", "PoseRBPF", "VARIANTS"]
+
+VARIANTS = ("rgb", "rgbd", "plusplus", "gt_box")
+_RESAMPLERS = {"systematic": systematic_resample, "stratified": stratified_resample}
+_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+
+
+@dataclass
+class FilterConfig:
+    """Filter settings (degrees and metres as in the Hydra ``conf/filter`` files).
+
+    Groups: variant/size (``variant``, ``num_particles``, ``seed``, ``device``); motion (``alpha``,
+    ``translation_sigma`` m per axis, ``rotation_sigma_deg``, ``blur_truncate`` in σ); observation
+    (``similarity_sigma``, ``bf16_encoder``, ``channels_last``, ``match_dtype``); resampling
+    (``resample_method``, ``resample_every_frame``, ``ess_threshold`` · N); estimate and failure
+    (``neighbourhood_deg``, ``lost_threshold`` on the max similarity); initialisation (``init_hypotheses``,
+    ``init_z_range`` m, ``init_centre_jitter`` std as a share of the box size); RGB-D (``depth_size`` px,
+    ``depth_margin`` m, ``depth_tau`` m, ``depth_sigma``); PoseRBPF++ (``plusplus_fraction``,
+    ``plusplus_translation_sigma`` m); boxes (``box_fill``: share of the codebook RoI side covered by the
+    object's diameter, for ``gt_box`` translations); ``sync_timings`` (synchronise CUDA per stage).
+    """
+
+    variant: str = "rgb"
+    num_particles: int = 100
+    seed: int = 0
+    device: str = "cpu"
+    alpha: float = 0.5
+    translation_sigma: tuple = (0.01, 0.01, 0.02)
+    rotation_sigma_deg: float = 5.0
+    blur_truncate: float = 3.0
+    similarity_sigma: float = 0.05
+    bf16_encoder: bool = True
+    channels_last: bool = True
+    match_dtype: str = "float32"
+    resample_method: str = "systematic"
+    resample_every_frame: bool = True
+    ess_threshold: float = 0.5
+    neighbourhood_deg: float = 30.0
+    lost_threshold: float = 0.5
+    init_hypotheses: int = 100
+    init_z_range: tuple = (0.3, 1.5)
+    init_centre_jitter: float = 0.05
+    depth_size: int = 64
+    depth_margin: float = 0.02
+    depth_tau: float = 0.05
+    depth_sigma: float = 0.1
+    plusplus_fraction: float = 0.5
+    plusplus_translation_sigma: tuple = (0.005, 0.005, 0.01)
+    box_fill: float = 0.8
+    sync_timings: bool = True
+
+    def __post_init__(self) -> None:
+        self.translation_sigma = tuple(float(s) for s in self.translation_sigma)
+        self.plusplus_translation_sigma = tuple(float(s) for s in self.plusplus_translation_sigma)
+        self.init_z_range = tuple(float(z) for z in self.init_z_range)
+        checks = [
+            (self.variant in VARIANTS, f"variant must be one of {VARIANTS}"),
+            (self.num_particles >= 1, "num_particles must be >= 1"),
+            (self.resample_method in _RESAMPLERS, f"resample_method must be one of {tuple(_RESAMPLERS)}"),
+            (self.match_dtype in _DTYPES, f"match_dtype must be one of {tuple(_DTYPES)}"),
+            (len(self.translation_sigma) == 3 and min(self.translation_sigma) >= 0,
+             "translation_sigma must be 3 non-negative stds (m)"),
+            (len(self.plusplus_translation_sigma) == 3 and min(self.plusplus_translation_sigma) >= 0,
+             "plusplus_translation_sigma must be 3 non-negative stds (m)"),
+            (len(self.init_z_range) == 2 and 0 < self.init_z_range[0] <= self.init_z_range[1],
+             "init_z_range must be [z_min, z_max] with 0 < z_min <= z_max (m)"),
+            (self.similarity_sigma > 0 and self.depth_sigma > 0, "similarity_sigma and depth_sigma must be > 0"),
+            (self.rotation_sigma_deg >= 0, "rotation_sigma_deg must be >= 0"),
+            (0.0 <= self.plusplus_fraction <= 1.0, "plusplus_fraction must be in [0, 1]"),
+            (0.0 <= self.ess_threshold <= 1.0, "ess_threshold must be in [0, 1]"),
+            (self.init_hypotheses >= 1 and self.depth_size >= 1, "init_hypotheses and depth_size must be >= 1"),
+            (0.0 < self.box_fill <= 1.0, "box_fill must be in (0, 1]"),
+            (self.neighbourhood_deg > 0, "neighbourhood_deg must be > 0"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"filter config: {message}")
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "FilterConfig":
+        """Build from a plain mapping (e.g. a resolved Hydra ``filter`` node); unknown keys are an error."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"filter config: unknown keys {unknown}; expected a subset of {sorted(known)}")
+        return cls(**values)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class PoseRBPF:
+    """Rao-Blackwellized particle filter for the 6D pose of one object.
+
+    Args:
+        config: :class:`FilterConfig`.
+        encoder: the auto-encoder (``.encode(x)``, inputs (B, 3, S, S) in [0, 1]); converted to
+            channels_last in place when ``config.channels_last``.
+        codebook: :class:`rbpf.codebook.Codebook` (codes, grid, canonical view).
+        depth_renderer: for ``rgbd``: callable ``(R (N,3,3), t (N,3), [Intrinsics]) → depth (N, h, w)``,
+            e.g. :class:`rbpf.filter.observation.MeshDepthRenderer`.
+        pose_source: for ``plusplus``: a :class:`rbpf.filter.sources.PoseSource`.
+
+    Note: turns on ``torch.set_flush_denormal(True)`` (process-wide): products of tiny probabilities would
+    otherwise run through the CPU's slow denormal path (several times slower blur and update).
+    """
+
+    def __init__(self, config: FilterConfig, encoder, codebook, depth_renderer=None, pose_source=None) -> None:
+        if config.variant == "rgbd" and depth_renderer is None:
+            raise ValueError("filter variant 'rgbd' needs a depth_renderer")
+        if config.variant == "plusplus" and pose_source is None:
+            raise ValueError("filter variant 'plusplus' needs a pose_source")
+        self.config, self.codebook = config, codebook
+        torch.set_flush_denormal(True)
+        self.device = torch.device(config.device)
+        self.encoder = encoder.to(self.device).eval()
+        if config.channels_last:
+            self.encoder = self.encoder.to(memory_format=torch.channels_last)
+        self.depth_renderer, self.pose_source = depth_renderer, pose_source
+        self.grid, self.view = codebook.grid, codebook.view
+        self.generator = torch.Generator().manual_seed(int(config.seed))
+        self.blur = rotation_blur_operators(self.grid, config.rotation_sigma_deg, config.blur_truncate,
+                                            device=self.device)
+        self.quaternions = self.grid.quaternions(torch.float32, self.device)
+        self.rotations = self.grid.matrices(torch.float32, self.device)
+        self.match_dtype = _DTYPES[config.match_dtype]
+        n, m = config.num_particles, self.grid.size
+        f32 = dict(dtype=torch.float32, device=self.device)
+        self._likelihood = torch.empty(n, m, **f32)
+        self._similarity = self._likelihood if self.match_dtype == torch.float32 else \
+            torch.empty(n, m, dtype=self.match_dtype, device=self.device)
+        self._posterior = torch.empty(n + 1, m, **f32)
+        self._prior = torch.empty(n + 1, m, **f32)
+        self._distributions = torch.empty(n + 1, m, **f32)
+        self._workspace = (torch.empty((n + 1) * m, **f32), torch.empty(2 * (n + 1) * m, **f32))
+        self.state: ParticleState | None = None
+        self.lost = False
+        self._prior_index: Tensor | None = None
+        self._prior_rows = 0
+        self._mass: Tensor | None = None
+        self._previous_R: Tensor | None = None
+        self._diag: dict = {}
+        self._timings: dict = {}
+
+    # -- helpers ----------------------------------------------------------------------------------------
+    def _tick(self, stage: str, start: float) -> float:
+        if self.config.sync_timings and self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        now = time.perf_counter()
+        self._timings[stage] = self._timings.get(stage, 0.0) + now - start
+        return now
+
+    def _randn(self, *shape) -> Tensor:
+        return torch.randn(*shape, generator=self.generator).to(self.device)
+
+    def _codes(self, image: Tensor, translations: Tensor, K: Tensor, t0: float) -> tuple[Tensor, Tensor, float]:
+        view = self.view
+        boxes = roi_boxes(translations, K, view.z0, view.size, view.focal)
+        rois = crop_rois(image, boxes, view.size)
+        t0 = self._tick("crop", t0)
+        codes = encode_images(self.encoder, rois, self.device, autocast=self.config.bf16_encoder)
+        return codes, boxes, self._tick("encode", t0)
+
+    # -- filter steps -----------------------------------------------------------------------------------
+    @torch.no_grad()
+    def initialize(self, frame: Frame, box) -> Estimate:
+        """Initialise from a 2D box: back-project its (jittered) centre at z uniform in ``init_z_range``,
+        score all hypotheses in one batch (``P(Z | T) = Σ_R`` likelihood), keep the best translation and its
+        rotation likelihood as the distribution of all particles. Returns the estimate of this frame.
+
+        Shape: box (4,) ``(x0, y0, x1, y1)`` pixels
+        """
+        cfg = self.config
+        self._timings = {}
+        t0 = time.perf_counter()
+        box = self._box(box)
+        K = frame.intrinsics.tensor(torch.float32, self.device)
+        centre, size = box_centre_and_size(box)
+        h = cfg.init_hypotheses
+        z_min, z_max = cfg.init_z_range
+        z = z_min + (z_max - z_min) * torch.rand(h, generator=self.generator).to(self.device)
+        centres = centre + self._randn(h, 2) * cfg.init_centre_jitter * size
+        hypotheses = backproject(centres, z, K)
+        image = image_tensor(frame.image, self.device)
+        codes, _, t0 = self._codes(image, hypotheses, K, t0)
+        sims = self.codebook.similarity(codes)
+        t0 = self._tick("match", t0)
+        lik, _, _, top = rotation_likelihood(sims, cfg.similarity_sigma, out=sims)
+        scores = translation_likelihood(lik)
+        best = int(scores.argmax())
+        n = cfg.num_particles
+        dist = self.state.distributions if self.state is not None else self._distributions
+        dist[0] = lik[best] / scores[best]
+        t_best = hypotheses[best]
+        self.state = ParticleState(t_best.expand(n, 3).clone(), torch.full((n,), 1.0 / n, device=self.device),
+                                   dist, torch.zeros(n, dtype=torch.long, device=self.device), 1,
+                                   t_best.clone(), t_best.clone())
+        self._tick("likelihood", t0)
+        self.lost = bool(top < cfg.lost_threshold)
+        self._previous_R = None
+        self._diag = {"ess": float(n), "max_similarity": float(top), "initialized": True}
+        return self.estimate()
+
+    @torch.no_grad()
+    def predict(self) -> None:
+        """Motion priors: constant-velocity translations; each distinct rotation distribution blurred once."""
+        st = self._require()
+        cfg = self.config
+        self._timings = {}
+        t0 = time.perf_counter()
+        u = st.num_unique
+        rotation_prior_blur(st.unique, self.blur, out=self._prior[:u], workspace=self._workspace)
+        self._prior_index, self._prior_rows = st.index.clone(), u
+        t0 = self._tick("blur", t0)
+        sigma = torch.tensor(cfg.translation_sigma, device=self.device)
+        st.translations = constant_velocity_prior(st.translations, st.mean, st.prev_mean, cfg.alpha, sigma,
+                                                  self.generator)
+        self._tick("motion", t0)
+
+    @torch.no_grad()
+    def update(self, frame: Frame, box=None) -> None:
+        """Observation update: crop all RoIs, encode in one batch, match the codebook in one matmul, rotation
+        likelihood × blurred prior per bin, weights from the posterior sums (× depth likelihood for ``rgbd``).
+
+        Args:
+            frame: the current frame.
+            box: 2D box of the target (required by ``gt_box``; used by the pose source of ``plusplus``).
+        """
+        st = self._require()
+        if self._prior_index is None:
+            raise RuntimeError("PoseRBPF.update() needs predict() first")
+        cfg = self.config
+        t0 = time.perf_counter()
+        K = frame.intrinsics.tensor(torch.float32, self.device)
+        if cfg.variant == "gt_box":
+            if box is None:
+                raise ValueError("filter variant 'gt_box' needs the 2D box of every frame")
+            st.translations[:] = box_translation(self._box(box), K, self.view, cfg.box_fill)
+        elif cfg.variant == "plusplus":
+            self._inject(frame, box)
+        t0 = self._tick("motion", t0)
+        image = image_tensor(frame.image, self.device)
+        codes, boxes, t0 = self._codes(image, st.translations, K, t0)
+        sims = self.codebook.similarity(codes, out=self._similarity, dtype=self.match_dtype)
+        t0 = self._tick("match", t0)
+        lik, best, best_bin, top = rotation_likelihood(sims, cfg.similarity_sigma, out=self._likelihood)
+        rows = self._prior_rows
+        _, mass = rotation_posterior(lik, self._prior[:rows], self._prior_index, self._posterior[: st.num_particles])
+        log_w = torch.log(mass.double())
+        t0 = self._tick("likelihood", t0)
+        if cfg.variant == "rgbd":
+            log_w = log_w + torch.log(self._depth(frame, boxes, best_bin, K, t0).double())
+        if not cfg.resample_every_frame:
+            log_w = log_w + torch.log(st.weights.double())
+        st.weights = torch.softmax(log_w, 0).float()
+        self._mass = mass
+        self._prior_index = None
+        self.lost = bool(top < cfg.lost_threshold)
+        self._diag = {"ess": float(effective_sample_size(st.weights)), "max_similarity": float(top),
+                      "initialized": False}
+
+    def _depth(self, frame: Frame, boxes: Tensor, best_bin: Tensor, K: Tensor, t0: float) -> Tensor:
+        if frame.depth is None:
+            raise ValueError("filter variant 'rgbd' needs frames with depth")
+        cfg, st = self.config, self.state
+        R = allocentric_to_egocentric(self.rotations[best_bin], st.translations)
+        intrinsics = [frame.intrinsics.crop(b.tolist(), cfg.depth_size) for b in boxes.cpu()]
+        rendered = self.depth_renderer(R, st.translations, intrinsics).to(self.device).float()
+        t0 = self._tick("depth_render", t0)
+        observed = crop_rois(image_tensor(frame.depth, self.device), boxes, cfg.depth_size, mode="nearest")[:, 0]
+        lik, _, _, _ = depth_likelihood(rendered, observed, cfg.depth_margin, cfg.depth_tau, cfg.depth_sigma)
+        self._tick("depth_likelihood", t0)
+        return lik
+
+    def _inject(self, frame: Frame, box) -> None:
+        """PoseRBPF++: redraw ``plusplus_fraction`` of the particles around the pose source's estimate."""
+        cfg, st = self.config, self.state
+        pose = self.pose_source(frame, None if box is None else self._box(box))
+        k = int(round(cfg.plusplus_fraction * st.num_particles))
+        if pose is None or k == 0:
+            return
+        R, t = (p.to(self.device, torch.float32) for p in pose)
+        chosen = torch.randperm(st.num_particles, generator=self.generator)[:k].to(self.device)
+        sigma = torch.tensor(cfg.plusplus_translation_sigma, device=self.device)
+        st.translations[chosen] = t + self._randn(k, 3) * sigma
+        seed_bin, _ = self.grid.nearest(egocentric_to_allocentric(R, t)[None])
+        row = self._prior_rows
+        one_hot = torch.zeros(1, self.grid.size, device=self.device)
+        one_hot[0, seed_bin.to(self.device)] = 1.0
+        rotation_prior_blur(one_hot, self.blur, out=self._prior[row:row + 1])
+        self._prior_index[chosen] = row
+        self._prior_rows = row + 1
+
+    @torch.no_grad()
+    def resample(self) -> bool:
+        """Systematic (or stratified) resampling when ``resample_every_frame`` or ESS < threshold · N; the
+        distinct ancestors' posteriors become the (normalised) distributions. Returns whether it resampled."""
+        st = self._require()
+        if self._mass is None:
+            raise RuntimeError("PoseRBPF.resample() needs update() first")
+        cfg = self.config
+        t0 = time.perf_counter()
+        n = st.num_particles
+        post, mass = self._posterior, self._mass
+        do = cfg.resample_every_frame or float(effective_sample_size(st.weights)) < cfg.ess_threshold * n
+        if do:
+            idx = _RESAMPLERS[cfg.resample_method](st.weights, self.generator).to(self.device)
+            unique, inverse = torch.unique(idx, return_inverse=True)
+            u = unique.numel()
+            torch.div(post[unique], mass[unique, None], out=st.distributions[:u])
+            st.translations = st.translations[idx]
+            st.weights = torch.full((n,), 1.0 / n, device=self.device)
+            st.index, st.num_unique = inverse, u
+        else:
+            post[:n].div_(mass[:, None])
+            st.index, st.num_unique = torch.arange(n, device=self.device), n
+            st.distributions, self._posterior = post, st.distributions
+        self._mass = None
+        self._tick("resample", t0)
+        return do
+
+    @torch.no_grad()
+    def estimate(self) -> Estimate:
+        """Mean translation; rotation: summary (max per bin over the distributions) → bins within
+        ``neighbourhood_deg`` of the previous estimate (of the argmax on the first frame) → Markley average,
+        converted to egocentric with the mean translation's ray. Returns the pose with diagnostics."""
+        st = self._require()
+        t0 = time.perf_counter()
+        t = mean_translation(st.translations, st.weights)
+        summary = rotation_summary(st.unique)
+        R = rotation_estimate(summary, self.quaternions, t, self._previous_R, math.radians(self.config.neighbourhood_deg))
+        st.prev_mean, st.mean = st.mean, t
+        self._previous_R = R
+        entropy = float(summary_entropy(summary))
+        self._tick("estimate", t0)
+        diag = dict(self._diag, entropy=entropy, lost=self.lost, unique=st.num_unique, timings=dict(self._timings))
+        return Estimate(R, t, self.lost, diag)
+
+    @torch.no_grad()
+    def step(self, frame: Frame, box=None) -> Estimate:
+        """One frame: (re-)initialise from ``box`` when not yet tracking or lost, else predict → update →
+        resample → estimate."""
+        if self.state is None or (self.lost and box is not None):
+            if box is None:
+                raise ValueError("PoseRBPF.step(): the first frame needs a 2D box to initialise from")
+            return self.initialize(frame, box)
+        self.predict()
+        self.update(frame, box)
+        self.resample()
+        return self.estimate()
+
+    def _require(self) -> ParticleState:
+        if self.state is None:
+            raise RuntimeError("PoseRBPF is not initialised: call initialize(frame, box) or step(frame, box)")
+        return self.state
+
+    def _box(self, box) -> Tensor:
+        box = torch.as_tensor(box, dtype=torch.float32, device=self.device).reshape(-1)
+        if box.numel() != 4 or not bool((box[2:] > box[:2]).all()):
+            raise ValueError(f"box must be (x0, y0, x1, y1) with x1 > x0 and y1 > y0, got {box.tolist()}")
+        return box

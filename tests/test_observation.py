@@ -1,0 +1,84 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from rbpf.camera import Intrinsics
+from rbpf.filter.observation import (crop_rois, depth_likelihood, image_tensor, rotation_likelihood,
+                                     rotation_posterior, translation_likelihood)
+
+
+def test_crop_matches_analytic_ramp_and_cv2():
+    cv2 = pytest.importorskip("cv2")
+    h, w, s = 60, 80, 16
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    img = np.stack([u, v, u + v], -1)
+    box = torch.tensor([[10.3, 5.7, 50.3, 45.7]])
+    out = crop_rois(image_tensor(img), box, s)[0]
+    k = torch.arange(s, dtype=torch.float32)
+    expect_u = 10.3 + (k + 0.5) * 40.0 / s  # output pixel centre in input continuous coordinates
+    assert torch.allclose(out[0], expect_u[None, :].expand(s, s), atol=1e-3)
+    assert torch.allclose(out[1], (5.7 + (k + 0.5) * 40.0 / s)[:, None].expand(s, s), atol=1e-3)
+    # cv2 (pixel i centred at i, as ours): output pixel k ↦ input x0 + (k + 0.5) · scale
+    sc = 40.0 / s
+    A = np.array([[sc, 0, 10.3 + 0.5 * sc], [0, sc, 5.7 + 0.5 * sc]], np.float32)
+    ref = cv2.warpAffine(img, A, (s, s), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    assert np.allclose(out.permute(1, 2, 0).numpy(), ref, atol=1e-2)
+
+
+def test_crop_matches_render_with_cropped_intrinsics():
+    from rbpf.objects import default_object
+    try:
+        from rbpf.render import Renderer
+        renderer = Renderer(160, 120)
+    except RuntimeError as exc:
+        pytest.skip(f"no offscreen OpenGL here: {exc}")
+    model = default_object()
+    K = Intrinsics(200.0, 200.0, 79.5, 59.5, 160, 120)
+    T = np.eye(4)
+    T[:3, 3] = (0.01, -0.01, 0.6)
+    full = renderer.render([(model, T)], K).color
+    box = (40.0, 20.0, 120.0, 100.0)
+    roi = renderer.render([(model, T)], K.crop(box, 40)).color
+    crop = crop_rois(image_tensor(full), torch.tensor([box]), 40)[0].permute(1, 2, 0).numpy() * 255
+    assert np.abs(crop - roi.astype(np.float32)).mean() < 6.0
+    renderer.close()
+
+
+def test_rotation_likelihood_gaussian_and_floor():
+    sims = torch.tensor([[0.9, 0.8, -1.0], [0.85, 0.9, 0.0]])
+    lik, best, best_bin, top = rotation_likelihood(sims.clone(), 0.1)
+    assert float(top) == pytest.approx(0.9)
+    assert torch.equal(best_bin, torch.tensor([0, 1]))
+    assert lik[0, 0] == pytest.approx(1.0) and lik[1, 1] == pytest.approx(1.0)
+    assert lik[0, 1] == pytest.approx(math.exp(-0.5 * (0.1 / 0.1) ** 2), rel=1e-5)
+    assert lik[0, 2] == pytest.approx(math.exp(-64.0), rel=1e-4)  # floored, positive
+    assert torch.allclose(translation_likelihood(lik), lik.sum(1))
+    # in place on the similarity buffer
+    buf = sims.clone()
+    out, *_ = rotation_likelihood(buf, 0.1, out=buf)
+    assert out.data_ptr() == buf.data_ptr() and torch.allclose(out, lik)
+
+
+def test_rotation_posterior_gathers_priors():
+    lik = torch.tensor([[1.0, 0.5], [0.2, 1.0], [1.0, 1.0]])
+    prior = torch.tensor([[0.25, 0.75], [1.0, 0.0]])
+    post, mass = rotation_posterior(lik, prior, torch.tensor([0, 0, 1]), torch.empty(3, 2))
+    assert torch.allclose(post, torch.tensor([[0.25, 0.375], [0.05, 0.75], [1.0, 0.0]]))
+    assert torch.allclose(mass, torch.tensor([0.625, 0.8, 1.0]))
+
+
+def test_depth_likelihood_hand_case():
+    rendered = torch.tensor([[[1.00, 1.00], [1.00, 0.0]],     # 3 drawn pixels
+                             [[1.00, 1.00], [0.00, 0.0]]])
+    observed = torch.tensor([[[1.01, 0.90], [1.04, 0.5]],    # 0.90: occluded (1.0 − 0.9 ≥ m)
+                             [[1.00, 0.0], [0.00, 0.0]]])     # 0: missing → not visible
+    lik, score, v, delta = depth_likelihood(rendered, observed, margin=0.05, tau=0.02, sigma=0.2)
+    assert v.tolist() == pytest.approx([2 / 3, 1 / 2])
+    assert delta.tolist() == pytest.approx([(0.5 + 1.0) / 2, 0.0])  # min(|Δz|/τ, 1) averaged over visible
+    assert score.tolist() == pytest.approx([2 / 3 * 0.25, 0.5], rel=1e-5)
+    assert lik[1] == pytest.approx(1.0)
+    assert lik[0] == pytest.approx(math.exp(-0.5 * ((2 / 3 * 0.25 - 0.5) / 0.2) ** 2), rel=1e-5)
+    nothing = depth_likelihood(torch.zeros(1, 2, 2), torch.ones(1, 2, 2), 0.05, 0.02, 0.2)
+    assert float(nothing[1]) == 0.0

@@ -1,0 +1,132 @@
+import numpy as np
+import pytest
+import torch
+
+from rbpf.autoencoder import AutoEncoder
+from rbpf.camera import Intrinsics
+from rbpf.codebook import CanonicalView, Codebook
+from rbpf.filter import (FilterConfig, MeshDepthRenderer, NoisyGroundTruthSource, PoseRBPF, box_translation,
+                         systematic_resample)
+from rbpf.frame import Frame, ObjectAnnotation
+from rbpf.rotations import EulerGrid
+
+K = Intrinsics(300.0, 300.0, 79.5, 59.5, 160, 120)
+BOX = [50.0, 30.0, 110.0, 90.0]
+
+
+def _parts(code_dim=16):
+    torch.manual_seed(0)
+    ae = AutoEncoder(32, (4, 8, 8, 8), code_dim).eval()
+    grid = EulerGrid(30.0)
+    codes = torch.nn.functional.normalize(torch.randn(grid.size, code_dim, generator=torch.Generator().manual_seed(1)), dim=1)
+    return ae, Codebook(codes, grid, CanonicalView(32, 72.0, 0.4), "test")
+
+
+def _frames(n=4, depth=False):
+    rng = np.random.default_rng(0)
+    pose = np.eye(4)
+    pose[:3, 3] = (0.0, 0.0, 0.5)
+    out = []
+    for i in range(n):
+        img = (rng.random((120, 160, 3)) * 255).astype(np.uint8)
+        d = np.full((120, 160), 0.5, np.float32) if depth else None
+        out.append(Frame(img, K, d, [ObjectAnnotation(1, pose)], im_id=i))
+    return out
+
+
+def _run(cfg, frames, **kw):
+    ae, cb = _parts()
+    f = PoseRBPF(cfg, ae, cb, **kw)
+    return [f.step(fr, BOX) if i == 0 or cfg.variant == "gt_box" else f.step(fr) for i, fr in enumerate(frames)]
+
+
+def test_same_seed_identical_outputs_and_other_seed_differs():
+    frames = _frames()
+    cfg = dict(num_particles=12, init_hypotheses=10, lost_threshold=-1.0)
+    a = _run(FilterConfig(seed=3, **cfg), frames)
+    b = _run(FilterConfig(seed=3, **cfg), frames)
+    c = _run(FilterConfig(seed=4, **cfg), frames)
+    for ea, eb in zip(a, b):
+        assert torch.equal(ea.R, eb.R) and torch.equal(ea.t, eb.t)
+        assert ea.diagnostics["ess"] == eb.diagnostics["ess"]
+    assert not torch.equal(a[-1].t, c[-1].t)
+    d = a[-1].diagnostics
+    assert {"ess", "max_similarity", "entropy", "lost", "unique", "timings"} <= set(d)
+    assert {"crop", "encode", "match", "likelihood", "blur", "resample", "estimate"} <= set(d["timings"])
+    assert 1.0 <= d["ess"] <= 12.0 and np.isfinite(d["entropy"])
+    assert torch.allclose(a[-1].R @ a[-1].R.T, torch.eye(3), atol=1e-4)
+
+
+def test_initialisation_stays_on_the_box_ray_and_in_range():
+    cfg = FilterConfig(num_particles=8, init_hypotheses=16, init_centre_jitter=0.0, init_z_range=(0.4, 0.9))
+    est = _run(cfg, _frames(1))[0]
+    assert est.diagnostics["initialized"]
+    u = K.fx * est.t[0] / est.t[2] + K.cx
+    v = K.fy * est.t[1] / est.t[2] + K.cy
+    assert float(u) == pytest.approx(80.0, abs=1e-3) and float(v) == pytest.approx(60.0, abs=1e-3)
+    assert 0.4 <= float(est.t[2]) <= 0.9
+
+
+def test_gt_box_translation_comes_from_the_box():
+    ests = _run(FilterConfig(variant="gt_box", num_particles=6, init_hypotheses=6, lost_threshold=-1.0), _frames(3))
+    _, cb = _parts()
+    expect = box_translation(torch.tensor(BOX), K.tensor(), cb.view, 0.8)
+    assert torch.allclose(ests[-1].t, expect, atol=1e-5)
+
+
+def test_lost_flag_and_reinitialisation():
+    ae, cb = _parts()
+    f = PoseRBPF(FilterConfig(num_particles=6, init_hypotheses=6, lost_threshold=1.1), ae, cb)
+    frames = _frames(3)
+    assert f.step(frames[0], BOX).lost
+    assert f.step(frames[1], BOX).diagnostics["initialized"]  # lost + a box → re-initialised
+    assert not f.step(frames[2]).diagnostics["initialized"]  # lost, no box → keeps tracking
+
+
+def test_plusplus_and_resampling_every_frame_off():
+    frames = _frames()
+    src = NoisyGroundTruthSource(1, rotation_noise_deg=5.0, translation_noise=0.0, seed=0)
+    cfg = FilterConfig(variant="plusplus", num_particles=10, init_hypotheses=8, plusplus_fraction=0.5,
+                       plusplus_translation_sigma=(0.0, 0.0, 0.0), resample_every_frame=False, ess_threshold=0.0,
+                       lost_threshold=-1.0)
+    ae, cb = _parts()
+    f = PoseRBPF(cfg, ae, cb, pose_source=src)
+    f.step(frames[0], BOX)
+    f.predict()
+    f.update(frames[1])
+    on_gt = (f.state.translations - torch.tensor([0.0, 0.0, 0.5])).norm(dim=1) < 1e-6
+    assert int(on_gt.sum()) == 5
+    assert abs(float(f.state.weights.sum()) - 1.0) < 1e-5
+    assert not f.resample()  # ESS threshold 0: keep the weights
+    assert f.state.num_unique == 10 and torch.equal(f.state.index, torch.arange(10))
+    assert torch.allclose(f.state.unique.sum(1), torch.ones(10), rtol=1e-5)
+
+
+def test_rgbd_runs_with_the_mesh_renderer():
+    from rbpf.objects import default_object
+    try:
+        from rbpf.render import Renderer
+        renderer = Renderer(16, 16)
+    except RuntimeError as exc:
+        pytest.skip(f"no offscreen OpenGL here: {exc}")
+    ae, cb = _parts()
+    cfg = FilterConfig(variant="rgbd", num_particles=6, init_hypotheses=6, depth_size=16, lost_threshold=-1.0)
+    f = PoseRBPF(cfg, ae, cb, depth_renderer=MeshDepthRenderer(renderer, default_object()))
+    frames = _frames(2, depth=True)
+    f.step(frames[0], BOX)
+    est = f.step(frames[1])
+    assert "depth_render" in est.diagnostics["timings"] and np.isfinite(est.diagnostics["ess"])
+    renderer.close()
+
+
+def test_config_errors_are_clear():
+    with pytest.raises(ValueError, match="unknown keys"):
+        FilterConfig.from_dict({"num_particle": 3})
+    with pytest.raises(ValueError, match="variant"):
+        FilterConfig(variant="rgbx")
+    ae, cb = _parts()
+    with pytest.raises(ValueError, match="depth_renderer"):
+        PoseRBPF(FilterConfig(variant="rgbd"), ae, cb)
+    with pytest.raises(ValueError, match="first frame needs a 2D box"):
+        PoseRBPF(FilterConfig(num_particles=2), ae, cb).step(_frames(1)[0])
+    assert systematic_resample(torch.ones(3)).tolist() == [0, 1, 2]
