@@ -36,6 +36,15 @@ def _pyplot():
     return plt
 
 
+def _save(fig, path: str | Path, dpi: int = 120) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    _pyplot().close(fig)
+    return path
+
+
 def draw_boxes(image: np.ndarray, boxes, color=GREEN, thickness: int = 1) -> np.ndarray:
     """A copy of ``image`` with ``boxes`` drawn as rectangles (edges rounded to the nearest pixel).
 
@@ -135,12 +144,7 @@ def plot_auc_curves(curves: Mapping[str, Sequence[float]], path: str | Path, met
     ax.set_ylim(0, 1)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_coverage_curves(curves: Mapping[str, tuple[Sequence[float], Sequence[float]]], path: str | Path,
@@ -157,12 +161,7 @@ def plot_coverage_curves(curves: Mapping[str, tuple[Sequence[float], Sequence[fl
     ax.set_title(title)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_rotation_distribution(probs, grid, path: str | Path, gt_angles=None, quantile: float = 0.99,
@@ -206,9 +205,4 @@ def plot_rotation_distribution(probs, grid, path: str | Path, gt_angles=None, qu
     ax2.set_xlabel("azimuth (deg)")
     ax2.set_ylabel("elevation (deg)")
     fig.colorbar(im, ax=ax2, fraction=0.046)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path, dpi=110)
