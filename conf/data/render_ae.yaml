@@ -1,0 +1,30 @@
+# Online domain-randomised AE training pairs (datamodules.render_ae.RenderAEDataModule).
+batch_size: 64
+num_workers: 1            # render workers per rank (each owns its GL context)
+mp_context: spawn         # worker start method; fork hangs if the parent already holds a GL context
+val_batches: 2            # fixed held-out batches (seed + val_seed_offset)
+val_seed_offset: 100000
+backgrounds:              # null → black; folder: null → photos bundled with scikit-image
+  folder: null
+  limit: null
+  min_scale: 0.2
+  colour_jitter: 0.3
+augment:                  # datamodules.render_ae.AugmentConfig
+  shift_px: 5.0           # at 128², scaled with size
+  scale_range: [0.975, 1.025]
+  n_distractors: 3
+  distractor_pool: 24
+  distractor_depth: [0.7, 0.95]
+  distractor_spread: 1.5     # occluder centres within ±1.5 half-images: ~20% of samples unoccluded
+  n_lights: 2
+  ambient_range: [0.1, 0.5]
+  background_prob: 1.0
+  brightness: 0.3
+  contrast: 0.3
+  saturation: 0.3
+  hue: 0.05
+  jitter_prob: 0.8
+  noise_std: 0.03
+  noise_prob: 0.5
+  blur_prob: 0.3
+  blur_sigma: [0.1, 1.2]

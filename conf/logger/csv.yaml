@@ -1,0 +1,2 @@
+# CSV metrics under <run dir>/logs/version_N/; image grids saved there as PNG.
+kind: csv

@@ -1,0 +1,2 @@
+# TensorBoard (needs `pip install tensorboard`): scalars and image grids under <run dir>/logs/.
+kind: tensorboard

@@ -1,0 +1,5 @@
+# Augmented Auto-Encoder (rbpf.autoencoder.AutoEncoder): 4 conv 5x5 stride 2 + ReLU, linear code; mirrored decoder.
+input_size: 128
+channels: [128, 256, 256, 512]
+code_dim: 128
+channels_last: true

@@ -1,0 +1,55 @@
+# Auto-encoder training: python -m trainers.train object=<name> preset=<smoke|cpu|paper> [key=value ...]
+# Trains the AAE on online domain-randomised renders, then saves the encoder and builds the codebook under
+# paths.models (outputs/models/<object>/<preset>/), the provenance place the tracker and demo read.
+defaults:
+  - _self_
+  - object: default
+  - model: aae
+  - data: render_ae
+  - trainer: cpu
+  - logger: csv
+  - preset: cpu
+  - preset/train: ${preset}
+
+preset_name: ???          # set by the preset
+seed: 0
+resume: true              # continue from <run dir>/checkpoints/last.ckpt when it exists
+
+paths:
+  outputs: outputs
+  models: ${paths.outputs}/models/${object.name}/${preset_name}
+  bench: ${paths.outputs}/bench
+
+view:                     # canonical view (rbpf.codebook.CanonicalView.for_object); size = model.input_size
+  focal: null             # pixels; null → 2.25 · size
+  fill: 0.8               # share of the image side the object's diameter covers at z0
+
+loss:
+  topk: null              # pixels per image; null → topk_textured/topk_textureless (at 128²) by object.textured
+  topk_textured: 2000
+  topk_textureless: 1000
+
+optim:
+  lr: 2.0e-4
+
+log:
+  image_every: 500        # steps between image grids (input | target | reconstruction)
+
+codebook:
+  build: true             # build the codebook at the end of training
+  grid_step_deg: 10
+  batch_size: 256
+  device: cpu
+  evaluate: true          # lookup accuracy on held-out renders (clean and augmented) → outputs/bench/
+  eval_n: 200
+  eval_threshold_deg: 15.0
+  path: ${paths.models}/codebook.pt
+
+hydra:
+  run:
+    dir: ${paths.outputs}/train/${object.name}/${preset_name}
+  sweep:
+    dir: ${paths.outputs}/train/multirun
+    subdir: ${object.name}/${preset_name}/${hydra.job.num}
+  job:
+    chdir: false

@@ -1,0 +1,136 @@
+"""The Augmented Auto-Encoder (Sundermeyer et al.) used by PoseRBPF as its rotation observation model,
+and its top-k (bootstrapped) L2 reconstruction loss.
+
+Convention:
+    Images are float tensors in [0, 1], channels first, RGB: ``(B, 3, S, S)`` with ``S`` divisible by 16.
+    Codes are raw (not normalised); the codebook normalises them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["AutoEncoder", "topk_l2_loss", "topk_for_size", "save_autoencoder", "load_autoencoder", "load_encoder"]
+
+
+class AutoEncoder(nn.Module):
+    """Encoder: 4 × (conv 5×5, stride 2, padding 2, ReLU) → flatten → linear → code. Decoder mirrors it:
+    linear → reshape → 4 × transposed conv 5×5 stride 2 (ReLU between) → sigmoid, 3 channels.
+
+    Args:
+        input_size: side ``S`` of the square input (128 in the paper; must be divisible by 16).
+        channels: encoder channel widths (the decoder uses them reversed).
+        code_dim: size ``D`` of the latent code.
+
+    Shape: x (B, 3, S, S) in [0, 1] → reconstruction (B, 3, S, S) in [0, 1], code (B, D)
+    """
+
+    def __init__(self, input_size: int = 128, channels=(128, 256, 256, 512), code_dim: int = 128) -> None:
+        super().__init__()
+        channels = tuple(int(c) for c in channels)
+        if input_size <= 0 or input_size % 16:
+            raise ValueError(f"AutoEncoder input_size must be a positive multiple of 16, got {input_size}")
+        if len(channels) != 4 or min(channels) <= 0:
+            raise ValueError(f"AutoEncoder channels must be 4 positive widths, got {channels}")
+        self.input_size, self.channels, self.code_dim = int(input_size), channels, int(code_dim)
+        self.bottleneck = self.input_size // 16
+        flat = channels[-1] * self.bottleneck**2
+
+        layers, c_in = [], 3
+        for c in channels:
+            layers += [nn.Conv2d(c_in, c, 5, stride=2, padding=2), nn.ReLU(inplace=True)]
+            c_in = c
+        self.encoder_conv = nn.Sequential(*layers)
+        self.encoder_fc = nn.Linear(flat, self.code_dim)
+
+        self.decoder_fc = nn.Linear(self.code_dim, flat)
+        outs = list(reversed(channels[:-1])) + [3]
+        layers, c_in = [], channels[-1]
+        for i, c in enumerate(outs):
+            layers.append(nn.ConvTranspose2d(c_in, c, 5, stride=2, padding=2, output_padding=1))
+            layers.append(nn.ReLU(inplace=True) if i < len(outs) - 1 else nn.Sigmoid())
+            c_in = c
+        self.decoder_conv = nn.Sequential(*layers)
+
+    def hparams(self) -> dict:
+        """The constructor arguments (saved with the weights)."""
+        return {"input_size": self.input_size, "channels": list(self.channels), "code_dim": self.code_dim}
+
+    def encode(self, x: Tensor) -> Tensor:
+        """Raw (un-normalised) codes. Shape: (B, 3, S, S) → (B, D)"""
+        if x.ndim != 4 or x.shape[1] != 3 or x.shape[-1] != self.input_size or x.shape[-2] != self.input_size:
+            raise ValueError(f"AutoEncoder expects images (B, 3, {self.input_size}, {self.input_size}), got {tuple(x.shape)}")
+        return self.encoder_fc(self.encoder_conv(x).flatten(1))
+
+    def decode(self, code: Tensor) -> Tensor:
+        """Reconstruction from codes. Shape: (B, D) → (B, 3, S, S)"""
+        h = self.decoder_fc(code).relu().view(-1, self.channels[-1], self.bottleneck, self.bottleneck)
+        return self.decoder_conv(h)
+
+    def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        code = self.encode(x)
+        return self.decode(code), code
+
+
+def topk_l2_loss(recon: Tensor, target: Tensor, k: int) -> Tensor:
+    """Bootstrapped L2: per image, the mean of the ``k`` largest per-pixel squared errors (summed over the
+    channels), averaged over the batch. Focuses the loss on the hardest pixels (edges, texture).
+
+    Args:
+        recon, target: images of equal shape.
+        k: pixels kept per image; clipped to the pixel count.
+
+    Returns:
+        scalar loss (float32).
+
+    Shape: recon, target (B, C, H, W) → ()
+    """
+    if recon.shape != target.shape or recon.ndim != 4:
+        raise ValueError(f"topk_l2_loss needs equal (B, C, H, W) shapes, got {tuple(recon.shape)} and {tuple(target.shape)}")
+    if k <= 0:
+        raise ValueError(f"topk_l2_loss k must be positive, got {k}")
+    err = (recon.float() - target.float()).square().sum(dim=1).flatten(1)
+    k = min(int(k), err.shape[1])
+    return err.topk(k, dim=1, sorted=False).values.mean()
+
+
+def topk_for_size(k_at_128: int, size: int) -> int:
+    """Scale a top-k pixel count given for 128² inputs to ``size``² inputs (proportional to pixel count)."""
+    return max(1, int(round(k_at_128 * (size * size) / (128 * 128))))
+
+
+def save_autoencoder(model: AutoEncoder, path: str | Path, extra: dict | None = None) -> Path:
+    """Save weights + hyper-parameters (and optional metadata) so :func:`load_autoencoder` can rebuild it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    torch.save({"hparams": model.hparams(), "state_dict": state, "extra": dict(extra or {})}, path)
+    return path
+
+
+def load_autoencoder(checkpoint_path: str | Path, device="cpu") -> AutoEncoder:
+    """Rebuild an :class:`AutoEncoder` in eval mode from a file of :func:`save_autoencoder` or a Lightning
+    checkpoint of ``trainers.autoencoder.AAEModule`` (weights under ``model.``)."""
+    path = Path(checkpoint_path)
+    if not path.is_file():
+        raise FileNotFoundError(f"auto-encoder checkpoint not found: {path}")
+    blob = torch.load(path, map_location="cpu", weights_only=False)
+    if "hparams" in blob:
+        hparams, state = blob["hparams"], blob["state_dict"]
+    elif "hyper_parameters" in blob and "model" in blob["hyper_parameters"]:
+        m = blob["hyper_parameters"]["model"]
+        hparams = {"input_size": m["input_size"], "channels": list(m["channels"]), "code_dim": m["code_dim"]}
+        state = {k[len("model."):]: v for k, v in blob["state_dict"].items() if k.startswith("model.")}
+    else:
+        raise ValueError(f"{path} is neither a save_autoencoder file nor an AAEModule Lightning checkpoint")
+    model = AutoEncoder(**hparams)
+    model.load_state_dict(state)
+    return model.to(device).eval()
+
+
+def load_encoder(checkpoint_path: str | Path, device="cpu") -> AutoEncoder:
+    """The agreed entry point for trackers: :func:`load_autoencoder` (eval mode; use ``.encode``)."""
+    return load_autoencoder(checkpoint_path, device)

@@ -1,0 +1,293 @@
+"""The canonical view the auto-encoder is trained in, and the codebook: one L2-normalised code per rotation
+of the Euler grid, with a provenance key, saving/loading and batched cosine matching.
+
+Convention:
+    The canonical view renders the object origin at ``T0 = (0, 0, z0)`` metres on the optical axis of a
+    square ``size``×``size`` camera with focal ``focal`` pixels and principal point at the image centre,
+    under :data:`rbpf.render.CANONICAL_LIGHTS` and a black background. Codebook row ``m`` belongs to grid
+    bin ``m`` (see :class:`rbpf.rotations.EulerGrid`), rotation ``R_m`` object-to-camera.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from rbpf.camera import Intrinsics
+from rbpf.rotations import EulerGrid, geodesic_angle
+
+__all__ = [
+    "CanonicalView",
+    "Codebook",
+    "CodebookMismatchError",
+    "provenance_key",
+    "codebook_key",
+    "RENDER_SETTINGS",
+    "canonical_poses",
+    "to_tensor_images",
+    "encode_images",
+    "build_codebook",
+    "load_or_build",
+    "lookup_accuracy",
+]
+
+
+class CodebookMismatchError(ValueError):
+    """A saved codebook's provenance key differs from the one expected (other mesh, encoder, grid, view)."""
+
+
+@dataclass(frozen=True)
+class CanonicalView:
+    """Camera and distance of the auto-encoder's training renders and of the codebook.
+
+    Args:
+        size: image side ``S`` in pixels.
+        focal: focal length in pixels.
+        z0: canonical distance of the object origin in metres.
+    """
+
+    size: int
+    focal: float
+    z0: float
+
+    def __post_init__(self) -> None:
+        if int(self.size) <= 0 or not self.focal > 0 or not self.z0 > 0:
+            raise ValueError(f"CanonicalView needs size, focal, z0 > 0, got {self}")
+
+    @classmethod
+    def for_object(cls, obj, size: int, focal: float | None = None, fill: float = 0.8) -> "CanonicalView":
+        """The view in which the object's diameter spans ``fill · size`` pixels; focal defaults to 2.25 · size.
+
+        ``z0 = focal · diameter / (fill · size)``.
+        """
+        focal = 2.25 * size if focal is None else float(focal)
+        return cls(int(size), float(focal), float(focal * obj.diameter / (fill * size)))
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        c = (self.size - 1) / 2
+        return Intrinsics(self.focal, self.focal, c, c, self.size, self.size)
+
+    @property
+    def t0(self) -> np.ndarray:
+        """Canonical translation (0, 0, z0). Shape: (3,)"""
+        return np.array([0.0, 0.0, self.z0])
+
+
+def canonical_poses(rotations, view: CanonicalView) -> np.ndarray:
+    """Object-to-camera poses ``[R | T0]``. Shape: rotations (B, 3, 3) → (B, 4, 4) float64"""
+    R = np.asarray(rotations, dtype=np.float64)
+    T = np.tile(np.eye(4), (len(R), 1, 1))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = view.t0
+    return T
+
+
+def provenance_key(obj_digest: str, view: CanonicalView, grid: EulerGrid, render_settings: dict,
+                   encoder_state_dict: dict) -> str:
+    """sha256 over the mesh digest, canonical view, grid, render settings and the encoder weights."""
+    h = hashlib.sha256()
+    meta = {"mesh": obj_digest, "view": asdict(view), "grid": grid.to_dict(), "render": render_settings}
+    h.update(json.dumps(meta, sort_keys=True, default=str).encode())
+    for name in sorted(encoder_state_dict):
+        h.update(name.encode())
+        h.update(encoder_state_dict[name].detach().cpu().contiguous().float().numpy().tobytes())
+    return h.hexdigest()
+
+
+#: Render settings of codebook views (folded into the provenance key).
+RENDER_SETTINGS = {"lights": "canonical", "ambient": 0.3, "background": "black"}
+
+
+def codebook_key(obj, view: CanonicalView, grid: EulerGrid, encoder, render_settings: dict | None = None) -> str:
+    """:func:`provenance_key` of a codebook of ``obj`` built with ``encoder`` (an nn.Module)."""
+    settings = {**RENDER_SETTINGS, **(render_settings or {})}
+    return provenance_key(obj.digest, view, grid, settings, encoder.state_dict())
+
+
+def to_tensor_images(color: np.ndarray) -> Tensor:
+    """uint8 images → float in [0, 1], channels first. Shape: (B, H, W, 3) → (B, 3, H, W)"""
+    return torch.from_numpy(np.ascontiguousarray(color)).permute(0, 3, 1, 2).float().div_(255.0)
+
+
+@torch.no_grad()
+def encode_images(encoder, images: Tensor, device="cpu", autocast: bool = True) -> Tensor:
+    """Raw codes of images (channels_last; bf16 autocast when ``autocast``) as float32 on ``device``.
+
+    Shape: images (B, 3, S, S) in [0, 1] → (B, D)
+    """
+    device = torch.device(device)
+    x = images.to(device).contiguous(memory_format=torch.channels_last)
+    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
+        return encoder.encode(x).float()
+
+
+@dataclass
+class Codebook:
+    """L2-normalised codes of every grid rotation rendered in the canonical view.
+
+    Args:
+        codes: one unit code per grid bin.
+        grid: the rotation grid (row ``m`` ↔ bin ``m``).
+        view: canonical view the codes were rendered in.
+        key: provenance key (see :func:`provenance_key`).
+        meta: free-form information (object name, build time, ...).
+
+    Shape: codes (M, D) float32
+    """
+
+    codes: Tensor
+    grid: EulerGrid
+    view: CanonicalView
+    key: str
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.codes.ndim != 2 or self.codes.shape[0] != self.grid.size:
+            raise ValueError(f"codebook codes must have shape ({self.grid.size}, D) for {self.grid}, "
+                             f"got {tuple(self.codes.shape)}")
+        self._cast: dict = {}
+
+    def codes_as(self, dtype: torch.dtype = torch.float32, device=None) -> Tensor:
+        """The codes transposed ``(D, M)`` in ``dtype`` on ``device`` (cached)."""
+        device = torch.device(device) if device is not None else self.codes.device
+        k = (dtype, device)
+        if k not in self._cast:
+            self._cast[k] = self.codes.to(device=device, dtype=dtype).T.contiguous()
+        return self._cast[k]
+
+    def similarity(self, codes: Tensor, out: Tensor | None = None, dtype: torch.dtype = torch.float32) -> Tensor:
+        """Cosine similarities of query codes to every codebook entry, in one matmul.
+
+        Args:
+            codes: raw query codes (normalised here).
+            out: preallocated result of shape (N, M) and ``dtype`` to write into.
+            dtype: compute dtype (``torch.bfloat16`` halves memory traffic).
+
+        Shape: codes (N, D) → (N, M)
+        """
+        q = torch.nn.functional.normalize(codes.to(dtype=torch.float32), dim=-1).to(dtype)
+        book = self.codes_as(dtype, codes.device)
+        if out is not None:
+            if out.shape != (codes.shape[0], book.shape[1]) or out.dtype != dtype:
+                raise ValueError(f"similarity out must be {dtype} of shape {(codes.shape[0], book.shape[1])}, "
+                                 f"got {out.dtype} {tuple(out.shape)}")
+            return torch.matmul(q, book, out=out)
+        return q @ book
+
+    def save(self, path: str | Path) -> Path:
+        """Write codes, grid, view, key and meta into one file (torch format)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"codes": self.codes.cpu(), "grid_step_deg": self.grid.step_deg, "view": asdict(self.view),
+                    "key": self.key, "meta": self.meta}, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, expected_key: str | None = None) -> "Codebook":
+        """Read a codebook; with ``expected_key`` refuse (``CodebookMismatchError``) one built otherwise."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"codebook file not found: {path}")
+        blob = torch.load(path, map_location="cpu", weights_only=False)
+        if not isinstance(blob, dict) or "key" not in blob or "codes" not in blob:
+            raise ValueError(f"{path} is not a codebook file (no 'codes'/'key')")
+        if expected_key is not None and blob["key"] != expected_key:
+            raise CodebookMismatchError(
+                f"codebook {path} was built for another mesh/encoder/grid/view (key {blob['key'][:12]}…, "
+                f"expected {expected_key[:12]}…; built for {blob['meta'].get('object', '?')}); rebuild it "
+                "(python -m trainers.codebook ... rebuild=true)")
+        return cls(blob["codes"], EulerGrid(blob["grid_step_deg"]), CanonicalView(**blob["view"]), blob["key"],
+                   blob["meta"])
+
+
+@torch.no_grad()
+def build_codebook(encoder, renderer, obj, grid: EulerGrid, view: CanonicalView, batch_size: int = 256,
+                   device="cpu", progress: bool = True, render_settings: dict | None = None,
+                   autocast: bool = True) -> Codebook:
+    """Render every grid rotation at T0 in the canonical view (canonical lights, black background), encode
+    in batches and L2-normalise.
+
+    Args:
+        encoder: :class:`rbpf.autoencoder.AutoEncoder` (eval mode).
+        renderer: :class:`rbpf.render.Renderer`.
+        obj: :class:`rbpf.objects.ObjectModel`.
+        grid, view: rotation grid and canonical view.
+        batch_size: renders per encoder call.
+        render_settings: extra settings folded into the key (e.g. ambient light).
+        autocast: bf16 autocast for the encoder.
+
+    Returns:
+        :class:`Codebook` with ``meta`` holding timings (render and encode seconds, renders/s, encodes/s).
+    """
+    from tqdm import tqdm
+
+    settings = {**RENDER_SETTINGS, **(render_settings or {})}
+    encoder = encoder.to(device).eval().to(memory_format=torch.channels_last)
+    R = grid.matrices(torch.float64).numpy()
+    codes = torch.empty(grid.size, encoder.code_dim)
+    t_render = t_encode = 0.0
+    bar = tqdm(total=grid.size, desc=f"codebook {obj.name} {grid.step_deg:g}°", unit="view", disable=not progress)
+    for start in range(0, grid.size, batch_size):
+        poses = canonical_poses(R[start:start + batch_size], view)
+        t = time.perf_counter()
+        color = renderer.render_many(obj, poses, view.intrinsics, ambient=settings["ambient"]).color
+        t_render += time.perf_counter() - t
+        t = time.perf_counter()
+        codes[start:start + len(poses)] = encode_images(encoder, to_tensor_images(color), device, autocast).cpu()
+        t_encode += time.perf_counter() - t
+        bar.update(len(poses))
+    bar.close()
+    codes = torch.nn.functional.normalize(codes, dim=-1)
+    key = codebook_key(obj, view, grid, encoder, settings)
+    meta = {"object": obj.name, "render_s": t_render, "encode_s": t_encode, "renders_per_s": grid.size / t_render,
+            "encodes_per_s": grid.size / t_encode, "render_settings": settings}
+    return Codebook(codes, grid, view, key, meta)
+
+
+def load_or_build(path: str | Path, key: str, build_fn: Callable[[], Codebook], rebuild: bool = False) -> Codebook:
+    """Load the codebook at ``path`` when its key matches; otherwise build (and save) it only when
+    ``rebuild`` (or when no file exists); a mismatching file without ``rebuild`` raises
+    :class:`CodebookMismatchError`."""
+    path = Path(path)
+    if path.is_file() and not rebuild:
+        return Codebook.load(path, expected_key=key)
+    book = build_fn()
+    if book.key != key:
+        raise CodebookMismatchError(f"built codebook key {book.key[:12]}… differs from the requested {key[:12]}…")
+    book.save(path)
+    return book
+
+
+@torch.no_grad()
+def lookup_accuracy(encoder, codebook: Codebook, images: Tensor, rotations: Tensor, threshold_deg: float = 15.0,
+                    device="cpu", batch_size: int = 256) -> dict:
+    """Nearest-code rotation lookup on images of known rotation.
+
+    Args:
+        images: views of the object at the canonical distance.
+        rotations: their true object-to-camera rotations.
+        threshold_deg: success threshold on the geodesic error.
+
+    Returns:
+        ``{"n", "threshold_deg", "share_within", "median_error_deg", "errors_deg"}``.
+
+    Shape: images (N, 3, S, S) in [0, 1], rotations (N, 3, 3)
+    """
+    best = []
+    for part in images.split(batch_size):
+        sims = codebook.similarity(encode_images(encoder, part, device).to(codebook.codes.device))
+        best.append(sims.argmax(dim=-1))
+    index = torch.cat(best)
+    err = torch.rad2deg(geodesic_angle(codebook.grid.matrices(torch.float64)[index], rotations.double()))
+    return {"n": int(len(err)), "threshold_deg": float(threshold_deg),
+            "share_within": float((err <= threshold_deg).double().mean()), "median_error_deg": float(err.median()),
+            "errors_deg": [round(float(e), 2) for e in err]}

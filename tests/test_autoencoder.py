@@ -1,0 +1,69 @@
+import pytest
+import torch
+
+from rbpf.autoencoder import AutoEncoder, load_autoencoder, save_autoencoder, topk_for_size, topk_l2_loss
+
+
+def test_shapes_and_output_range():
+    model = AutoEncoder(64, (8, 16, 16, 32), code_dim=12)
+    x = torch.rand(3, 3, 64, 64)
+    recon, code = model(x)
+    assert recon.shape == (3, 3, 64, 64) and code.shape == (3, 12)
+    assert recon.min() >= 0 and recon.max() <= 1
+    assert torch.equal(model.encode(x), code)
+    convs = [m for m in model.encoder_conv if isinstance(m, torch.nn.Conv2d)]
+    assert [c.out_channels for c in convs] == [8, 16, 16, 32]
+    assert all(c.kernel_size == (5, 5) and c.stride == (2, 2) for c in convs)
+
+
+def test_bad_configuration_and_input_are_rejected():
+    with pytest.raises(ValueError, match="multiple of 16"):
+        AutoEncoder(60)
+    with pytest.raises(ValueError, match="4 positive widths"):
+        AutoEncoder(64, (8, 16, 32))
+    with pytest.raises(ValueError, match=r"\(B, 3, 64, 64\)"):
+        AutoEncoder(64, (8, 8, 8, 8)).encode(torch.rand(1, 3, 32, 32))
+
+
+def test_topk_loss_matches_hand_computation():
+    # One image, 2 channels, 2x2 pixels. Per-pixel squared error summed over channels:
+    # p00: 1^2 + 0^2 = 1, p01: 2^2 + 1^2 = 5, p10: 0, p11: 3^2 + 0 = 9.
+    target = torch.zeros(1, 2, 2, 2)
+    recon = torch.tensor([[[[1.0, 2.0], [0.0, 3.0]], [[0.0, 1.0], [0.0, 0.0]]]])
+    assert topk_l2_loss(recon, target, 2).item() == pytest.approx((9 + 5) / 2)
+    assert topk_l2_loss(recon, target, 3).item() == pytest.approx((9 + 5 + 1) / 3)
+    assert topk_l2_loss(recon, target, 100).item() == pytest.approx((9 + 5 + 1 + 0) / 4)  # k clipped
+    # Easiest pixels do not matter: changing p10 / p00 below the top-2 leaves the loss unchanged.
+    easier = recon.clone()
+    easier[0, 0, 1, 0] = 0.5
+    easier[0, 0, 0, 0] = -1.5
+    assert topk_l2_loss(easier, target, 2).item() == pytest.approx(7.0)
+    # Batch average: a second image with all errors 4 → (7 + 4) / 2.
+    batch_r = torch.cat((recon, torch.full((1, 2, 2, 2), 2.0 ** 0.5)))
+    assert topk_l2_loss(batch_r, torch.zeros(2, 2, 2, 2), 2).item() == pytest.approx((7.0 + 4.0) / 2)
+
+
+def test_topk_loss_rejects_bad_input():
+    with pytest.raises(ValueError, match="equal"):
+        topk_l2_loss(torch.zeros(1, 3, 4, 4), torch.zeros(1, 3, 4, 5), 2)
+    with pytest.raises(ValueError, match="positive"):
+        topk_l2_loss(torch.zeros(1, 3, 4, 4), torch.zeros(1, 3, 4, 4), 0)
+
+
+def test_topk_scales_with_pixel_count():
+    assert topk_for_size(2000, 128) == 2000
+    assert topk_for_size(2000, 64) == 500
+    assert topk_for_size(1000, 64) == 250
+    assert topk_for_size(1000, 256) == 4000
+
+
+def test_save_load_round_trip(tmp_path):
+    torch.manual_seed(0)
+    model = AutoEncoder(32, (4, 8, 8, 16), code_dim=6)
+    path = save_autoencoder(model, tmp_path / "enc.pt", {"object": "x"})
+    loaded = load_autoencoder(path)
+    assert not loaded.training and loaded.hparams() == model.hparams()
+    x = torch.rand(2, 3, 32, 32)
+    assert torch.allclose(loaded.encode(x), model.encode(x))
+    with pytest.raises(FileNotFoundError, match="not found"):
+        load_autoencoder(tmp_path / "missing.pt")

@@ -1,0 +1,67 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from rbpf.autoencoder import load_encoder
+from rbpf.codebook import Codebook
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cfg(tmp_path, *overrides):
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        return compose("train", overrides=["preset=smoke", f"paths.outputs={tmp_path}", *overrides])
+
+
+def test_config_composes_presets_and_topk():
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        paper = compose("train", overrides=["preset=paper"])
+        fuze = compose("train", overrides=["preset=cpu", "object=foam_brick"])
+    assert paper.model.input_size == 128 and paper.data.batch_size == 64 and paper.trainer.max_steps == 150000
+    assert paper.codebook.grid_step_deg == 5 and paper.optim.lr == pytest.approx(2e-4)
+    assert fuze.paths.models == "outputs/models/061_foam_brick/cpu"
+
+
+@pytest.mark.slow
+def test_smoke_run_lowers_heldout_loss_and_exports(tmp_path):
+    cmd = [sys.executable, "-m", "trainers.train", "preset=smoke", f"paths.outputs={tmp_path}",
+           "codebook.grid_step_deg=30", "codebook.eval_n=16"]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    run = tmp_path / "train" / "default" / "smoke"
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["global_step"] == 40
+    assert metrics["heldout_loss_final"] < 0.7 * metrics["heldout_loss_initial"]
+    models = tmp_path / "models" / "default" / "smoke"
+    encoder = load_encoder(models / "encoder.pt")
+    assert encoder.input_size == 64
+    book = Codebook.load(models / "codebook.pt", expected_key=json.loads(
+        (tmp_path / "bench" / "lookup_default_smoke.json").read_text())["codebook_key"])
+    assert book.grid.step_deg == 30 and book.codes.shape[1] == encoder.code_dim
+    assert (run / "checkpoints" / "last.ckpt").is_file() and (run / "config.yaml").is_file()
+    assert list((run / "logs").glob("version_*/images/train_step*.png"))
+    assert list((run / "logs").glob("version_*/metrics.csv"))
+
+
+@pytest.mark.slow
+def test_killed_run_resumes_from_last_checkpoint(tmp_path):
+    from trainers.train import train
+
+    common = ["codebook.build=false", "trainer.ckpt_every_n_steps=3", "trainer.val_check_interval=3",
+              "data.batch_size=4"]
+    run_dir = tmp_path / "run"
+    first = train(_cfg(tmp_path, "trainer.max_steps=6", *common), run_dir)
+    assert first["start_step"] == 0 and first["global_step"] == 6 and first["resumed_from"] is None
+    weights = torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
+    # The run "dies" after step 6; restarting with the same config (more steps) continues from last.ckpt.
+    second = train(_cfg(tmp_path, "trainer.max_steps=9", *common), run_dir)
+    assert second["resumed_from"].endswith("last.ckpt")
+    assert second["start_step"] == 6 and second["global_step"] == 9
+    assert second["heldout_loss_initial"] == first["heldout_loss_initial"]
+    resumed = torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
+    assert any(not torch.equal(weights[k], resumed[k]) for k in weights)

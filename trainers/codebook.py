@@ -1,0 +1,165 @@
+"""Hydra entry point for codebooks: build on demand, evaluate rotation lookup, benchmark.
+
+    python -m trainers.codebook object=default preset=cpu action=build [rebuild=true] [codebook.grid_step_deg=5]
+    python -m trainers.codebook object=default preset=cpu action=evaluate   # → outputs/bench/lookup_<obj>_<preset>.json
+    python -m trainers.codebook object=default preset=cpu action=bench      # → outputs/bench/autoencoder.json
+
+Uses the encoder at ``encoder`` (default ``paths.models/encoder.pt``) and the codebook at ``codebook.path``.
+A saved codebook whose provenance key (mesh, view, grid, render settings, encoder weights) differs is
+refused unless ``rebuild=true``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from datamodules.render_ae import AEPairStream, AugmentConfig, PairRenderer, batch_augment, benchmark_stream
+from rbpf.autoencoder import AutoEncoder, load_encoder, topk_l2_loss
+from rbpf.codebook import (Codebook, CanonicalView, build_codebook, canonical_poses, codebook_key, encode_images,
+                           load_or_build, lookup_accuracy, to_tensor_images)
+from rbpf.objects import load_object
+from rbpf.rotations import EulerGrid
+
+__all__ = ["main", "pair_renderer", "build_and_save", "lookup_sets", "evaluate_and_save", "bench"]
+
+
+def pair_renderer(cfg: DictConfig, obj, view: CanonicalView, seed_offset: int = 200_000) -> tuple[PairRenderer, np.random.Generator]:
+    """A main-process :class:`PairRenderer` (its renderer is shared by codebook building and evaluation)."""
+    d = cfg.data
+    backgrounds = None if d.backgrounds is None else OmegaConf.to_container(d.backgrounds, resolve=True)
+    stream = AEPairStream(obj, view, AugmentConfig(**OmegaConf.to_container(d.augment, resolve=True)), backgrounds,
+                          1, int(cfg.seed) + seed_offset)
+    return stream.pair_renderer(0)
+
+
+def build_and_save(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEncoder, rebuild: bool = False,
+                   pr: PairRenderer | None = None) -> tuple[Codebook, PairRenderer]:
+    """Load the codebook at ``codebook.path`` when its key matches, else build it (when ``rebuild`` or
+    absent) and save it."""
+    pr = pr if pr is not None else pair_renderer(cfg, obj, view)[0]
+    grid = EulerGrid(float(cfg.codebook.grid_step_deg))
+    key = codebook_key(obj, view, grid, encoder)
+    book = load_or_build(cfg.codebook.path, key, lambda: build_codebook(
+        encoder, pr.renderer, obj, grid, view, int(cfg.codebook.batch_size), cfg.codebook.device), rebuild=rebuild)
+    return book, pr
+
+
+def lookup_sets(pr: PairRenderer, rng: np.random.Generator, n: int) -> dict:
+    """Held-out views at random rotations: ``clean`` (canonical view) and ``augmented`` (random background,
+    lights, occluders, crop jitter and colour augmentation, as in training).
+
+    Returns:
+        ``{name: (images (n, 3, S, S), rotations (n, 3, 3))}``
+    """
+    params = [pr.sample_params(rng) for _ in range(n)]
+    pairs = [pr.render_pair(p) for p in params]
+    R = torch.from_numpy(np.stack([p.rotation for p in params]))
+    augmented = batch_augment(to_tensor_images(np.stack([a for a, _ in pairs])), pr.aug, int(rng.integers(2**62)))
+    return {"clean": (to_tensor_images(np.stack([b for _, b in pairs])), R), "augmented": (augmented, R)}
+
+
+def evaluate_and_save(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEncoder, book: Codebook,
+                      pr: PairRenderer) -> dict:
+    """Lookup accuracy (share within ``codebook.eval_threshold_deg``) on clean and augmented held-out renders,
+    written to ``paths.bench/lookup_<object>_<preset>.json``."""
+    rng = np.random.default_rng(int(cfg.seed) + 300_000)
+    result = {}
+    for name, (images, R) in lookup_sets(pr, rng, int(cfg.codebook.eval_n)).items():
+        r = lookup_accuracy(encoder, book, images, R, float(cfg.codebook.eval_threshold_deg))
+        result[name] = {k: v for k, v in r.items() if k != "errors_deg"}
+    path = Path(cfg.paths.bench) / f"lookup_{obj.name}_{cfg.preset_name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"object": obj.name, "preset": cfg.preset_name, "grid_step_deg": book.grid.step_deg,
+                                "codebook_key": book.key, **result}, indent=2))
+    return result
+
+
+def _step_time(model: AutoEncoder, batch: int, precision: str, steps: int = 4) -> float:
+    model = model.to(memory_format=torch.channels_last).train()
+    opt = torch.optim.Adam(model.parameters(), 2e-4)
+    S = model.input_size
+    x = torch.rand(batch, 3, S, S, generator=torch.Generator().manual_seed(0)).contiguous(memory_format=torch.channels_last)
+    times = []
+    for _ in range(steps + 1):
+        t = time.perf_counter()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16-mixed"):
+            recon, _ = model(x)
+            loss = topk_l2_loss(recon, x, 500)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t)
+    return float(np.median(times[1:]))
+
+
+def bench(cfg: DictConfig, obj, view: CanonicalView, subset: int = 1024) -> dict:
+    """Training samples/s (render + augment, one worker), step time fp32 vs bf16 (this preset's network and
+    the paper's 128² one), and codebook build speed on a subset of the 5° grid, extrapolated to all of it."""
+    d = cfg.data
+    backgrounds = None if d.backgrounds is None else OmegaConf.to_container(d.backgrounds, resolve=True)
+    stream = AEPairStream(obj, view, AugmentConfig(**OmegaConf.to_container(d.augment, resolve=True)), backgrounds,
+                          int(d.batch_size), int(cfg.seed))
+    out = {"object": obj.name, "preset": cfg.preset_name, "machine_note": "2 shared CPU cores, EGL; timings noisy",
+           "train_samples_per_s_one_worker": benchmark_stream(stream, 3)}
+    nets = {"preset": (AutoEncoder(int(cfg.model.input_size), list(cfg.model.channels), int(cfg.model.code_dim)),
+                       int(d.batch_size)),
+            "paper_128": (AutoEncoder(128), 16)}
+    out["step_time_s"] = {name: {"batch": b, "input_size": m.input_size, "32-true": _step_time(m, b, "32-true"),
+                                 "bf16-mixed": _step_time(m, b, "bf16-mixed")} for name, (m, b) in nets.items()}
+    grid = EulerGrid(5.0)
+    idx = torch.randperm(grid.size, generator=torch.Generator().manual_seed(0))[:subset]
+    pr, _ = stream.pair_renderer(0)
+    poses = canonical_poses(grid.matrices(torch.float64)[idx].numpy(), view)
+    pr.renderer.render_many(obj, poses[:8], view.intrinsics)
+    t = time.perf_counter()
+    color = pr.renderer.render_many(obj, poses, view.intrinsics).color
+    render_s = time.perf_counter() - t
+    encoder = nets["preset"][0].eval()
+    images = to_tensor_images(color)
+    t = time.perf_counter()
+    for part in images.split(256):
+        encode_images(encoder, part)
+    encode_s = time.perf_counter() - t
+    out["codebook_5deg"] = {
+        "measured_views": subset, "size": view.size, "renders_per_s": subset / render_s,
+        "encodes_per_s": subset / encode_s, "grid_size": grid.size,
+        "extrapolated_total_s": grid.size * (render_s + encode_s) / subset,
+        "note": "extrapolated from the measured subset, not a full build",
+    }
+    path = Path(cfg.paths.bench) / "autoencoder.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=2))
+    return out
+
+
+@hydra.main(config_path="../conf", config_name="codebook", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    obj = load_object(OmegaConf.to_container(cfg.object, resolve=True))
+    view = CanonicalView.for_object(obj, int(cfg.model.input_size), cfg.view.focal, float(cfg.view.fill))
+    if cfg.action == "bench":
+        print(json.dumps(bench(cfg, obj, view), indent=2))
+        return
+    if cfg.action not in ("build", "evaluate"):
+        raise ValueError(f"action must be 'build', 'evaluate' or 'bench', got {cfg.action!r}")
+    try:
+        encoder = load_encoder(cfg.encoder)
+        if encoder.input_size != view.size:
+            raise ValueError(f"encoder {cfg.encoder} takes {encoder.input_size}² inputs but model.input_size is "
+                             f"{view.size}; pick the preset it was trained with")
+        book, pr = build_and_save(cfg, obj, view, encoder, rebuild=bool(cfg.rebuild))
+    except (FileNotFoundError, ValueError) as exc:  # includes CodebookMismatchError
+        raise SystemExit(f"error: {exc}") from None
+    print(f"codebook {cfg.codebook.path}: {book.grid}, key {book.key[:12]}…")
+    if cfg.action == "evaluate":
+        print(json.dumps(evaluate_and_save(cfg, obj, view, encoder, book, pr), indent=2))
+
+
+if __name__ == "__main__":
+    main()
