@@ -2,9 +2,11 @@
 
 Times every stage (crop, encode, match, likelihood, blur, resample, estimate, depth render) and the frame
 rate for 50/100/200/400 particles, RGB and RGB-D, fp32 vs bf16, at the full 5° grid and the full 128²
-auto-encoder. Weights and codebook are random (timing only: costs do not depend on the values, except that
+auto-encoder, plus the ``cpu`` preset (64² network with channels (64, 128, 128, 256), 10° grid) at 100
+particles, and the encoder's floor (the encoder alone on N RoIs, in TFLOP/s, next to a bf16 GEMM on the same
+machine). Weights and codebook are random (timing only: costs do not depend on the values, except that
 random weights keep nearly all particles distinct after resampling, the worst case for the blur). Writes
-``outputs/bench/filter.json`` with a description of the machine.
+``outputs/bench/filter.json`` with a description of the machine and prints a markdown table.
 """
 
 from __future__ import annotations
@@ -18,11 +20,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 
 from rbpf.autoencoder import AutoEncoder
 from rbpf.camera import Intrinsics
 from rbpf.codebook import CanonicalView, Codebook
-from rbpf.filter import FilterConfig, MeshDepthRenderer, PoseRBPF
+from rbpf.filter import FilterConfig, FusedEncoder, MeshDepthRenderer, PoseRBPF
 from rbpf.frame import Frame
 from rbpf.rotations import EulerGrid
 
@@ -49,8 +52,8 @@ def _frames(n: int, with_depth: bool) -> list[Frame]:
 
 
 def run_one(encoder, codebook, n: int, variant: str, bf16: bool, frames: list[Frame], device: str,
-            depth_renderer=None) -> dict:
-    """Track ``frames`` (the first initialises, the second warms up); mean stage times of the rest."""
+            depth_renderer=None, setting: str = "full") -> dict:
+    """Track ``frames`` (the first initialises, the second warms up); median stage times of the rest."""
     cfg = FilterConfig(variant=variant, num_particles=n, device=device, bf16_encoder=bf16,
                        match_dtype="bfloat16" if bf16 else "float32", lost_threshold=-1.0,
                        init_hypotheses=n, depth_size=64)
@@ -58,19 +61,71 @@ def run_one(encoder, codebook, n: int, variant: str, bf16: bool, frames: list[Fr
     box = [270.0, 190.0, 370.0, 290.0]
     f.step(frames[0], box)
     f.step(frames[1])
-    totals, walls = {}, []
+    stage_runs, walls = {}, []
     for fr in frames[2:]:
         t0 = time.perf_counter()
         est = f.step(fr)
         walls.append(time.perf_counter() - t0)
         for k, v in est.diagnostics["timings"].items():
-            totals[k] = totals.get(k, 0.0) + v
-    m = len(walls)
-    stages = {k: round(totals.get(k, 0.0) / m * 1e3, 1) for k in STAGES if k in totals}
-    frame_s = float(np.mean(walls))
-    return {"particles": n, "variant": variant, "precision": "bf16" if bf16 else "fp32",
+            stage_runs.setdefault(k, []).append(v)
+    stages = {k: round(float(np.median(stage_runs[k])) * 1e3, 1) for k in STAGES if k in stage_runs}
+    frame_s = float(np.median(walls))
+    return {"setting": setting, "particles": n, "variant": variant, "precision": "bf16" if bf16 else "fp32",
             "stages_ms": stages, "frame_ms": round(frame_s * 1e3, 1), "fps": round(1.0 / frame_s, 2),
             "unique": est.diagnostics["unique"]}
+
+
+def _median_s(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def encoder_floor(encoder: nn.Module, n: int, repeats: int = 3) -> dict:
+    """The encoder alone on ``n`` RoIs (eager bf16 autocast vs :class:`FusedEncoder`), in ms and TFLOP/s,
+    next to a 4096³ bf16 GEMM (the machine's practical matrix-multiply ceiling, measured just before)."""
+    s = encoder.input_size
+    flops, side, c_in = 0.0, s, 3
+    for conv in (m for m in encoder.encoder_conv if isinstance(m, nn.Conv2d)):
+        side //= 2
+        flops += 2.0 * side * side * conv.out_channels * c_in * conv.kernel_size[0] * conv.kernel_size[1]
+        c_in = conv.out_channels
+    flops = n * (flops + 2.0 * encoder.encoder_fc.in_features * encoder.encoder_fc.out_features)
+    a = torch.randn(4096, 4096).bfloat16()
+    gemm = _median_s(lambda: a @ a, repeats)
+    x = torch.rand(n, 3, s, s)
+    fused = FusedEncoder(encoder.to(memory_format=torch.channels_last), torch.bfloat16, n)
+
+    def autocast():
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+            encoder.encode(x.contiguous(memory_format=torch.channels_last))
+
+    eager, fast = _median_s(autocast, repeats), _median_s(lambda: fused(x), repeats)
+    return {"rois": n, "gflop": round(flops / 1e9, 1), "autocast_ms": round(eager * 1e3, 1),
+            "fused_ms": round(fast * 1e3, 1), "fused_tflops": round(flops / fast / 1e12, 3),
+            "gemm_4096_bf16_tflops": round(2 * 4096**3 / gemm / 1e12, 3)}
+
+
+def markdown(report: dict) -> str:
+    """The results as a markdown table (per-stage ms, frame ms, fps) with the machine and encoder floor."""
+    m, fl = report["machine"], report.get("encoder_floor")
+    lines = [f"machine: {m['cpu']}, {m['cores']} cores, torch {m['torch']}, {m['threads']} threads"
+             + (f", CUDA {m['cuda']}" if m["cuda"] else "")]
+    if fl:
+        lines.append(f"encoder floor ({fl['rois']} RoIs, {fl['gflop']} GFLOP): autocast {fl['autocast_ms']} ms, "
+                     f"fused {fl['fused_ms']} ms = {fl['fused_tflops']} TFLOP/s "
+                     f"(bf16 GEMM on this machine: {fl['gemm_4096_bf16_tflops']} TFLOP/s)")
+    head = ["setting", "variant", "N", "precision"] + list(STAGES) + ["frame ms", "fps"]
+    lines += ["", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in report["results"]:
+        cells = [r["setting"], r["variant"], str(r["particles"]), r["precision"]]
+        cells += [str(r["stages_ms"].get(k, "")) for k in STAGES] + [str(r["frame_ms"]), str(r["fps"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def main(argv=None) -> dict:
@@ -92,8 +147,15 @@ def main(argv=None) -> dict:
     grid = EulerGrid(5.0)
     codes = torch.nn.functional.normalize(torch.randn(grid.size, 128), dim=1)
     codebook = Codebook(codes, grid, CanonicalView(128, 288.0, 0.8), "random-benchmark")
+    floor = encoder_floor(encoder, 100) if args.device == "cpu" else None
     renderer = None
     results = []
+
+    def record(r: dict) -> None:
+        results.append(r)
+        print(f"{r['setting']:4s} {r['variant']:5s} N={r['particles']:4d} {r['precision']}: {r['fps']:6.2f} fps  "
+              f"{r['frame_ms']:8.1f} ms/frame  " + "  ".join(f"{k}={v}" for k, v in r["stages_ms"].items()), flush=True)
+
     for variant in variants:
         depth_renderer = None
         if variant == "rgbd":
@@ -105,17 +167,24 @@ def main(argv=None) -> dict:
         frames = _frames(timed + 2, variant == "rgbd")
         for n in particles:
             for bf16 in (False, True):
-                r = run_one(encoder, codebook, n, variant, bf16, frames, args.device, depth_renderer)
-                results.append(r)
-                print(f"{variant:5s} N={n:4d} {r['precision']}: {r['fps']:6.2f} fps  {r['frame_ms']:8.1f} ms/frame  "
-                      + "  ".join(f"{k}={v}" for k, v in r["stages_ms"].items()), flush=True)
+                record(run_one(encoder, codebook, n, variant, bf16, frames, args.device, depth_renderer))
+    # the cpu preset: 64² network (64, 128, 128, 256), code 128, 10° grid
+    small = AutoEncoder(64, (64, 128, 128, 256), 128).eval()
+    coarse = EulerGrid(10.0)
+    small_book = Codebook(torch.nn.functional.normalize(torch.randn(coarse.size, 128), dim=1), coarse,
+                          CanonicalView(64, 144.0, 0.8), "random-benchmark-cpu")
+    frames = _frames(timed + 2, False)
+    for bf16 in (False, True):
+        record(run_one(small, small_book, 100, "rgb", bf16, frames, args.device, setting="cpu"))
     report = {"machine": machine(), "grid": grid.to_dict(), "network": "AutoEncoder(128, (128,256,256,512), 128), "
               "random weights (timing only)", "codebook": "random unit codes, 191,808 bins",
-              "timed_frames": timed, "results": results}
+              "cpu_preset": "AutoEncoder(64, (64,128,128,256), 128), 10° grid (13,392 bins)",
+              "timed_frames": timed, "encoder_floor": floor, "results": results}
+    report["markdown"] = markdown(report)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2))
-    print(f"machine: {report['machine']}\nwrote {out}")
+    print(report["markdown"] + f"\nwrote {out}")
     if renderer is not None:
         renderer.close()
     return report

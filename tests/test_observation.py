@@ -82,3 +82,45 @@ def test_depth_likelihood_hand_case():
     assert lik[0] == pytest.approx(math.exp(-0.5 * ((2 / 3 * 0.25 - 0.5) / 0.2) ** 2), rel=1e-5)
     nothing = depth_likelihood(torch.zeros(1, 2, 2), torch.ones(1, 2, 2), 0.05, 0.02, 0.2)
     assert float(nothing[1]) == 0.0
+
+
+def test_gaussian_likelihood_in_place_hand_case():
+    from rbpf.filter.observation import gaussian_likelihood_
+    sigma = 0.1
+    k = 1.0 / (sigma * math.sqrt(2.0))
+    z = torch.tensor([[0.9, 0.8, -1.0]]) * k
+    out = gaussian_likelihood_(z, torch.tensor(0.9 * k))
+    assert out.data_ptr() == z.data_ptr()
+    assert out[0, 0] == pytest.approx(1.0)
+    assert out[0, 1] == pytest.approx(math.exp(-0.5), rel=1e-5)
+    assert out[0, 2] == pytest.approx(math.exp(-64.0), rel=1e-4)
+
+
+def test_rotation_posterior_in_place_on_the_likelihood():
+    lik = torch.tensor([[1.0, 0.5], [0.2, 1.0], [1.0, 1.0]])
+    prior = torch.tensor([[0.25, 0.75], [1.0, 0.0]])
+    index = torch.tensor([0, 0, 1])
+    expect, expect_mass = rotation_posterior(lik, prior, index, torch.empty(3, 2))
+    buf = lik.clone()
+    post, mass = rotation_posterior(buf, prior, index, buf)
+    assert post.data_ptr() == buf.data_ptr()
+    assert torch.allclose(post, expect) and torch.allclose(mass, expect_mass)
+
+
+def test_fused_encoder_matches_the_autoencoder():
+    from rbpf.autoencoder import AutoEncoder
+    from rbpf.filter.observation import FusedEncoder
+    torch.manual_seed(0)
+    ae = AutoEncoder(32, (4, 8, 8, 16), 12).eval()
+    if not FusedEncoder.supports(ae, "cpu"):
+        pytest.skip("torch built without oneDNN")
+    x = torch.rand(5, 3, 32, 32, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        ref = ae.encode(x)
+    exact = FusedEncoder(ae, torch.float32, batch=64)(x)  # packing hint ≠ batch size
+    assert exact.dtype == torch.float32 and torch.allclose(exact, ref, atol=1e-5)
+    bf16 = FusedEncoder(ae, torch.bfloat16, batch=5)(x)
+    assert torch.allclose(bf16, ref, atol=2e-2 * float(ref.abs().max()))
+    assert not FusedEncoder.supports(torch.nn.Linear(3, 3), "cpu")
+    with pytest.raises(ValueError, match="FusedEncoder expects images"):
+        FusedEncoder(ae, torch.float32)(torch.rand(2, 3, 16, 16))

@@ -130,3 +130,50 @@ def test_config_errors_are_clear():
     with pytest.raises(ValueError, match="first frame needs a 2D box"):
         PoseRBPF(FilterConfig(num_particles=2), ae, cb).step(_frames(1)[0])
     assert systematic_resample(torch.ones(3)).tolist() == [0, 1, 2]
+
+
+def _planted(bf16: bool, fused: bool = True):
+    """A still scene with particles that do not move; the codebook entry of one bin is the (fp32) code of
+    the particles' own RoI, so the posterior peaks there. Returns the filter and its estimates."""
+    from rbpf.camera import roi_boxes
+    from rbpf.codebook import encode_images
+    from rbpf.filter.observation import crop_rois, image_tensor
+    ae, cb = _parts()
+    yy, xx = np.meshgrid(np.linspace(0, 1, 120), np.linspace(0, 1, 160), indexing="ij")
+    img = (np.stack([np.sin(6 * xx) ** 2, np.cos(5 * yy) ** 2, xx * yy], -1) * 255).astype(np.uint8)
+    frame = Frame(img, K, None, [], im_id=0)
+    cfg = FilterConfig(num_particles=8, init_hypotheses=4, init_z_range=(0.5, 0.5), init_centre_jitter=0.0,
+                       translation_sigma=(0.0, 0.0, 0.0), alpha=0.0, lost_threshold=-1.0, bf16_encoder=bf16,
+                       match_dtype="bfloat16" if bf16 else "float32", fused_encoder=fused)
+    t = box_translation(torch.tensor(BOX), K.tensor(), cb.view, 1.0)  # any point on the box ray works
+    t = t * (0.5 / t[2])
+    box = roi_boxes(t[None], K.tensor(), cb.view.z0, cb.view.size, cb.view.focal)
+    code = encode_images(ae, crop_rois(image_tensor(img), box, cb.view.size), autocast=False)[0]
+    planted = 7
+    cb.codes[planted] = torch.nn.functional.normalize(code, dim=0)
+    f = PoseRBPF(cfg, ae, cb)
+    ests = [f.step(frame, BOX)] + [f.step(frame) for _ in range(2)]
+    return f, ests, planted
+
+
+def test_bf16_paths_match_fp32_on_a_fixed_case():
+    from rbpf.filter.estimate import rotation_summary
+    from rbpf.rotations import geodesic_angle
+    threads = torch.get_num_threads()
+    f32, e32, planted = _planted(bf16=False)
+    f16, e16, _ = _planted(bf16=True)
+    assert torch.get_num_threads() == threads  # the estimate's single-thread section restores the count
+    assert int(rotation_summary(f32.state.unique).argmax()) == planted
+    assert int(rotation_summary(f16.state.unique).argmax()) == planted
+    assert e32[-1].diagnostics["max_similarity"] == pytest.approx(1.0, abs=1e-4)
+    assert e16[-1].diagnostics["max_similarity"] == pytest.approx(1.0, abs=2e-2)
+    assert float(geodesic_angle(e16[-1].R, e32[-1].R)) < np.radians(1.0)
+    assert torch.allclose(e16[-1].t, e32[-1].t, atol=1e-6)
+
+
+def test_fused_encoder_path_equals_the_plain_encoder_in_fp32():
+    _, fused, _ = _planted(bf16=False, fused=True)
+    _, plain, _ = _planted(bf16=False, fused=False)
+    for a, b in zip(fused, plain):
+        assert torch.allclose(a.R, b.R, atol=1e-5) and torch.allclose(a.t, b.t, atol=1e-6)
+        assert a.diagnostics["max_similarity"] == pytest.approx(b.diagnostics["max_similarity"], abs=1e-5)

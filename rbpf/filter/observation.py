@@ -17,8 +17,9 @@ from torch import Tensor
 
 from rbpf.camera import Intrinsics
 
-__all__ = ["roi_affine", "crop_rois", "image_tensor", "rotation_likelihood", "translation_likelihood",
-           "rotation_posterior", "depth_likelihood", "MeshDepthRenderer", "LIKELIHOOD_FLOOR_LOG"]
+__all__ = ["roi_affine", "crop_rois", "image_tensor", "rotation_likelihood", "gaussian_likelihood_",
+           "translation_likelihood", "rotation_posterior", "depth_likelihood", "FusedEncoder", "MeshDepthRenderer",
+           "LIKELIHOOD_FLOOR_LOG"]
 
 #: the Gaussian exponent is clamped here so every likelihood stays a normal float (no underflow to 0,
 #: no slow denormal exp) and every particle keeps a positive weight: φ ≥ exp(−64).
@@ -76,6 +77,17 @@ def crop_rois(image: Tensor, boxes: Tensor, size: int, mode: str = "bilinear") -
     return F.grid_sample(image.expand(n, c, h, w), grid, mode=mode, padding_mode="zeros", align_corners=False)
 
 
+def gaussian_likelihood_(z: Tensor, centre: Tensor) -> Tensor:
+    """In place: ``z ← exp(−min((z − centre)², −LIKELIHOOD_FLOOR_LOG))`` for standardised similarities
+    ``z = s / (σ√2)`` (so φ = exp(−(s − c)² / 2σ²)), in four passes over ``z`` (sub, clamp, −x², exp).
+
+    Shape: z (N, M) float32, centre () → z
+    """
+    z.sub_(centre).clamp_(min=-(-LIKELIHOOD_FLOOR_LOG) ** 0.5)
+    torch.addcmul(z.new_zeros(()), z, z, value=-1.0, out=z)
+    return z.exp_()
+
+
 def rotation_likelihood(similarities: Tensor, sigma: float, out: Tensor | None = None):
     """Eq. (similarity): ``P(R_c^j | Z, T^i) ∝ φ(cos_ij)``, φ a Gaussian of std ``sigma`` centred at the
     maximum similarity over all codes and all particles. Computed in place when ``out is similarities``.
@@ -99,11 +111,8 @@ def rotation_likelihood(similarities: Tensor, sigma: float, out: Tensor | None =
     if out is None:
         out = torch.empty(similarities.shape, dtype=torch.float32, device=similarities.device)
     k = 1.0 / (sigma * 2.0**0.5)
-    # d = (s - max) / (σ√2) ≤ 0, clamped so that d² ≤ 64; φ = exp(−d²)
-    torch.add((-k * top).reshape(()), similarities, alpha=k, out=out)
-    out.clamp_(min=-(-LIKELIHOOD_FLOOR_LOG) ** 0.5)
-    out.square_().neg_().exp_()
-    return out, best, best_bin, top
+    torch.mul(similarities, k, out=out)
+    return gaussian_likelihood_(out, top * k), best, best_bin, top
 
 
 def translation_likelihood(likelihood: Tensor) -> Tensor:
@@ -122,15 +131,21 @@ def rotation_posterior(likelihood: Tensor, prior: Tensor, prior_index: Tensor, o
         likelihood: rotation likelihoods of the N particles.
         prior: the blurred priors of the distinct distributions (normalised rows).
         prior_index: row of ``prior`` that each particle carries.
-        out: result buffer ``(N, M)`` (unnormalised posterior).
+        out: result buffer ``(N, M)`` (unnormalised posterior; may be ``likelihood`` itself).
 
     Returns:
         ``(posterior, mass)`` with ``mass = posterior.sum(1)`` (> 0: likelihoods have a positive floor).
 
     Shape: likelihood (N, M), prior (U, M), prior_index (N,) → (N, M), (N,)
     """
-    # advanced indexing + mul: ~4x faster than index_select(out=) for (N, 191808) rows on CPU
-    torch.mul(likelihood, prior[prior_index], out=out)
+    if out is likelihood:
+        out.mul_(prior[prior_index])
+    else:
+        # gather straight into the (reused) result buffer, then multiply in place: no (N, M) temporary.
+        # torch.gather over an expanded index is one parallel loop (index_select copies row by row, which
+        # stalls badly when the CPU is shared)
+        torch.gather(prior, 0, prior_index[:, None].expand(out.shape), out=out)
+        out.mul_(likelihood)
     return out, out.sum(dim=1)
 
 
@@ -159,6 +174,58 @@ def depth_likelihood(rendered: Tensor, observed: Tensor, margin: float, tau: flo
     d = (score - score.max()) / sigma
     likelihood = torch.exp((-0.5 * d * d).clamp_min(LIKELIHOOD_FLOOR_LOG))
     return likelihood, score, visibility, discrepancy
+
+
+class FusedEncoder:
+    """Inference-only encoder of a :class:`rbpf.autoencoder.AutoEncoder` on CPU: oneDNN convolutions with the
+    ReLU fused into each (no separate activation pass) and weights packed once, in bfloat16 (AMX) or float32.
+    Same codes as ``AutoEncoder.encode`` (exactly in float32, to bf16 rounding in bfloat16).
+
+    Args:
+        encoder: the auto-encoder (its ``encoder_conv`` stack of Conv2d + ReLU and ``encoder_fc``); its
+            current weights are copied, so later changes to it are not seen.
+        dtype: ``torch.bfloat16`` or ``torch.float32``.
+        batch: typical batch size (a packing hint; any batch size works).
+
+    Shape: images (B, 3, S, S) in [0, 1] → codes (B, D) float32
+    """
+
+    def __init__(self, encoder, dtype: torch.dtype = torch.bfloat16, batch: int = 100) -> None:
+        if not self.supports(encoder, torch.device("cpu")):
+            raise ValueError("FusedEncoder needs an AutoEncoder (Conv2d + ReLU encoder) and oneDNN on CPU")
+        self.dtype, self.size = dtype, int(encoder.input_size)
+        self.layers = []
+        side = self.size
+        for conv in (m for m in encoder.encoder_conv if isinstance(m, torch.nn.Conv2d)):
+            w = conv.weight.detach().to("cpu", dtype).contiguous(memory_format=torch.channels_last)
+            packed = torch._C._nn.mkldnn_reorder_conv2d_weight(
+                w.to_mkldnn(), list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups,
+                [int(batch), conv.in_channels, side, side])
+            self.layers.append((packed, conv.bias.detach().to("cpu", dtype), list(conv.padding),
+                                list(conv.stride), list(conv.dilation), conv.groups))
+            side = (side + 2 * conv.padding[0] - conv.dilation[0] * (conv.kernel_size[0] - 1) - 1) // conv.stride[0] + 1
+        fc = encoder.encoder_fc
+        self.fc_weight, self.fc_bias = fc.weight.detach().to("cpu", dtype), fc.bias.detach().to("cpu", dtype)
+
+    @staticmethod
+    def supports(encoder, device) -> bool:
+        """Whether ``encoder`` is a Conv2d + ReLU auto-encoder and ``device`` a CPU with oneDNN."""
+        layers = list(getattr(encoder, "encoder_conv", ()))
+        convs, relus = layers[0::2], layers[1::2]
+        return (torch.device(device).type == "cpu" and torch.backends.mkldnn.is_available()
+                and hasattr(encoder, "encoder_fc") and hasattr(encoder, "input_size") and len(convs) > 0
+                and len(convs) == len(relus) and all(isinstance(c, torch.nn.Conv2d) for c in convs)
+                and all(isinstance(r, torch.nn.ReLU) for r in relus))
+
+    @torch.no_grad()
+    def __call__(self, images: Tensor) -> Tensor:
+        if images.ndim != 4 or images.shape[1] != 3 or images.shape[-1] != self.size or images.shape[-2] != self.size:
+            raise ValueError(f"FusedEncoder expects images (B, 3, {self.size}, {self.size}), got {tuple(images.shape)}")
+        h = images.to("cpu", self.dtype, memory_format=torch.channels_last)
+        for weight, bias, padding, stride, dilation, groups in self.layers:
+            h = torch.ops.mkldnn._convolution_pointwise(h, weight, bias, padding, stride, dilation, groups,
+                                                         "relu", [], "")
+        return F.linear(h.flatten(1), self.fc_weight, self.fc_bias).float()
 
 
 class MeshDepthRenderer:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
 
 import torch
@@ -31,8 +32,8 @@ from rbpf.frame import Frame
 from rbpf.rotations import allocentric_to_egocentric, egocentric_to_allocentric
 from rbpf.filter.estimate import Estimate, mean_translation, rotation_estimate, rotation_summary, summary_entropy
 from rbpf.filter.motion import constant_velocity_prior, rotation_blur_operators, rotation_prior_blur
-from rbpf.filter.observation import (crop_rois, depth_likelihood, image_tensor, rotation_likelihood,
-                                     rotation_posterior, translation_likelihood)
+from rbpf.filter.observation import (FusedEncoder, crop_rois, depth_likelihood, gaussian_likelihood_, image_tensor,
+                                     rotation_likelihood, rotation_posterior, translation_likelihood)
 from rbpf.filter.resample import effective_sample_size, stratified_resample, systematic_resample
 from rbpf.filter.sources import box_translation
 from rbpf.filter.state import ParticleState
@@ -50,7 +51,9 @@ class FilterConfig:
 
     Groups: variant/size (``variant``, ``num_particles``, ``seed``, ``device``); motion (``alpha``,
     ``translation_sigma`` m per axis, ``rotation_sigma_deg``, ``blur_truncate`` in σ); observation
-    (``similarity_sigma``, ``bf16_encoder``, ``channels_last``, ``match_dtype``); resampling
+    (``similarity_sigma``, ``bf16_encoder``, ``channels_last``, ``fused_encoder``: on CPU run an
+    :class:`~rbpf.autoencoder.AutoEncoder` through :class:`~rbpf.filter.observation.FusedEncoder`,
+    ``match_dtype``); resampling
     (``resample_method``, ``resample_every_frame``, ``ess_threshold`` · N); estimate and failure
     (``neighbourhood_deg``, ``lost_threshold`` on the max similarity); initialisation (``init_hypotheses``,
     ``init_z_range`` m, ``init_centre_jitter`` std as a share of the box size); RGB-D (``depth_size`` px,
@@ -70,6 +73,7 @@ class FilterConfig:
     similarity_sigma: float = 0.05
     bf16_encoder: bool = True
     channels_last: bool = True
+    fused_encoder: bool = True
     match_dtype: str = "float32"
     resample_method: str = "systematic"
     resample_every_frame: bool = True
@@ -128,6 +132,18 @@ class FilterConfig:
         return asdict(self)
 
 
+@contextmanager
+def _single_thread():
+    """Run the many small ``(M,)``-sized ops of the estimate on one thread: each parallel region costs more
+    than it saves at this size, and far more when another process holds the other core."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 class PoseRBPF:
     """Rao-Blackwellized particle filter for the 6D pose of one object.
 
@@ -155,6 +171,9 @@ class PoseRBPF:
         self.encoder = encoder.to(self.device).eval()
         if config.channels_last:
             self.encoder = self.encoder.to(memory_format=torch.channels_last)
+        self._fused = FusedEncoder(self.encoder, torch.bfloat16 if config.bf16_encoder else torch.float32,
+                                   config.num_particles) \
+            if config.fused_encoder and FusedEncoder.supports(self.encoder, self.device) else None
         self.depth_renderer, self.pose_source = depth_renderer, pose_source
         self.grid, self.view = codebook.grid, codebook.view
         self.generator = torch.Generator().manual_seed(int(config.seed))
@@ -197,7 +216,10 @@ class PoseRBPF:
         boxes = roi_boxes(translations, K, view.z0, view.size, view.focal)
         rois = crop_rois(image, boxes, view.size)
         t0 = self._tick("crop", t0)
-        codes = encode_images(self.encoder, rois, self.device, autocast=self.config.bf16_encoder)
+        if self._fused is not None:
+            codes = self._fused(rois)
+        else:
+            codes = encode_images(self.encoder, rois, self.device, autocast=self.config.bf16_encoder)
         return codes, boxes, self._tick("encode", t0)
 
     # -- filter steps -----------------------------------------------------------------------------------
@@ -280,9 +302,18 @@ class PoseRBPF:
         t0 = self._tick("motion", t0)
         image = image_tensor(frame.image, self.device)
         codes, boxes, t0 = self._codes(image, st.translations, K, t0)
-        sims = self.codebook.similarity(codes, out=self._similarity, dtype=self.match_dtype)
+        # standardised similarities z = s / (σ√2) straight from the matmul (the scale rides on the N queries)
+        k = 1.0 / (cfg.similarity_sigma * math.sqrt(2.0))
+        query = torch.nn.functional.normalize(codes.float(), dim=-1).mul_(k).to(self.match_dtype)
+        torch.matmul(query, self.codebook.codes_as(self.match_dtype, self.device), out=self._similarity)
+        lik = self._likelihood
+        if self._similarity is not lik:
+            lik.copy_(self._similarity)
         t0 = self._tick("match", t0)
-        lik, best, best_bin, top = rotation_likelihood(sims, cfg.similarity_sigma, out=self._likelihood)
+        top_z = lik.amax(dim=1).max()
+        top = top_z / k
+        best_bin = lik.argmax(dim=1) if cfg.variant == "rgbd" else None
+        gaussian_likelihood_(lik, top_z)
         rows = self._prior_rows
         _, mass = rotation_posterior(lik, self._prior[:rows], self._prior_index, self._posterior[: st.num_particles])
         log_w = torch.log(mass.double())
@@ -346,7 +377,8 @@ class PoseRBPF:
             idx = _RESAMPLERS[cfg.resample_method](st.weights, self.generator).to(self.device)
             unique, inverse = torch.unique(idx, return_inverse=True)
             u = unique.numel()
-            torch.div(post[unique], mass[unique, None], out=st.distributions[:u])
+            rows = st.distributions[:u]
+            torch.gather(post, 0, unique[:, None].expand(rows.shape), out=rows).div_(mass[unique, None])
             st.translations = st.translations[idx]
             st.weights = torch.full((n,), 1.0 / n, device=self.device)
             st.index, st.num_unique = inverse, u
@@ -367,10 +399,12 @@ class PoseRBPF:
         t0 = time.perf_counter()
         t = mean_translation(st.translations, st.weights)
         summary = rotation_summary(st.unique)
-        R = rotation_estimate(summary, self.quaternions, t, self._previous_R, math.radians(self.config.neighbourhood_deg))
+        with _single_thread():
+            R = rotation_estimate(summary, self.quaternions, t, self._previous_R,
+                                  math.radians(self.config.neighbourhood_deg))
+            entropy = float(summary_entropy(summary))
         st.prev_mean, st.mean = st.mean, t
         self._previous_R = R
-        entropy = float(summary_entropy(summary))
         self._tick("estimate", t0)
         diag = dict(self._diag, entropy=entropy, lost=self.lost, unique=st.num_unique, timings=dict(self._timings))
         return Estimate(R, t, self.lost, diag)
