@@ -19,6 +19,11 @@ from rbpf.rotations import markley_average, matrix_to_quaternion, quaternion_to_
 
 __all__ = ["Estimate", "mean_translation", "rotation_summary", "summary_entropy", "rotation_estimate"]
 
+#: The estimate leaves the previous estimate's neighbourhood for the global mode when the neighbourhood's
+#: best bin holds less than this share of the mode's mass (a mode of a symmetry stays put; a wrong start or
+#: a lost track does not lock the estimate, whose likelihood floor keeps every bin above 0).
+REFOCUS_RATIO = 0.5
+
 
 @dataclass
 class Estimate:
@@ -79,7 +84,7 @@ def rotation_estimate(summary: Tensor, quaternions: Tensor, t: Tensor, previous:
                       neighbourhood: float) -> Tensor:
     """Rotation expectation: the Markley average of the (egocentric) grid rotations within ``neighbourhood``
     of the previous estimate, weighted by the summary; around the summary's argmax on the first frame (or
-    when the neighbourhood holds no mass).
+    when the neighbourhood's best bin is below ``REFOCUS_RATIO`` of the argmax's).
 
     Args:
         summary: summary distribution over allocentric bins.
@@ -99,7 +104,7 @@ def rotation_estimate(summary: Tensor, quaternions: Tensor, t: Tensor, previous:
     if previous is not None:
         ref = matrix_to_quaternion(ray.T @ previous.double()).to(quaternions)
         mask = (quaternions @ ref).abs() >= half_cos
-        if not (summary[mask] > 0).any():
+        if not mask.any() or not bool(summary[mask].max() >= REFOCUS_RATIO * summary.max()):  # mode moved away
             mask = None
     if mask is None:
         ref = quaternions[summary.argmax()]

@@ -1,0 +1,64 @@
+# Tracking: python -m trainers.track filter=<rgb|rgbd|plusplus|gt_box|single_frame> object=<name>
+#           preset=<smoke|cpu|paper> data=<synthetic|synthetic_easy|synthetic_hard|ycbv|tless|ycb_video>
+# Sweeps:   python -m trainers.track -m experiment=<ablate_particles|ablate_variants|...> [hydra/launcher=joblib]
+# Reads the encoder + codebook of paths.models (train them with python -m trainers.train object=... preset=...),
+# tracks one sequence and writes estimates.csv (BOP results format), metrics.json, diagnostics.csv,
+# distances.npz and plots into the run folder.
+defaults:
+  - _self_
+  - object: default
+  - data: synthetic
+  - filter: rgb
+  - preset: cpu
+  - preset/track: ${preset}
+  - experiment: null
+
+preset_name: ???          # set by the preset
+seed: 0
+device: cpu
+
+paths:
+  outputs: outputs
+  models: ${paths.outputs}/models/${object.name}/${preset_name}   # encoder.pt, codebook.pt (trainers.train)
+  sequences: ${paths.outputs}/sequences                          # cache of rendered synthetic sequences
+
+track:
+  obj_id: null            # object id in the dataset; null → data.obj_id (BOP / YCB-Video), 1 for synthetic
+  max_frames: null        # track only the first frames (null → all)
+  progress: true          # tqdm progress bar
+
+# Detector stand-in: init / re-init boxes are the dataset's annotated 2D box of the object (never its pose),
+# optionally jittered; the filter never sees ground truth otherwise. A frame whose visible fraction is below
+# min_visib_fract (e.g. fully occluded) has no box, like a detector miss.
+boxes:
+  kind: visib             # visib: box of the visible mask | obj: full silhouette (BOP readers; YCB-Video
+                          # in the PoseCNN layout has one box, its -box.txt)
+  min_visib_fract: 0.1
+  centre_noise: 0.0       # std of the box-centre shift per axis, share of the box side
+  scale_noise: 0.0        # std of the relative change of the box size
+  init_depth_spread: 0.25 # (re-)init depth hypotheses within z_box · [1 ∓ spread], z_box from the box size
+                          # (filter.box_fill); null → the fixed filter.init_z_range
+  seed: ${seed}
+
+evaluation:
+  coverage: true          # rotation-coverage-percentile curves (filter vs Gaussian baseline around the estimate)
+  baseline_sigma_deg: 10.0
+  vsd: false              # VSD recall (renders the model twice per frame; needs depth)
+  vsd_delta: 0.015        # metres
+  vsd_tau: 0.02           # metres
+  distribution_frame: null   # frame index of the rotation-distribution plot (null → middle frame)
+
+output:
+  save_overlay: false     # overlay.gif: GT box red, particle RoIs green, model rendered at the estimate
+  overlay_every: 1        # every n-th frame into the GIF
+  overlay_fps: 10.0
+  plots: true             # auc_add.png, auc_adds.png, coverage.png, rotation_distribution.png
+
+hydra:
+  run:
+    dir: ${paths.outputs}/track/${object.name}/${filter.variant}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: ${paths.outputs}/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

@@ -1,0 +1,68 @@
+"""Shared fixtures: a small auto-encoder of the default object trained from scratch (smoke network, more
+steps), its codebook, and a short synthetic sequence with one full-occlusion span — all in a session tmp dir,
+so the tracking tests are reproducible on a fresh clone (they never read outputs/)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+
+#: The test encoder: the smoke network trained longer than the smoke preset (40 steps learn nothing that
+#: tracks), ~2 minutes on 2 idle cores including the 15° codebook.
+TRAIN_OVERRIDES = ["object=default", "preset=smoke", "trainer.max_steps=600", "trainer.val_check_interval=600",
+                   "trainer.ckpt_every_n_steps=600", "data.batch_size=16", "codebook.evaluate=false", "resume=false"]
+
+#: The test sequence: 36 frames at 320×240 (focal halved with the size), slow motion, no moving occluders,
+#: the object fully hidden in frames 18–23.
+OCCLUSION = (18, 6)
+SEQUENCE_OVERRIDES = ["data=synthetic_easy", "data.n_frames=36", "data.width=320", "data.height=240",
+                      "data.fx=286.2", "data.fy=286.8", f"data.full_occlusion=[[{OCCLUSION[0]},{OCCLUSION[1]}]]",
+                      "data.occlusion_ramp=3", "data.seed=3"]
+
+
+def compose(config_name: str, overrides: list[str], hydra_config: bool = False):
+    """Compose ``conf/<config_name>.yaml`` with overrides (Hydra's compose API, no run folder)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(CONF_DIR, version_base="1.3"):
+        return hydra_compose(config_name, overrides=overrides, return_hydra_config=hydra_config)
+
+
+@pytest.fixture(scope="session")
+def trained_models(tmp_path_factory) -> Path:
+    """Folder with ``encoder.pt`` + ``codebook.pt`` of the default object, trained here by trainers.train."""
+    from trainers.train import train
+
+    root = tmp_path_factory.mktemp("models")
+    cfg = compose("train", TRAIN_OVERRIDES + [f"paths.models={root / 'models'}"])
+    train(cfg, root / "run")
+    models = root / "models"
+    assert (models / "encoder.pt").is_file() and (models / "codebook.pt").is_file()
+    return models
+
+
+@pytest.fixture(scope="session")
+def sequence_cache(tmp_path_factory) -> Path:
+    """``paths.sequences`` with the test sequence already rendered (trainers.track re-uses the cache)."""
+    from omegaconf import OmegaConf
+
+    from rbpf.objects import load_object
+    from trainers.track import sequence_config, synthetic_scene
+
+    root = tmp_path_factory.mktemp("sequences")
+    cfg = compose("track", SEQUENCE_OVERRIDES)
+    obj = load_object(OmegaConf.to_container(cfg.object, resolve=True))
+    scene = synthetic_scene(sequence_config(cfg), obj, root)
+    assert (scene / "sequence_config.json").is_file()
+    return root
+
+
+@pytest.fixture(scope="session")
+def track_overrides(trained_models, sequence_cache) -> list[str]:
+    """Overrides that point trainers.track at the test encoder and the test sequence (smoke preset)."""
+    return ["preset=smoke", f"paths.models={trained_models}", f"paths.sequences={sequence_cache}",
+            "track.progress=false"] + SEQUENCE_OVERRIDES

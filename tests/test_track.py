@@ -1,0 +1,203 @@
+"""trainers.track: config composition of every variant / preset / experiment, the BOP results CSV, the
+detector stand-in, the end-to-end run on a tiny sequence, and the failure policy (single run vs multirun)."""
+
+import json
+from dataclasses import fields
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import CONF_DIR, compose
+from datamodules.synthetic import SequenceConfig
+from rbpf.evaluation import FrameRecord
+from rbpf.filter import FilterConfig
+from rbpf.frame import ObjectAnnotation
+from trainers.track import (STAGES, filter_settings, read_estimates, stand_in_box, track, write_estimates)
+
+REPO = Path(__file__).resolve().parents[1]
+VARIANTS = ("rgb", "rgbd", "plusplus", "gt_box", "single_frame")
+EXPERIMENTS = sorted(p.stem for p in (Path(CONF_DIR) / "experiment").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_every_variant_composes_into_a_valid_filter_config(variant):
+    cfg = compose("track", [f"filter={variant}", "preset=cpu"])
+    values, source = filter_settings(cfg)
+    assert values["variant"] == variant
+    base, _ = filter_settings(compose("track", ["filter=rgb", "preset=cpu"]))
+    assert set(values) == set(base)  # every variant inherits the full key set of rgb.yaml
+    assert set(base) == {f.name for f in fields(FilterConfig)}  # rgb.yaml spells out every FilterConfig key
+    if variant == "single_frame":
+        assert {"similarity_sigma", "lost_threshold", "box_fill", "bf16_encoder"} <= set(values)
+    else:
+        assert FilterConfig.from_dict(values).variant == variant
+    assert (source is not None) == (variant == "plusplus")
+    if source is not None:
+        assert source["kind"] == "noisy_gt" and {"rotation_noise_deg", "translation_noise", "dropout", "seed"} <= set(source)
+
+
+@pytest.mark.parametrize("preset,particles", [("smoke", 20), ("cpu", 100), ("paper", 200)])
+def test_preset_selects_the_filter_numbers_and_keeps_data_a_sequence_config(preset, particles):
+    cfg = compose("track", [f"preset={preset}", "filter=rgbd"])
+    assert cfg.preset_name == preset and cfg.filter.num_particles == particles and cfg.filter.variant == "rgbd"
+    assert cfg.paths.models == f"outputs/models/default/{preset}"
+    SequenceConfig.from_mapping(dict(cfg.data))  # no training keys leak into the tracking data node
+    assert cfg.filter.num_particles == compose("track", [f"preset={preset}", "filter=single_frame"]).filter.num_particles
+
+
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_every_experiment_defines_a_sweep_whose_jobs_compose(experiment):
+    cfg = compose("track", [f"experiment={experiment}"], hydra_config=True)
+    params = dict(cfg.hydra.sweeper.params)
+    assert params, f"experiment {experiment} sets no hydra.sweeper.params"
+    for key, values in params.items():
+        choices = str(values).split(",")
+        assert len(choices) >= 3
+        for value in choices:
+            job = compose("track", [f"experiment={experiment}", f"{key}={value}"])
+            values_, _ = filter_settings(job)
+            if values_["variant"] != "single_frame":
+                FilterConfig.from_dict(values_)
+
+
+def test_particle_and_variant_sweeps_are_the_papers():
+    p = compose("track", ["experiment=ablate_particles"], hydra_config=True).hydra.sweeper.params
+    assert p["filter.num_particles"] == "50,100,200,400"
+    v = compose("track", ["experiment=ablate_variants"], hydra_config=True).hydra.sweeper.params
+    assert set(v["filter"].split(",")) == {"single_frame", "rgb", "rgbd", "plusplus"}
+
+
+def test_run_and_sweep_folders_follow_the_layout():
+    cfg = compose("track", ["filter=rgbd"], hydra_config=True)
+    assert cfg.hydra.run.dir.startswith("outputs/track/default/rgbd/")
+    from omegaconf import OmegaConf
+
+    assert cfg.hydra.sweep.dir.startswith("outputs/multirun/")
+    assert OmegaConf.to_container(cfg.hydra.sweep)["subdir"] == "${hydra.job.num}"
+    assert cfg.hydra.job.chdir is False
+
+
+def test_estimates_csv_round_trip_in_bop_units(tmp_path):
+    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    records = [FrameRecord(3, R, np.array([0.1, -0.02, 0.75]), score=0.8125, time_s=0.25),
+               FrameRecord(4, None, None)]  # no estimate → no row
+    path = write_estimates(tmp_path / "e.csv", records, scene_id=48, obj_id=5)
+    lines = path.read_text().splitlines()
+    assert lines[0] == "scene_id,im_id,obj_id,score,R,t,time"
+    assert len(lines) == 2
+    assert lines[1].split(",")[4].split() == ["0.00000000", "-1.00000000", "0.00000000", "1.00000000", "0.00000000",
+                                              "0.00000000", "0.00000000", "0.00000000", "1.00000000"]
+    assert lines[1].split(",")[5] == "100.0000 -20.0000 750.0000"  # millimetres
+    (row,) = read_estimates(path)
+    assert (row["scene_id"], row["im_id"], row["obj_id"], row["score"], row["time"]) == (48, 3, 5, 0.8125, 0.25)
+    assert np.array_equal(row["R"], R) and np.allclose(row["t"], [0.1, -0.02, 0.75])
+
+
+def test_detector_stand_in_box_noise_and_misses():
+    from omegaconf import OmegaConf
+
+    ann = ObjectAnnotation(1, np.eye(4), np.array([10.0, 20.0, 50.0, 100.0]), visib_fract=0.5)
+    exact = OmegaConf.create({"min_visib_fract": 0.1, "centre_noise": 0.0, "scale_noise": 0.0})
+    assert np.array_equal(stand_in_box(ann, exact, np.random.default_rng(0)), ann.box)
+    hidden = ObjectAnnotation(1, np.eye(4), ann.box, visib_fract=0.05)
+    assert stand_in_box(hidden, exact, np.random.default_rng(0)) is None
+    assert stand_in_box(None, exact, np.random.default_rng(0)) is None
+    noisy = OmegaConf.create({"min_visib_fract": 0.1, "centre_noise": 0.1, "scale_noise": 0.0})
+    a = stand_in_box(ann, noisy, np.random.default_rng(1))
+    b = stand_in_box(ann, noisy, np.random.default_rng(1))
+    assert np.array_equal(a, b) and not np.array_equal(a, ann.box)
+    assert np.allclose(a[2:] - a[:2], [40.0, 80.0])  # centre noise only: same size
+
+
+def test_track_end_to_end_outputs(track_overrides, tmp_path):
+    from datamodules.bop import BopSequence
+    from omegaconf import OmegaConf
+
+    from rbpf.metrics import add
+    from rbpf.objects import load_object
+
+    cfg = compose("track", track_overrides + ["filter=rgb", "track.max_frames=8", "output.save_overlay=true",
+                                              "output.overlay_every=2"])
+    metrics = track(cfg, tmp_path)
+    for name in ("estimates.csv", "metrics.json", "diagnostics.csv", "distances.npz", "auc_add.png", "auc_adds.png",
+                 "coverage.png", "rotation_distribution.png", "overlay.gif"):
+        assert (tmp_path / name).is_file() and (tmp_path / name).stat().st_size > 0, name
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert {"add_auc", "adds_auc", "add_acc_10", "adds_acc_10", "rot_err_deg", "trans_err_cm", "n_frames", "n_lost",
+            "reinit_count", "fps", "variant", "num_particles", "encoder", "coverage"} <= set(saved)
+    assert saved["variant"] == "rgb" and saved["num_particles"] == 20 and saved["n_frames"] == 8
+    assert saved["encoder"]["path"] == str(Path(cfg.paths.models) / "encoder.pt")
+    assert set(saved["coverage"]) == {"filter", "gaussian_baseline", "percentiles"}
+    assert metrics["add_auc"] == saved["add_auc"]
+    # The CSV parses back and its poses (t in mm) reproduce the per-frame ADD of distances.npz.
+    rows = read_estimates(tmp_path / "estimates.csv")
+    assert [r["im_id"] for r in rows] == list(range(8)) and {r["obj_id"] for r in rows} == {1}
+    dist = np.load(tmp_path / "distances.npz")
+    seq = BopSequence.from_scene_dir(Path(metrics["sequence"]), obj_id=1)
+    obj = load_object(OmegaConf.to_container(cfg.object, resolve=True))
+    for row, d in zip(rows, dist["add"]):
+        assert np.allclose(row["R"] @ row["R"].T, np.eye(3), atol=1e-6)
+        gt = seq[row["im_id"]].annotation(1).pose
+        assert add(obj.points, row["R"], row["t"], gt[:3, :3], gt[:3, 3]) == pytest.approx(d, abs=1e-5)
+    lines = (tmp_path / "diagnostics.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    assert {"ess", "max_similarity", "entropy", "lost", "reinit", "step_ms"} <= set(header)
+    assert {f"{s}_ms" for s in STAGES} <= set(header) and len(lines) == 9
+    assert lines[1].split(",")[header.index("reinit")] == "True"  # the first frame initialises
+
+
+def test_gt_box_and_single_frame_have_no_estimate_without_a_box(track_overrides, tmp_path):
+    from conftest import OCCLUSION
+
+    for variant in ("gt_box", "single_frame"):
+        cfg = compose("track", track_overrides + [f"filter={variant}", "output.plots=false", "evaluation.coverage=false"])
+        metrics = track(cfg, tmp_path / variant)
+        ims = [r["im_id"] for r in read_estimates(tmp_path / variant / "estimates.csv")]
+        hidden = set(range(OCCLUSION[0], OCCLUSION[0] + OCCLUSION[1]))
+        assert hidden.isdisjoint(ims) and len(ims) >= 36 - len(hidden) - 6  # the ramps may hide a few more
+        assert metrics["num_particles"] == (None if variant == "single_frame" else 20)
+
+
+def _run_cli(args, cwd):
+    return subprocess.run([sys.executable, "-m", "trainers.track", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_missing_models_fail_a_single_run_in_one_line_but_not_a_sweep(tmp_path):
+    missing = tmp_path / "no_models"
+    single = _run_cli([f"paths.models={missing}", f"hydra.run.dir={tmp_path / 'run'}"], REPO)
+    assert single.returncode == 1
+    last = single.stderr.strip().splitlines()[-1]
+    assert last.startswith("track: TrackError: missing ") and "python -m trainers.train object=default preset=cpu" in last
+    sweep = _run_cli(["-m", f"paths.models={missing}", "filter=rgb,gt_box", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
+                     REPO)
+    assert sweep.returncode == 0, sweep.stderr[-2000:]
+    from trainers.compare import collect_runs
+
+    runs = collect_runs(tmp_path / "sweep")
+    assert [r.status for r in runs] == ["failed", "failed"]
+    assert [r.overrides["filter"] for r in runs] == ["rgb", "gt_box"]
+    status = json.loads((tmp_path / "sweep" / "0" / "status.json").read_text())
+    assert status["status"] == "failed" and "\n" not in status["error"] and "encoder.pt" in status["error"]
+
+
+def test_codebook_of_another_encoder_is_refused(trained_models, tmp_path):
+    import shutil
+
+    from rbpf.autoencoder import load_autoencoder, save_autoencoder
+    from trainers.track import load_models
+
+    shutil.copy(trained_models / "codebook.pt", tmp_path / "codebook.pt")
+    enc = load_autoencoder(trained_models / "encoder.pt")
+    with torch.no_grad():
+        next(enc.parameters()).add_(0.01)
+    save_autoencoder(enc, tmp_path / "encoder.pt")
+    cfg = compose("track", ["preset=smoke", f"paths.models={tmp_path}"])
+    from rbpf.objects import default_object
+
+    with pytest.raises(ValueError, match="not built with"):
+        load_models(cfg, default_object())

@@ -1,0 +1,106 @@
+"""Tracking accuracy on the synthetic test sequence with the encoder trained in the session fixture.
+
+Ground truth is used only for evaluation and (as the detector stand-in) for the 2D boxes. Floors are the
+values measured on this machine with a margin; each test prints what it measured.
+"""
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import OCCLUSION, compose
+from trainers.track import read_estimates, track
+
+PARTICLES = "filter.num_particles=50"
+# Targets, not yet met: the fixture encoder (smoke network, 600 steps) collapses (every code alike), so RGB
+# accuracy and failure detection cannot be shown with it; test_fixture_encoder_tells_rotations_apart says so
+# first. Measured with it: ADD < 10 % on 0 % of frames, never lost; RGB-D and determinism tests pass.
+RGB_ACC_FLOOR = 0.5
+RECOVERY_FRAMES = 6
+
+
+def _run(track_overrides, root: Path, name: str, extra: list[str]) -> dict:
+    cfg = compose("track", track_overrides + [PARTICLES, "output.plots=false"] + extra)
+    run_dir = root / name
+    metrics = track(cfg, run_dir)
+    dist = np.load(run_dir / "distances.npz")
+    with (run_dir / "diagnostics.csv").open() as f:
+        diag = list(csv.DictReader(f))
+    return {"metrics": metrics, "add": dist["add"], "diameter": float(dist["diameter"]), "diag": diag, "dir": run_dir}
+
+
+@pytest.fixture(scope="module")
+def runs(track_overrides, tmp_path_factory):
+    root = tmp_path_factory.mktemp("accuracy")
+    return {"rgb": _run(track_overrides, root, "rgb", ["filter=rgb"]),
+            "rgbd": _run(track_overrides, root, "rgbd", ["filter=rgbd"]),
+            "root": root}
+
+
+def test_fixture_encoder_tells_rotations_apart(trained_models):
+    import torch
+
+    from rbpf.codebook import Codebook
+
+    codes = Codebook.load(trained_models / "codebook.pt").codes
+    sims = codes[torch.randperm(len(codes), generator=torch.Generator().manual_seed(0))[:256]] @ codes.T
+    spread = float(torch.quantile(sims.flatten()[:500000], 0.01))
+    print(f"\n1st percentile of codebook cosine similarities: {spread:.4f}")
+    assert spread < 0.9, f"the fixture encoder collapsed: 99% of codebook pairs have cosine >= {spread:.4f}"
+
+
+def _visible(n: int) -> np.ndarray:
+    hidden = np.zeros(n, bool)
+    hidden[OCCLUSION[0]:OCCLUSION[0] + OCCLUSION[1]] = True
+    return ~hidden
+
+
+def test_rgb_filter_keeps_add_below_a_tenth_of_the_diameter(runs):
+    r = runs["rgb"]
+    ok = r["add"] < 0.1 * r["diameter"]
+    share = float(ok[_visible(len(ok))].mean())
+    print(f"\nRGB: ADD < 10% diameter on {share:.1%} of the visible frames ({ok.mean():.1%} of all); "
+          f"ADD AUC {r['metrics']['add_auc']:.1f}, median rot err {r['metrics']['rot_err_deg']:.1f} deg, "
+          f"trans err {r['metrics']['trans_err_cm']:.2f} cm")
+    assert share >= RGB_ACC_FLOOR
+
+
+def test_rgbd_is_more_accurate_than_rgb_on_the_same_sequence(runs):
+    rgb, rgbd = runs["rgb"], runs["rgbd"]
+    vis = _visible(len(rgb["add"]))
+    mean_rgb, mean_rgbd = float(np.mean(rgb["add"][vis])), float(np.mean(rgbd["add"][vis]))
+    print(f"\nmean ADD on visible frames: RGB {100 * mean_rgb:.2f} cm, RGB-D {100 * mean_rgbd:.2f} cm; "
+          f"AUC RGB {rgb['metrics']['add_auc']:.1f}, RGB-D {rgbd['metrics']['add_auc']:.1f}")
+    assert mean_rgbd < mean_rgb
+    assert rgbd["metrics"]["add_auc"] > rgb["metrics"]["add_auc"]
+
+
+def test_full_occlusion_is_reported_lost_and_tracking_recovers(runs):
+    r = runs["rgb"]
+    start, length = OCCLUSION
+    end = start + length
+    lost = np.array([row["lost"] == "True" for row in r["diag"]])
+    reinit = np.array([row["reinit"] == "True" for row in r["diag"]])
+    ok = r["add"] < 0.1 * r["diameter"]
+    print(f"\nlost frames {np.flatnonzero(lost).tolist()}, re-initialised at {np.flatnonzero(reinit).tolist()}, "
+          f"ADD<10% after the span at {[int(i) for i in np.flatnonzero(ok[end:]) + end][:8]}")
+    assert lost[start:end].any(), "the filter never reported lost while the object was hidden"
+    assert reinit[end:].any(), "no re-initialisation after the occlusion"
+    assert ok[end:end + RECOVERY_FRAMES + 4].any(), "ADD never small again after the occlusion"
+    assert r["metrics"]["reinit_count"] >= 2  # the first frame and at least once after the occlusion
+
+
+def test_same_seed_gives_identical_estimates(runs, track_overrides):
+    again = _run(track_overrides, runs["root"], "rgb_again", ["filter=rgb", "track.max_frames=12"])
+    a = read_estimates(runs["rgb"]["dir"] / "estimates.csv")[:12]
+    b = read_estimates(again["dir"] / "estimates.csv")
+    assert [r["im_id"] for r in a] == [r["im_id"] for r in b] == list(range(12))
+    for ra, rb in zip(a, b):
+        assert np.array_equal(ra["R"], rb["R"]) and np.array_equal(ra["t"], rb["t"]) and ra["score"] == rb["score"]
+    other = _run(track_overrides, runs["root"], "rgb_seed1", ["filter=rgb", "track.max_frames=12", "seed=1"])
+    c = read_estimates(other["dir"] / "estimates.csv")
+    assert any(not np.array_equal(ra["t"], rc["t"]) for ra, rc in zip(a, c))
+    assert json.loads((again["dir"] / "metrics.json").read_text())["n_frames"] == 12
