@@ -13,7 +13,9 @@ defaults:
 
 preset_name: ???          # set by the preset
 seed: 0
-resume: true              # continue from <run dir>/checkpoints/last.ckpt when it exists
+threads: null             # torch intra-op threads of the training process; null → torch's default (all cores)
+resume: true              # continue from <run dir>/checkpoints/last.ckpt when it exists (same config but max_steps)
+reuse: true               # skip training when paths.models/encoder.pt has this config's train key and the codebook loads
 
 paths:
   outputs: outputs
@@ -29,8 +31,11 @@ loss:
   topk_textured: 2000
   topk_textureless: 1000
 
-optim:
+optim:                    # Adam
   lr: 2.0e-4
+  schedule: constant      # constant | cosine (decays to min_lr_ratio · lr at trainer.max_steps)
+  warmup_steps: 0         # linear warm-up
+  min_lr_ratio: 0.0       # cosine only
 
 log:
   image_every: 500        # steps between image grids (input | target | reconstruction)

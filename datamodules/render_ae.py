@@ -1,21 +1,33 @@
-"""Online domain-randomised training pairs for the Augmented Auto-Encoder, rendered on the fly.
+"""Domain-randomised training pairs for the Augmented Auto-Encoder: rendered object views composed with
+background photos, occluder sprites and colour augmentation.
 
-Each sample: a rotation uniform on SO(3) with the object origin at T0 = (0, 0, z0) of the canonical view.
-The *input* is rendered with jittered intrinsics (the crop shifted by up to ±``shift_px`` pixels at 128²,
-scaled proportionally at other sizes, and zoomed by 0.975–1.025), random lights, ``n_distractors``
-procedural occluders placed in front, and a background photo; then, per batch, kornia colour jitter,
-Gaussian noise and blur. The *target* is the same rotation in the canonical view: canonical lights, black
-background, no occluders, centred.
+What is rendered (one GL context per process): for each sample a rotation uniform on SO(3) with the object
+origin at T0 = (0, 0, z0) of the canonical view, twice — the *input view* with random lights at jittered
+intrinsics (the crop shifted by up to ±``shift_px`` pixels at 128², scaled proportionally at other sizes,
+and zoomed by ``scale_range``) as RGB + mask, and the *target* in the canonical view (canonical lights,
+black background, centred). Occluder *sprites*: procedural distractor meshes at random rotations and depths
+in front of the object, rendered centred as RGB + mask.
+
+What is composed per batch (torch, every batch anew): a random background-photo crop under the object mask,
+``n_distractors`` sprites pasted in front at random offsets, then colour jitter, blur and Gaussian noise on
+the whole batch (:func:`batch_augment`).
+
+Pools (optional): with ``pool_size`` the stream keeps that many rendered samples and re-renders
+``pool_refresh`` of them (the oldest) per batch, drawing each batch from the pool; ``augment.sprite_pool``
+does the same for sprites (``sprite_refresh`` per batch). ``None`` renders everything for every sample (the
+paper's recipe). Composition is always redone, so every batch is a new set of inputs.
 
 Convention:
-    Images are float32 ``(B, 3, S, S)`` in [0, 1]. Every worker of every rank draws from its own
-    ``numpy.random.SeedSequence([seed, rank, worker_id])``, so streams are deterministic and distinct.
+    Images are float32 ``(B, 3, S, S)`` in [0, 1]; uint8 arrays ``(N, S, S, 3)`` before composition. Every
+    worker of every rank draws from its own ``numpy.random.SeedSequence([seed, rank, worker_id])``, so
+    streams are deterministic and distinct.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from collections.abc import Iterator
+from dataclasses import dataclass, fields
 
 import lightning.pytorch as pl
 import numpy as np
@@ -28,8 +40,8 @@ from rbpf.camera import Intrinsics
 from rbpf.codebook import CanonicalView, to_tensor_images
 from rbpf.rotations import quaternion_to_matrix
 
-__all__ = ["AugmentConfig", "SampleParams", "PairRenderer", "AEPairStream", "RenderAEDataModule",
-           "batch_augment", "benchmark_stream"]
+__all__ = ["AugmentConfig", "SampleParams", "RenderedViews", "Sprites", "RingPool", "ComposedBatch",
+           "PairRenderer", "compose", "batch_augment", "AEPairStream", "RenderAEDataModule", "benchmark_stream"]
 
 
 @dataclass
@@ -39,14 +51,16 @@ class AugmentConfig:
     Args:
         shift_px: max crop shift in pixels at 128² (scaled with the image size).
         scale_range: crop zoom range.
-        n_distractors: occluders per sample.
+        n_distractors: occluder sprites pasted per sample.
         distractor_pool: distinct occluder meshes per worker (reused; a new mesh costs an upload).
         distractor_depth: occluder depth range as fractions of z0 (in front of the object).
-        distractor_spread: occluder centres uniform within ± this fraction of the half image.
+        distractor_spread: sprite centres uniform within ± this fraction of the half image.
+        sprite_pool: rendered sprites kept per worker (None → fresh sprites for every occluder).
+        sprite_refresh: sprites re-rendered per batch when pooled.
         n_lights: random lights per sample (1..n_lights).
         ambient_range: ambient light range.
         background_prob: share of samples with a photo background (the rest black).
-        brightness, contrast, saturation, hue: kornia ColorJitter strengths.
+        brightness, contrast, saturation, hue: colour jitter strengths (relative; hue in turns).
         jitter_prob: probability of colour jitter per image.
         noise_std, noise_prob: Gaussian noise.
         blur_prob, blur_sigma: Gaussian blur (5×5 kernel).
@@ -58,6 +72,8 @@ class AugmentConfig:
     distractor_pool: int = 24
     distractor_depth: tuple = (0.7, 0.95)
     distractor_spread: float = 1.5
+    sprite_pool: int | None = None
+    sprite_refresh: int = 8
     n_lights: int = 2
     ambient_range: tuple = (0.1, 0.5)
     background_prob: float = 1.0
@@ -71,12 +87,17 @@ class AugmentConfig:
     blur_prob: float = 0.3
     blur_sigma: tuple = (0.1, 1.2)
 
+    def __post_init__(self) -> None:
+        if self.sprite_pool is not None and not 1 <= self.sprite_refresh <= self.sprite_pool:
+            raise ValueError(f"augment.sprite_refresh must be in [1, sprite_pool={self.sprite_pool}], "
+                             f"got {self.sprite_refresh}")
+
 
 @dataclass
 class SampleParams:
-    """Everything random about one training pair.
+    """The random parameters of one rendered input view.
 
-    Shape: rotation (3, 3); distractor_poses (n, 4, 4); background (S, S, 3) uint8 or None
+    Shape: rotation (3, 3)
     """
 
     rotation: np.ndarray
@@ -85,9 +106,85 @@ class SampleParams:
     scale: float
     lights: list
     ambient: float
-    distractor_ids: list
-    distractor_poses: np.ndarray
-    background: np.ndarray | None
+
+
+@dataclass
+class RenderedViews:
+    """Rendered object views before composition (a pool's content).
+
+    Shape: rotation (N, 3, 3) float64; shift (N, 2) px; scale (N,); image (N, S, S, 3) uint8 (input view,
+    black where empty); mask (N, S, S) bool (object pixels of the input view); target (N, S, S, 3) uint8
+    """
+
+    rotation: np.ndarray
+    shift: np.ndarray
+    scale: np.ndarray
+    image: np.ndarray
+    mask: np.ndarray
+    target: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.rotation)
+
+
+@dataclass
+class Sprites:
+    """Rendered occluders, centred. Shape: image (N, S, S, 3) uint8; mask (N, S, S) bool"""
+
+    image: np.ndarray
+    mask: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.image)
+
+
+def _take(items, idx):
+    return type(items)(**{f.name: getattr(items, f.name)[idx] for f in fields(items)})
+
+
+class RingPool:
+    """A fixed-size pool of rendered items refreshed oldest-first.
+
+    Args:
+        items: the initial content (:class:`RenderedViews` or :class:`Sprites`); its length is the pool size.
+    """
+
+    def __init__(self, items) -> None:
+        self.items, self.next = items, 0
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def refresh(self, new) -> None:
+        """Overwrite the ``len(new)`` oldest entries with ``new``."""
+        slots = (self.next + np.arange(len(new))) % len(self)
+        for f in fields(self.items):
+            getattr(self.items, f.name)[slots] = getattr(new, f.name)
+        self.next = int((self.next + len(new)) % len(self))
+
+    def draw(self, rng: np.random.Generator, n: int, replace: bool = False):
+        """``n`` entries drawn uniformly (without replacement unless ``replace``)."""
+        return _take(self.items, rng.choice(len(self), n, replace=replace))
+
+
+@dataclass
+class ComposedBatch:
+    """One training batch and what it was made of.
+
+    Shape: input, composite, target, background (B, 3, S, S) float32 in [0, 1] (``composite`` is ``input``
+    before colour augmentation); rotation (B, 3, 3) float64; object_mask, occluder_mask (B, S, S) bool
+    (object pixels of the input view, pixels of pasted sprites); shift (B, 2) px; scale (B,)
+    """
+
+    input: Tensor
+    composite: Tensor
+    target: Tensor
+    background: Tensor
+    rotation: Tensor
+    object_mask: Tensor
+    occluder_mask: Tensor
+    shift: Tensor
+    scale: Tensor
 
 
 def _random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -96,14 +193,15 @@ def _random_rotation(rng: np.random.Generator) -> np.ndarray:
 
 
 class PairRenderer:
-    """Renders (input, target) pairs; owns a lazily created :class:`rbpf.render.Renderer` (one per process).
+    """Renders object views and occluder sprites; owns a lazily created :class:`rbpf.render.Renderer` (one
+    per process).
 
     Args:
         obj: target :class:`rbpf.objects.ObjectModel`.
         view: canonical view.
         augment: :class:`AugmentConfig`.
         backgrounds: background source (None → no photos).
-        rng: generator for the distractor pool.
+        rng: generator for the distractor meshes.
     """
 
     def __init__(self, obj, view: CanonicalView, augment: AugmentConfig, backgrounds: BackgroundSource | None,
@@ -123,7 +221,7 @@ class PairRenderer:
         return self._renderer
 
     def sample_params(self, rng: np.random.Generator) -> SampleParams:
-        """Draw one sample's random parameters."""
+        """Draw one input view's random parameters."""
         from rbpf.render import random_lights
 
         a, v, S = self.aug, self.view, self.view.size
@@ -132,68 +230,165 @@ class PairRenderer:
         scale = float(rng.uniform(*a.scale_range))
         c, half = (S - 1) / 2, S / (2.0 * scale)  # image centre; the full image is the box [-0.5, S - 0.5]
         box = (c + dx - half, c + dy - half, c + dx + half, c + dy + half)
-        K_in = v.intrinsics.crop(box, S)
-        poses, ids = [], []
-        for _ in range(a.n_distractors):
-            ids.append(int(rng.integers(len(self.distractors))))
-            z = v.z0 * rng.uniform(*a.distractor_depth)
-            uv = (S / 2) * a.distractor_spread * rng.uniform(-1, 1, 2)  # offset from the centre, pixels
-            T = np.eye(4)
-            T[:3, :3] = _random_rotation(rng)
-            T[:3, 3] = (uv[0] * z / v.focal, uv[1] * z / v.focal, z)
-            poses.append(T)
-        background = None
-        if self.backgrounds is not None and rng.random() < a.background_prob:
-            background = self.backgrounds.sample(rng, S)
-        return SampleParams(
-            rotation=_random_rotation(rng), input_intrinsics=K_in, shift=(float(dx), float(dy)), scale=scale,
-            lights=random_lights(rng, int(rng.integers(1, a.n_lights + 1))),
-            ambient=float(rng.uniform(*a.ambient_range)), distractor_ids=ids,
-            distractor_poses=np.stack(poses) if poses else np.zeros((0, 4, 4)), background=background,
-        )
+        return SampleParams(rotation=_random_rotation(rng), input_intrinsics=v.intrinsics.crop(box, S),
+                            shift=(float(dx), float(dy)), scale=scale,
+                            lights=random_lights(rng, int(rng.integers(1, a.n_lights + 1))),
+                            ambient=float(rng.uniform(*a.ambient_range)))
 
     def target_pose(self, params: SampleParams) -> np.ndarray:
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = params.rotation, self.view.t0
         return T
 
-    def render_pair(self, params: SampleParams) -> tuple[np.ndarray, np.ndarray]:
-        """Input (augmented scene, before batch colour augmentation) and clean target.
+    def render_views(self, rng: np.random.Generator, n: int) -> RenderedViews:
+        """``n`` new samples: input view (random lights, jittered intrinsics) and canonical target each."""
+        S = self.view.size
+        out = RenderedViews(np.zeros((n, 3, 3)), np.zeros((n, 2)), np.zeros(n), np.zeros((n, S, S, 3), np.uint8),
+                            np.zeros((n, S, S), bool), np.zeros((n, S, S, 3), np.uint8))
+        for i in range(n):
+            p = self.sample_params(rng)
+            T = self.target_pose(p)
+            inp = self.renderer.render([(self.obj, T)], p.input_intrinsics, lights=p.lights, ambient=p.ambient)
+            out.image[i], out.mask[i] = inp.color, inp.depth > 0
+            out.target[i] = self.renderer.render([(self.obj, T)], self.view.intrinsics).color
+            out.rotation[i], out.shift[i], out.scale[i] = p.rotation, p.shift, p.scale
+        return out
 
-        Shape: → (S, S, 3) uint8 each
-        """
-        T = self.target_pose(params)
-        scene = [(self.obj, T)] + [(self.distractors[i], P) for i, P in zip(params.distractor_ids,
-                                                                             params.distractor_poses)]
-        inp = self.renderer.render(scene, params.input_intrinsics, lights=params.lights, ambient=params.ambient,
-                                   background=params.background).color
-        target = self.renderer.render([(self.obj, T)], self.view.intrinsics).color
-        return inp, target
+    def render_sprites(self, rng: np.random.Generator, n: int) -> Sprites:
+        """``n`` occluders (random mesh, rotation, lights, depth in ``distractor_depth`` · z0), centred."""
+        from rbpf.render import random_lights
+
+        a, v, S = self.aug, self.view, self.view.size
+        out = Sprites(np.zeros((n, S, S, 3), np.uint8), np.zeros((n, S, S), bool))
+        for i in range(n):
+            T = np.eye(4)
+            T[:3, :3], T[2, 3] = _random_rotation(rng), v.z0 * rng.uniform(*a.distractor_depth)
+            mesh = self.distractors[int(rng.integers(len(self.distractors)))]
+            r = self.renderer.render([(mesh, T)], v.intrinsics, lights=random_lights(rng, int(rng.integers(1, a.n_lights + 1))),
+                                     ambient=float(rng.uniform(*a.ambient_range)))
+            out.image[i], out.mask[i] = r.color, r.depth > 0
+        return out
+
+
+def _paste(canvas: Tensor, cover: Tensor, image: Tensor, mask: Tensor, dx: int, dy: int) -> None:
+    """Paste ``image`` where ``mask`` (shifted by integer ``dx, dy`` pixels, clipped) over ``canvas``; mark
+    ``cover``. Shape: canvas, image (3, S, S); cover, mask (S, S)"""
+    S = canvas.shape[-1]
+    if abs(dx) >= S or abs(dy) >= S:
+        return
+    dst = (slice(max(dy, 0), S + min(dy, 0)), slice(max(dx, 0), S + min(dx, 0)))
+    src = (slice(max(-dy, 0), S - max(dy, 0)), slice(max(-dx, 0), S - max(dx, 0)))
+    m = mask[src]
+    canvas[(slice(None), *dst)] = torch.where(m, image[(slice(None), *src)], canvas[(slice(None), *dst)])
+    cover[dst] |= m
+
+
+def compose(views: RenderedViews, sprites: Sprites, backgrounds: BackgroundSource | None, aug: AugmentConfig,
+            rng: np.random.Generator) -> ComposedBatch:
+    """Compose a batch: background crops under the object masks, ``aug.n_distractors`` sprites per sample
+    pasted in front at random offsets (centres within ± ``distractor_spread`` half images), then
+    :func:`batch_augment`.
+
+    Args:
+        views: the batch's rendered views (B samples).
+        sprites: at least ``B · n_distractors`` sprites, used in order.
+        backgrounds: photo crops (None → black).
+
+    Returns:
+        :class:`ComposedBatch`.
+    """
+    B, S = len(views), views.image.shape[1]
+    obj, target = to_tensor_images(views.image), to_tensor_images(views.target)
+    mask = torch.from_numpy(views.mask)
+    background = torch.zeros(B, 3, S, S)
+    for b in range(B):
+        if backgrounds is not None and rng.random() < aug.background_prob:
+            background[b] = to_tensor_images(backgrounds.sample(rng, S)[None])[0]
+    canvas = torch.where(mask[:, None], obj, background)
+    cover = torch.zeros(B, S, S, dtype=torch.bool)
+    n = aug.n_distractors
+    if n:
+        if len(sprites) < B * n:
+            raise ValueError(f"compose needs {B * n} sprites for {B} samples × {n} occluders, got {len(sprites)}")
+        images, masks = to_tensor_images(sprites.image[: B * n]), torch.from_numpy(sprites.mask[: B * n])
+        offsets = np.rint(rng.uniform(-1, 1, (B, n, 2)) * aug.distractor_spread * S / 2).astype(int)
+        for b in range(B):
+            for j in range(n):
+                k = b * n + j
+                _paste(canvas[b], cover[b], images[k], masks[k], int(offsets[b, j, 0]), int(offsets[b, j, 1]))
+    return ComposedBatch(
+        input=batch_augment(canvas, aug, int(rng.integers(2**62))), composite=canvas, target=target,
+        background=background, rotation=torch.from_numpy(views.rotation), object_mask=mask,
+        occluder_mask=cover, shift=torch.from_numpy(views.shift), scale=torch.from_numpy(views.scale))
+
+
+_RGB_TO_YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
+
+
+def _hue_matrices(angle: Tensor) -> Tensor:
+    """RGB → RGB hue rotations by ``angle`` radians about the luma axis (in YIQ). Shape: (B,) → (B, 3, 3)"""
+    cos, sin = angle.cos(), angle.sin()
+    rot = torch.zeros(len(angle), 3, 3)
+    rot[:, 0, 0], rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = 1, cos, -sin, sin, cos
+    return torch.linalg.inv(_RGB_TO_YIQ) @ rot @ _RGB_TO_YIQ
+
+
+def _gaussian_blur(x: Tensor, sigma: Tensor) -> Tensor:
+    """Separable 5-tap Gaussian blur with one sigma per image (reflect padding), as weighted sums of shifted
+    copies. Shape: (B, 3, H, W), (B,) → (B, 3, H, W)"""
+    B, _, H, W = x.shape
+    taps = torch.arange(-2, 3, dtype=x.dtype)
+    k = torch.exp(-taps.square() / (2 * sigma[:, None].square()))
+    k = (k / k.sum(1, keepdim=True)).view(B, 5, 1, 1, 1)
+    p = torch.nn.functional.pad(x, (2, 2, 2, 2), mode="reflect")
+    p = sum(k[:, t] * p[..., :, t:t + W] for t in range(5))
+    return sum(k[:, t] * p[..., t:t + H, :] for t in range(5))
 
 
 def batch_augment(images: Tensor, aug: AugmentConfig, seed: int) -> Tensor:
-    """kornia colour jitter (HSV), Gaussian noise and blur on a whole batch, seeded without touching the
-    global RNG state.
+    """Colour jitter (with probability ``jitter_prob``: brightness gain, contrast about the mean grey,
+    saturation about the per-pixel grey, hue rotation by up to ±``hue`` turns), Gaussian blur and Gaussian
+    noise on a whole batch, one random draw per image from a generator seeded with ``seed`` (the global RNG
+    state is untouched).
 
     Shape: (B, 3, S, S) in [0, 1] → (B, 3, S, S) in [0, 1]
     """
-    import kornia.augmentation as K
+    g = torch.Generator().manual_seed(int(seed) % 2**63)
+    x = images.float()
+    B = x.shape[0]
 
-    ops = [K.ColorJitter(aug.brightness, aug.contrast, aug.saturation, aug.hue, p=aug.jitter_prob)]
+    def uniform(lo: float, hi: float) -> Tensor:
+        return torch.empty(B).uniform_(lo, hi, generator=g)
+
+    def chosen(p: float) -> Tensor:
+        return (torch.rand(B, generator=g) < p).view(B, 1, 1, 1)
+
+    luma = _RGB_TO_YIQ[0].view(1, 3, 1, 1)
+    j = x * uniform(1 - aug.brightness, 1 + aug.brightness).view(B, 1, 1, 1)
+    mean = (j * luma).sum(1, keepdim=True).mean((2, 3), keepdim=True)
+    j = (j - mean) * uniform(1 - aug.contrast, 1 + aug.contrast).view(B, 1, 1, 1) + mean
+    grey = (j * luma).sum(1, keepdim=True)
+    j = (j - grey) * uniform(1 - aug.saturation, 1 + aug.saturation).view(B, 1, 1, 1) + grey
+    j = torch.einsum("bij,bjhw->bihw", _hue_matrices(uniform(-aug.hue, aug.hue) * 2 * torch.pi), j)
+    x = torch.where(chosen(aug.jitter_prob), j, x).clamp(0.0, 1.0)
     if aug.blur_prob > 0:
-        ops.append(K.RandomGaussianBlur((5, 5), tuple(aug.blur_sigma), p=aug.blur_prob))
+        x = torch.where(chosen(aug.blur_prob), _gaussian_blur(x, uniform(*aug.blur_sigma)), x)
     if aug.noise_prob > 0 and aug.noise_std > 0:
-        ops.append(K.RandomGaussianNoise(std=aug.noise_std, p=aug.noise_prob))
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        out = K.AugmentationSequential(*ops)(images)
-    return out.clamp_(0.0, 1.0)
+        noise = torch.randn(x.shape, generator=g) * aug.noise_std
+        x = torch.where(chosen(aug.noise_prob), x + noise, x)
+    return x.clamp_(0.0, 1.0)
+
+
+def fresh_batch(pr: PairRenderer, rng: np.random.Generator, n: int) -> ComposedBatch:
+    """``n`` samples rendered and composed from scratch (no pools): held-out sets."""
+    views = pr.render_views(rng, n)
+    return compose(views, pr.render_sprites(rng, n * pr.aug.n_distractors), pr.backgrounds, pr.aug, rng)
 
 
 class AEPairStream(IterableDataset):
     """An endless (or ``n_batches``-long) stream of whole batches ``(input, target)``.
 
-    Use with ``DataLoader(stream, batch_size=None)``. The renderer is created inside each worker.
+    Use with ``DataLoader(stream, batch_size=None)``. The renderer (and the pools) live inside each worker.
 
     Args:
         obj, view, augment: see :class:`PairRenderer`.
@@ -201,15 +396,24 @@ class AEPairStream(IterableDataset):
         batch_size: images per batch.
         seed, rank: stream identity (combined with the worker id).
         n_batches: finite length (a fixed held-out set when set), None → endless.
+        pool_size: rendered samples kept per worker (None → every sample rendered for its batch).
+        pool_refresh: samples re-rendered per batch when pooled.
 
     Shape: yields (B, 3, S, S) float32, (B, 3, S, S) float32
     """
 
     def __init__(self, obj, view: CanonicalView, augment: AugmentConfig, background_spec: dict | None,
-                 batch_size: int, seed: int, rank: int = 0, n_batches: int | None = None) -> None:
+                 batch_size: int, seed: int, rank: int = 0, n_batches: int | None = None,
+                 pool_size: int | None = None, pool_refresh: int | None = None) -> None:
         super().__init__()
+        if pool_size is not None and not (int(pool_size) >= int(batch_size) and pool_refresh is not None
+                                          and 1 <= int(pool_refresh) <= int(pool_size)):
+            raise ValueError(f"data.pool_size must be >= batch_size ({batch_size}) and data.pool_refresh in "
+                             f"[1, pool_size], got pool_size={pool_size}, pool_refresh={pool_refresh}")
         self.obj, self.view, self.augment, self.background_spec = obj, view, augment, background_spec
         self.batch_size, self.seed, self.rank, self.n_batches = int(batch_size), int(seed), int(rank), n_batches
+        self.pool_size = None if pool_size is None else int(pool_size)
+        self.pool_refresh = None if pool_refresh is None else int(pool_refresh)
 
     def pair_renderer(self, worker_id: int = 0) -> tuple[PairRenderer, np.random.Generator]:
         """A :class:`PairRenderer` and sample generator for one worker of this stream."""
@@ -218,30 +422,54 @@ class AEPairStream(IterableDataset):
         bgs = BackgroundSource.from_config(**self.background_spec) if self.background_spec is not None else None
         return PairRenderer(self.obj, self.view, self.augment, bgs, pool_rng), rng
 
-    def __iter__(self):
-        info = get_worker_info()
-        worker_id, n_workers = (info.id, info.num_workers) if info is not None else (0, 1)
+    def batches(self, worker_id: int = 0, n_workers: int = 1) -> Iterator[ComposedBatch]:
+        """This worker's share of the stream as :class:`ComposedBatch` es."""
         pr, rng = self.pair_renderer(worker_id)
+        a, B = self.augment, self.batch_size
+        views = None if self.pool_size is None else RingPool(pr.render_views(rng, self.pool_size))
+        sprites = None
+        if a.n_distractors and a.sprite_pool is not None:
+            sprites = RingPool(pr.render_sprites(rng, a.sprite_pool))
         count = None if self.n_batches is None else len(range(worker_id, self.n_batches, n_workers))
         produced = 0
         while count is None or produced < count:
-            pairs = [pr.render_pair(pr.sample_params(rng)) for _ in range(self.batch_size)]
-            inp = to_tensor_images(np.stack([p[0] for p in pairs]))
-            target = to_tensor_images(np.stack([p[1] for p in pairs]))
-            yield batch_augment(inp, self.augment, int(rng.integers(2**62))), target
+            if views is None:
+                batch_views = pr.render_views(rng, B)
+            else:
+                if produced:
+                    views.refresh(pr.render_views(rng, self.pool_refresh))
+                batch_views = views.draw(rng, B)
+            if sprites is None:
+                batch_sprites = pr.render_sprites(rng, B * a.n_distractors)
+            else:
+                if produced:
+                    sprites.refresh(pr.render_sprites(rng, a.sprite_refresh))
+                batch_sprites = sprites.draw(rng, B * a.n_distractors, replace=len(sprites) < B * a.n_distractors)
+            yield compose(batch_views, batch_sprites, pr.backgrounds, a, rng)
             produced += 1
+
+    def __iter__(self):
+        info = get_worker_info()
+        worker_id, n_workers = (info.id, info.num_workers) if info is not None else (0, 1)
+        for batch in self.batches(worker_id, n_workers):
+            yield batch.input, batch.target
 
 
 def benchmark_stream(stream: AEPairStream, n_batches: int = 5) -> dict:
-    """Samples per second of one worker (render + augment), after one warm-up batch."""
+    """Samples per second of one worker (render + compose + augment) after the first batch (which fills
+    the pools), and the first batch's seconds."""
     it = iter(stream)
+    t = time.perf_counter()
     next(it)
+    first = time.perf_counter() - t
     t = time.perf_counter()
     for _ in range(n_batches):
         next(it)
     dt = time.perf_counter() - t
-    return {"samples_per_s": n_batches * stream.batch_size / dt, "batch_size": stream.batch_size,
-            "n_batches": n_batches, "size": stream.view.size}
+    return {"samples_per_s": n_batches * stream.batch_size / dt, "first_batch_s": first,
+            "batch_size": stream.batch_size, "n_batches": n_batches, "size": stream.view.size,
+            "pool_size": stream.pool_size, "pool_refresh": stream.pool_refresh,
+            "sprite_pool": stream.augment.sprite_pool}
 
 
 class RenderAEDataModule(pl.LightningDataModule):
@@ -254,30 +482,34 @@ class RenderAEDataModule(pl.LightningDataModule):
         backgrounds: kwargs for :meth:`BackgroundSource.from_config` (``folder``, ``limit``, ``min_scale``,
             ``colour_jitter``); None → black backgrounds.
         batch_size, num_workers, seed: loader settings; the held-out stream uses ``seed + val_seed_offset``.
-        val_batches: held-out batches (fixed across validations).
+        val_batches: held-out batches (fixed across validations; always rendered afresh, no pools).
         mp_context: multiprocessing start method for workers (``spawn``; ``fork`` is faster to start but
             hangs when the parent process already holds a GL context).
+        pool_size, pool_refresh: sample pool of the training stream (see :class:`AEPairStream`).
     """
 
     def __init__(self, obj, view: CanonicalView, augment, backgrounds: dict | None, batch_size: int,
                  num_workers: int = 0, seed: int = 0, val_batches: int = 2, val_seed_offset: int = 100_000,
-                 mp_context: str = "spawn") -> None:
+                 mp_context: str = "spawn", pool_size: int | None = None, pool_refresh: int | None = None) -> None:
         super().__init__()
         self.obj, self.view = obj, view
         self.augment = augment if isinstance(augment, AugmentConfig) else AugmentConfig(**dict(augment))
         self.backgrounds = None if backgrounds is None else dict(backgrounds)
         self.batch_size, self.num_workers, self.seed = int(batch_size), int(num_workers), int(seed)
         self.val_batches, self.val_seed_offset, self.mp_context = int(val_batches), int(val_seed_offset), mp_context
+        self.pool_size, self.pool_refresh = pool_size, pool_refresh
+        self.train_stream()  # validates the pool settings now
 
     def _rank(self) -> int:
         return int(self.trainer.global_rank) if self.trainer is not None else 0
 
     def train_stream(self) -> AEPairStream:
         return AEPairStream(self.obj, self.view, self.augment, self.backgrounds, self.batch_size, self.seed,
-                            self._rank())
+                            self._rank(), pool_size=self.pool_size, pool_refresh=self.pool_refresh)
 
     def val_stream(self) -> AEPairStream:
-        return AEPairStream(self.obj, self.view, self.augment, self.backgrounds, self.batch_size,
+        val_aug = AugmentConfig(**{**self.augment.__dict__, "sprite_pool": None})
+        return AEPairStream(self.obj, self.view, val_aug, self.backgrounds, self.batch_size,
                             self.seed + self.val_seed_offset, self._rank(), n_batches=self.val_batches)
 
     def _loader(self, stream: AEPairStream, workers: int) -> DataLoader:

@@ -24,24 +24,29 @@ class AutoEncoder(nn.Module):
         input_size: side ``S`` of the square input (128 in the paper; must be divisible by 16).
         channels: encoder channel widths (the decoder uses them reversed).
         code_dim: size ``D`` of the latent code.
+        norm: ``None`` (the paper's network) or ``'batch'``: BatchNorm after every convolution but the last
+            decoder layer (trains in far fewer steps; eval mode uses the running statistics).
 
     Shape: x (B, 3, S, S) in [0, 1] → reconstruction (B, 3, S, S) in [0, 1], code (B, D)
     """
 
-    def __init__(self, input_size: int = 128, channels=(128, 256, 256, 512), code_dim: int = 128) -> None:
+    def __init__(self, input_size: int = 128, channels=(128, 256, 256, 512), code_dim: int = 128,
+                 norm: str | None = None) -> None:
         super().__init__()
         channels = tuple(int(c) for c in channels)
         if input_size <= 0 or input_size % 16:
             raise ValueError(f"AutoEncoder input_size must be a positive multiple of 16, got {input_size}")
         if len(channels) != 4 or min(channels) <= 0:
             raise ValueError(f"AutoEncoder channels must be 4 positive widths, got {channels}")
-        self.input_size, self.channels, self.code_dim = int(input_size), channels, int(code_dim)
+        if norm not in (None, "batch"):
+            raise ValueError(f"AutoEncoder norm must be None or 'batch', got {norm!r}")
+        self.input_size, self.channels, self.code_dim, self.norm = int(input_size), channels, int(code_dim), norm
         self.bottleneck = self.input_size // 16
         flat = channels[-1] * self.bottleneck**2
 
         layers, c_in = [], 3
         for c in channels:
-            layers += [nn.Conv2d(c_in, c, 5, stride=2, padding=2), nn.ReLU(inplace=True)]
+            layers += [nn.Conv2d(c_in, c, 5, stride=2, padding=2), *self._norm(c), nn.ReLU(inplace=True)]
             c_in = c
         self.encoder_conv = nn.Sequential(*layers)
         self.encoder_fc = nn.Linear(flat, self.code_dim)
@@ -51,13 +56,17 @@ class AutoEncoder(nn.Module):
         layers, c_in = [], channels[-1]
         for i, c in enumerate(outs):
             layers.append(nn.ConvTranspose2d(c_in, c, 5, stride=2, padding=2, output_padding=1))
-            layers.append(nn.ReLU(inplace=True) if i < len(outs) - 1 else nn.Sigmoid())
+            layers += [*self._norm(c), nn.ReLU(inplace=True)] if i < len(outs) - 1 else [nn.Sigmoid()]
             c_in = c
         self.decoder_conv = nn.Sequential(*layers)
 
+    def _norm(self, c: int) -> list:
+        return [nn.BatchNorm2d(c)] if self.norm == "batch" else []
+
     def hparams(self) -> dict:
         """The constructor arguments (saved with the weights)."""
-        return {"input_size": self.input_size, "channels": list(self.channels), "code_dim": self.code_dim}
+        return {"input_size": self.input_size, "channels": list(self.channels), "code_dim": self.code_dim,
+                "norm": self.norm}
 
     def encode(self, x: Tensor) -> Tensor:
         """Raw (un-normalised) codes. Shape: (B, 3, S, S) → (B, D)"""
@@ -122,7 +131,8 @@ def load_autoencoder(checkpoint_path: str | Path, device="cpu") -> AutoEncoder:
         hparams, state = blob["hparams"], blob["state_dict"]
     elif "hyper_parameters" in blob and "model" in blob["hyper_parameters"]:
         m = blob["hyper_parameters"]["model"]
-        hparams = {"input_size": m["input_size"], "channels": list(m["channels"]), "code_dim": m["code_dim"]}
+        hparams = {"input_size": m["input_size"], "channels": list(m["channels"]), "code_dim": m["code_dim"],
+                   "norm": m.get("norm")}
         state = {k[len("model."):]: v for k, v in blob["state_dict"].items() if k.startswith("model.")}
     else:
         raise ValueError(f"{path} is neither a save_autoencoder file nor an AAEModule Lightning checkpoint")

@@ -67,3 +67,34 @@ def test_save_load_round_trip(tmp_path):
     assert torch.allclose(loaded.encode(x), model.encode(x))
     with pytest.raises(FileNotFoundError, match="not found"):
         load_autoencoder(tmp_path / "missing.pt")
+
+
+def test_cosine_schedule_with_warmup_matches_hand_values():
+    from trainers.autoencoder import AAEModule
+
+    model = {"input_size": 32, "channels": [4, 8, 8, 16], "code_dim": 6}
+    m = AAEModule(model, 10, lr=1e-3, schedule="cosine", warmup_steps=10, total_steps=110, min_lr_ratio=0.1)
+    assert m.lr_factor(0) == pytest.approx(0.1) and m.lr_factor(9) == pytest.approx(1.0)
+    assert m.lr_factor(10) == pytest.approx(1.0)
+    assert m.lr_factor(60) == pytest.approx(0.1 + 0.9 * 0.5)  # half-way: cos(π/2) = 0
+    assert m.lr_factor(110) == pytest.approx(0.1) and m.lr_factor(500) == pytest.approx(0.1)
+    const = AAEModule(model, 10, lr=1e-3)
+    assert const.lr_factor(0) == const.lr_factor(10_000) == 1.0
+    with pytest.raises(ValueError, match="total_steps"):
+        AAEModule(model, 10, schedule="cosine", warmup_steps=10, total_steps=5)
+    with pytest.raises(ValueError, match="optim.schedule"):
+        AAEModule(model, 10, schedule="step")
+
+
+def test_batch_norm_variant_round_trips_with_running_statistics(tmp_path):
+    torch.manual_seed(0)
+    model = AutoEncoder(32, (4, 8, 8, 16), code_dim=6, norm="batch")
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules()) == 4 + 3  # not before the sigmoid
+    model(torch.rand(8, 3, 32, 32))  # one training-mode pass updates the running statistics
+    model.eval()
+    loaded = load_autoencoder(save_autoencoder(model, tmp_path / "bn.pt"))
+    assert loaded.hparams()["norm"] == "batch"
+    x = torch.rand(2, 3, 32, 32)
+    assert torch.allclose(loaded.encode(x), model.encode(x), atol=1e-6)
+    with pytest.raises(ValueError, match="norm"):
+        AutoEncoder(32, (4, 8, 8, 16), norm="layer")

@@ -24,7 +24,25 @@ def test_config_composes_presets_and_topk():
         fuze = compose("train", overrides=["preset=cpu", "object=foam_brick"])
     assert paper.model.input_size == 128 and paper.data.batch_size == 64 and paper.trainer.max_steps == 150000
     assert paper.codebook.grid_step_deg == 5 and paper.optim.lr == pytest.approx(2e-4)
+    # The paper's recipe: every sample (and occluder) rendered online, constant learning rate.
+    assert paper.data.pool_size is None and paper.data.augment.sprite_pool is None
+    assert paper.optim.schedule == "constant"
+    assert fuze.data.pool_size >= fuze.data.batch_size and fuze.optim.schedule == "cosine"
     assert fuze.paths.models == "outputs/models/061_foam_brick/cpu"
+
+
+def test_train_key_ignores_logging_but_not_training_numbers():
+    from rbpf.objects import default_object
+    from trainers.train import train_key
+
+    obj = default_object()
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        base, quiet, lr, steps = (compose("train", overrides=["preset=smoke", *o]) for o in
+                                  ([], ["trainer.enable_progress_bar=true", "log.image_every=7"], ["optim.lr=0.01"],
+                                   ["trainer.max_steps=41"]))
+    assert train_key(base, obj) == train_key(quiet, obj)
+    assert train_key(base, obj) != train_key(lr, obj) and train_key(base, obj) != train_key(steps, obj)
+    assert train_key(base, obj, with_max_steps=False) == train_key(steps, obj, with_max_steps=False)
 
 
 @pytest.mark.slow
@@ -35,8 +53,8 @@ def test_smoke_run_lowers_heldout_loss_and_exports(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     run = tmp_path / "train" / "default" / "smoke"
     metrics = json.loads((run / "metrics.json").read_text())
-    assert metrics["global_step"] == 40
-    assert metrics["heldout_loss_final"] < 0.7 * metrics["heldout_loss_initial"]
+    assert metrics["global_step"] == 40 and metrics["reused"] is False
+    assert metrics["heldout_loss_final"] < 0.7 * metrics["heldout_loss_initial"]  # measured ≈ 0.57
     models = tmp_path / "models" / "default" / "smoke"
     encoder = load_encoder(models / "encoder.pt")
     assert encoder.input_size == 64
@@ -65,3 +83,28 @@ def test_killed_run_resumes_from_last_checkpoint(tmp_path):
     assert second["heldout_loss_initial"] == first["heldout_loss_initial"]
     resumed = torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
     assert any(not torch.equal(weights[k], resumed[k]) for k in weights)
+
+
+@pytest.mark.slow
+def test_matching_train_key_reuses_encoder_and_codebook(tmp_path, capsys):
+    from trainers.train import train
+
+    common = ["codebook.grid_step_deg=45", "codebook.evaluate=false", "trainer.max_steps=4",
+              "trainer.val_check_interval=4", "trainer.ckpt_every_n_steps=4", "data.batch_size=4"]
+    run_dir = tmp_path / "run"
+    first = train(_cfg(tmp_path, *common), run_dir)
+    assert first["reused"] is False and first["global_step"] == 4
+    encoder = tmp_path / "models" / "default" / "smoke" / "encoder.pt"
+    stamp = encoder.stat().st_mtime_ns, (run_dir / "checkpoints" / "last.ckpt").stat().st_mtime_ns
+    capsys.readouterr()
+    again = train(_cfg(tmp_path, *common, "trainer.enable_progress_bar=true"), run_dir)  # logging flags don't count
+    assert again["reused"] is True and "reused" in capsys.readouterr().out
+    assert again["global_step"] == 4 and again["train_key"] == first["train_key"]
+    assert (encoder.stat().st_mtime_ns, (run_dir / "checkpoints" / "last.ckpt").stat().st_mtime_ns) == stamp
+    # Another training number → a new key: trained from scratch (the old checkpoint is not resumed).
+    changed = train(_cfg(tmp_path, *common, "optim.lr=1e-3"), run_dir)
+    assert changed["reused"] is False and changed["start_step"] == 0 and changed["resumed_from"] is None
+    assert changed["train_key"] != first["train_key"] and encoder.stat().st_mtime_ns != stamp[0]
+    # reuse=false forces training even when everything matches.
+    forced = train(_cfg(tmp_path, *common, "optim.lr=1e-3", "reuse=false", "resume=false"), run_dir)
+    assert forced["reused"] is False and forced["global_step"] == 4

@@ -7,6 +7,7 @@ Convention:
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import lightning.pytorch as pl
@@ -30,22 +31,35 @@ def image_grid(inp: Tensor, target: Tensor, recon: Tensor, n: int = 8) -> np.nda
 
 
 class AAEModule(pl.LightningModule):
-    """Trains :class:`rbpf.autoencoder.AutoEncoder` with the top-k L2 loss and Adam.
+    """Trains :class:`rbpf.autoencoder.AutoEncoder` with the top-k L2 loss and Adam (constant or cosine schedule).
 
     Args:
         model: AutoEncoder kwargs (``input_size``, ``channels``, ``code_dim``).
         topk: pixels kept per image by the loss (already scaled to the input size).
-        lr: Adam learning rate.
+        lr: Adam learning rate (peak of the schedule).
         image_every: log an image grid every this many steps (0 → never).
         channels_last: use the channels_last memory format (faster convolutions on CPU and GPU).
+        schedule: ``'constant'`` or ``'cosine'`` (linear warm-up, then cosine decay to ``min_lr_ratio · lr``
+            at ``total_steps``).
+        warmup_steps: linear warm-up steps (both schedules).
+        total_steps: schedule horizon (needed for ``'cosine'``).
+        min_lr_ratio: final learning rate of the cosine schedule relative to ``lr``.
+        resume_key: identity of the training run, stored in checkpoints (see trainers.train).
     """
 
     def __init__(self, model: dict, topk: int, lr: float = 2e-4, image_every: int = 500,
-                 channels_last: bool = True) -> None:
+                 channels_last: bool = True, schedule: str = "constant", warmup_steps: int = 0,
+                 total_steps: int | None = None, min_lr_ratio: float = 0.0, resume_key: str = "") -> None:
         super().__init__()
+        if schedule not in ("constant", "cosine"):
+            raise ValueError(f"optim.schedule must be 'constant' or 'cosine', got {schedule!r}")
+        if schedule == "cosine" and not (total_steps and total_steps > warmup_steps):
+            raise ValueError(f"a cosine schedule needs total_steps > warmup_steps, got {total_steps} and {warmup_steps}")
         self.save_hyperparameters()
         self.model = AutoEncoder(**model)
         self.topk, self.lr, self.image_every, self.channels_last = int(topk), float(lr), int(image_every), channels_last
+        self.schedule, self.warmup_steps, self.total_steps = schedule, int(warmup_steps), total_steps
+        self.min_lr_ratio, self.resume_key = float(min_lr_ratio), resume_key
         if channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         self.start_step: int | None = None
@@ -64,6 +78,7 @@ class AAEModule(pl.LightningModule):
         recon, _ = self(inp)
         loss = topk_l2_loss(recon, target, self.topk)
         self.log("train/loss", loss, prog_bar=True)
+        self.log("train/lr", self.lr * self.lr_factor(int(self.global_step)))
         if self.image_every and self.global_step % self.image_every == 0:
             self._log_grid(image_grid(inp, target, recon), "train")
         return loss
@@ -90,5 +105,19 @@ class AAEModule(pl.LightningModule):
                 path.parent.mkdir(parents=True, exist_ok=True)
                 iio.imwrite(path, grid)
 
+    def lr_factor(self, step: int) -> float:
+        """Learning rate at optimiser step ``step`` relative to ``lr``."""
+        if step < self.warmup_steps:
+            return (step + 1) / self.warmup_steps
+        if self.schedule == "constant":
+            return 1.0
+        progress = min(1.0, (step - self.warmup_steps) / (self.total_steps - self.warmup_steps))
+        return self.min_lr_ratio + (1 - self.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["resume_key"] = self.resume_key
+
     def configure_optimizers(self):
-        return torch.optim.Adam(self.model.parameters(), lr=self.lr)
+        opt = torch.optim.Adam(self.model.parameters(), lr=self.lr)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, self.lr_factor)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from datamodules.render_ae import AEPairStream, AugmentConfig, PairRenderer, batch_augment, benchmark_stream
+from datamodules.render_ae import AEPairStream, AugmentConfig, PairRenderer, benchmark_stream, fresh_batch
 from rbpf.autoencoder import AutoEncoder, load_encoder, topk_l2_loss
 from rbpf.codebook import (Codebook, CanonicalView, build_codebook, canonical_poses, codebook_key, encode_images,
                            load_or_build, lookup_accuracy, to_tensor_images)
@@ -52,17 +52,15 @@ def build_and_save(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEncod
 
 
 def lookup_sets(pr: PairRenderer, rng: np.random.Generator, n: int) -> dict:
-    """Held-out views at random rotations: ``clean`` (canonical view) and ``augmented`` (random background,
-    lights, occluders, crop jitter and colour augmentation, as in training).
+    """Held-out views at random rotations, rendered afresh: ``clean`` (canonical view: the reconstruction
+    targets) and ``augmented`` (random lights, crop jitter, background photo, occluder sprites and colour
+    augmentation, as in training).
 
     Returns:
         ``{name: (images (n, 3, S, S), rotations (n, 3, 3))}``
     """
-    params = [pr.sample_params(rng) for _ in range(n)]
-    pairs = [pr.render_pair(p) for p in params]
-    R = torch.from_numpy(np.stack([p.rotation for p in params]))
-    augmented = batch_augment(to_tensor_images(np.stack([a for a, _ in pairs])), pr.aug, int(rng.integers(2**62)))
-    return {"clean": (to_tensor_images(np.stack([b for _, b in pairs])), R), "augmented": (augmented, R)}
+    batch = fresh_batch(pr, rng, n)
+    return {"clean": (batch.target, batch.rotation), "augmented": (batch.input, batch.rotation)}
 
 
 def evaluate_and_save(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEncoder, book: Codebook,
@@ -99,23 +97,39 @@ def _step_time(model: AutoEncoder, batch: int, precision: str, steps: int = 4) -
     return float(np.median(times[1:]))
 
 
-def bench(cfg: DictConfig, obj, view: CanonicalView, subset: int = 1024) -> dict:
-    """Training samples/s (render + augment, one worker), step time fp32 vs bf16 (this preset's network and
-    the paper's 128² one), and codebook build speed on a subset of the 5° grid, extrapolated to all of it."""
+def _train_stream(cfg: DictConfig, obj, view: CanonicalView, pooled: bool) -> AEPairStream:
     d = cfg.data
     backgrounds = None if d.backgrounds is None else OmegaConf.to_container(d.backgrounds, resolve=True)
-    stream = AEPairStream(obj, view, AugmentConfig(**OmegaConf.to_container(d.augment, resolve=True)), backgrounds,
-                          int(d.batch_size), int(cfg.seed))
-    out = {"object": obj.name, "preset": cfg.preset_name, "machine_note": "2 shared CPU cores, EGL; timings noisy",
-           "train_samples_per_s_one_worker": benchmark_stream(stream, 3)}
-    nets = {"preset": (AutoEncoder(int(cfg.model.input_size), list(cfg.model.channels), int(cfg.model.code_dim)),
+    aug = OmegaConf.to_container(d.augment, resolve=True)
+    if not pooled:
+        aug["sprite_pool"] = None
+    return AEPairStream(obj, view, AugmentConfig(**aug), backgrounds, int(d.batch_size), int(cfg.seed),
+                        pool_size=d.pool_size if pooled else None, pool_refresh=d.pool_refresh if pooled else None)
+
+
+def bench(cfg: DictConfig, obj, view: CanonicalView, subset: int = 1024) -> dict:
+    """Training samples/s (render + compose + augment, one worker, as a DataLoader worker runs it: one
+    thread) with this preset's pools and fully online, step time fp32 vs bf16 (this preset's network and
+    the paper's 128² one), and codebook build speed on a subset of the 5° grid, extrapolated to all of it."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    samples = {"online": benchmark_stream(_train_stream(cfg, obj, view, False), 3)}
+    if cfg.data.pool_size is not None:
+        samples["pooled"] = benchmark_stream(_train_stream(cfg, obj, view, True), 10)
+    torch.set_num_threads(threads)
+    out = {"object": obj.name, "preset": cfg.preset_name,
+           "machine_note": f"2 shared CPU cores (other jobs running), EGL, {threads} torch threads; timings noisy",
+           "train_samples_per_s_one_worker": samples}
+    d = cfg.data
+    nets = {"preset": (AutoEncoder(int(cfg.model.input_size), list(cfg.model.channels), int(cfg.model.code_dim),
+                                   cfg.model.norm),
                        int(d.batch_size)),
             "paper_128": (AutoEncoder(128), 16)}
     out["step_time_s"] = {name: {"batch": b, "input_size": m.input_size, "32-true": _step_time(m, b, "32-true"),
                                  "bf16-mixed": _step_time(m, b, "bf16-mixed")} for name, (m, b) in nets.items()}
     grid = EulerGrid(5.0)
     idx = torch.randperm(grid.size, generator=torch.Generator().manual_seed(0))[:subset]
-    pr, _ = stream.pair_renderer(0)
+    pr, _ = _train_stream(cfg, obj, view, False).pair_renderer(0)
     poses = canonical_poses(grid.matrices(torch.float64)[idx].numpy(), view)
     pr.renderer.render_many(obj, poses[:8], view.intrinsics)
     t = time.perf_counter()
@@ -141,6 +155,8 @@ def bench(cfg: DictConfig, obj, view: CanonicalView, subset: int = 1024) -> dict
 
 @hydra.main(config_path="../conf", config_name="codebook", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    if cfg.threads is not None:
+        torch.set_num_threads(int(cfg.threads))
     obj = load_object(OmegaConf.to_container(cfg.object, resolve=True))
     view = CanonicalView.for_object(obj, int(cfg.model.input_size), cfg.view.focal, float(cfg.view.fill))
     if cfg.action == "bench":

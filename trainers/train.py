@@ -4,12 +4,18 @@
 
 The run folder (``hydra.run.dir``, default ``outputs/train/<object>/<preset>``) holds the resolved config,
 checkpoints (``checkpoints/last.ckpt``), logs with image grids and ``metrics.json``; a run restarted with the
-same config resumes from ``last.ckpt``. The encoder (``encoder.pt``) and codebook (``codebook.pt``) land in
-``paths.models`` (``outputs/models/<object>/<preset>``).
+same config resumes from ``last.ckpt`` (a checkpoint of another configuration is ignored). The encoder
+(``encoder.pt``), codebook (``codebook.pt``) and ``metrics.json`` land in ``paths.models``
+(``outputs/models/<object>/<preset>``).
+
+Provenance-keyed reuse: ``encoder.pt`` carries a ``train_key`` (sha256 of the training-relevant resolved
+config, see :func:`train_key`); with ``reuse=true`` a call whose key matches the saved encoder, and whose
+codebook at ``codebook.path`` loads with its provenance key, trains nothing and returns the saved metrics.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from dataclasses import asdict
@@ -22,12 +28,33 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from datamodules.render_ae import RenderAEDataModule
-from rbpf.autoencoder import save_autoencoder, topk_for_size
-from rbpf.codebook import CanonicalView
+from rbpf.autoencoder import load_autoencoder, save_autoencoder, topk_for_size
+from rbpf.codebook import CanonicalView, Codebook, CodebookMismatchError, codebook_key
 from rbpf.objects import load_object
+from rbpf.rotations import EulerGrid
 from trainers.autoencoder import AAEModule
 
-__all__ = ["main", "train", "build_view", "resolve_topk", "build_datamodule", "build_module", "make_loggers"]
+__all__ = ["main", "train", "train_key", "reusable", "build_view", "resolve_topk", "build_datamodule",
+           "build_module", "make_loggers"]
+
+#: Trainer keys that change nothing about the trained weights (left out of the train key).
+_NON_TRAINING_KEYS = ("enable_progress_bar", "log_every_n_steps", "ckpt_every_n_steps", "val_check_interval")
+#: Data keys that change nothing about the training stream.
+_NON_DATA_KEYS = ("mp_context", "val_batches", "val_seed_offset")
+
+
+def train_key(cfg: DictConfig, obj, with_max_steps: bool = True) -> str:
+    """sha256 of what determines the trained weights: object digest, model, data, trainer numbers (without
+    progress/logging/checkpoint flags), optim, loss, view, seed and (unless ``with_max_steps`` is False —
+    the key checkpoints are resumed under) ``trainer.max_steps``."""
+    c = lambda node: OmegaConf.to_container(node, resolve=True)
+    trainer = {k: v for k, v in c(cfg.trainer).items() if k not in _NON_TRAINING_KEYS}
+    if not with_max_steps:
+        trainer.pop("max_steps")
+    data = {k: v for k, v in c(cfg.data).items() if k not in _NON_DATA_KEYS}
+    blob = {"object": obj.digest, "model": c(cfg.model), "data": data, "trainer": trainer, "optim": c(cfg.optim),
+            "loss": c(cfg.loss), "view": c(cfg.view), "seed": int(cfg.seed)}
+    return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def build_view(cfg: DictConfig, obj) -> CanonicalView:
@@ -47,14 +74,16 @@ def build_datamodule(cfg: DictConfig, obj, view: CanonicalView) -> RenderAEDataM
     backgrounds = None if d.backgrounds is None else OmegaConf.to_container(d.backgrounds, resolve=True)
     return RenderAEDataModule(obj, view, OmegaConf.to_container(d.augment, resolve=True), backgrounds,
                               d.batch_size, d.num_workers, int(cfg.seed), d.val_batches, d.val_seed_offset,
-                              d.mp_context)
+                              d.mp_context, d.pool_size, d.pool_refresh)
 
 
 def build_module(cfg: DictConfig, obj) -> AAEModule:
-    m = cfg.model
-    model = {"input_size": int(m.input_size), "channels": list(m.channels), "code_dim": int(m.code_dim)}
-    return AAEModule(model, resolve_topk(cfg, obj), float(cfg.optim.lr), int(cfg.log.image_every),
-                     bool(m.channels_last))
+    m, o = cfg.model, cfg.optim
+    model = {"input_size": int(m.input_size), "channels": list(m.channels), "code_dim": int(m.code_dim),
+             "norm": m.norm}
+    return AAEModule(model, resolve_topk(cfg, obj), float(o.lr), int(cfg.log.image_every), bool(m.channels_last),
+                     o.schedule, int(o.warmup_steps), int(cfg.trainer.max_steps), float(o.min_lr_ratio),
+                     train_key(cfg, obj, with_max_steps=False))
 
 
 def make_loggers(cfg: DictConfig, run_dir: Path) -> list:
@@ -74,14 +103,64 @@ def _val_loss(trainer: pl.Trainer, module, dm) -> float:
     return float(trainer.validate(module, datamodule=dm, verbose=False)[0]["val/loss"])
 
 
+def reusable(cfg: DictConfig, obj, view: CanonicalView, key: str) -> dict | None:
+    """The saved metrics (with ``reused: True``) when ``paths.models/encoder.pt`` has train key ``key`` and
+    (with ``codebook.build``) the codebook at ``codebook.path`` loads with its provenance key; else None."""
+    models = Path(cfg.paths.models)
+    path = models / "encoder.pt"
+    if not path.is_file() or torch.load(path, map_location="cpu", weights_only=False)["extra"].get("train_key") != key:
+        return None
+    encoder = load_autoencoder(path)
+    out = {"encoder": str(path)}
+    if cfg.codebook.build:
+        book_key = codebook_key(obj, view, EulerGrid(float(cfg.codebook.grid_step_deg)), encoder)
+        try:
+            Codebook.load(cfg.codebook.path, expected_key=book_key)
+        except (FileNotFoundError, CodebookMismatchError):
+            return None
+        out["codebook"] = str(cfg.codebook.path)
+    saved = models / "metrics.json"
+    metrics = json.loads(saved.read_text()) if saved.is_file() else {}
+    if metrics.get("train_key") != key:
+        metrics = {"object": obj.name, "preset": cfg.preset_name, "train_key": key}
+    return metrics | out | {"reused": True}
+
+
+def _resumable(last: Path, resume_key: str) -> bool:
+    if not last.is_file():
+        return False
+    if torch.load(last, map_location="cpu", weights_only=False).get("resume_key") == resume_key:
+        return True
+    print(f"[train] {last} belongs to another configuration; training from scratch")
+    return False
+
+
 def train(cfg: DictConfig, run_dir: str | Path) -> dict:
-    """Train (or resume), save the encoder, build + evaluate the codebook. Returns the metrics dict (also
-    written to ``<run_dir>/metrics.json``)."""
+    """Train (or resume, or with ``reuse`` skip when the saved encoder and codebook match), save the encoder,
+    build + evaluate the codebook. Returns the metrics dict (also written to ``<run_dir>/metrics.json`` and
+    ``paths.models/metrics.json``); ``reused`` tells whether training was skipped."""
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    pl.seed_everything(int(cfg.seed), workers=False, verbose=False)
     obj = load_object(OmegaConf.to_container(cfg.object, resolve=True))
     view = build_view(cfg, obj)
+    key = train_key(cfg, obj)
+    if cfg.reuse:
+        reused = reusable(cfg, obj, view, key)
+        if reused is not None:
+            print(f"[train] reused {reused['encoder']} and {reused.get('codebook', '(no codebook)')}: "
+                  f"train key {key[:12]}… matches; pass reuse=false to retrain")
+            return reused
+    threads = torch.get_num_threads()
+    if cfg.threads is not None:
+        torch.set_num_threads(int(cfg.threads))
+    try:
+        return _fit_and_export(cfg, obj, view, key, run_dir)
+    finally:
+        torch.set_num_threads(threads)  # the caller (e.g. the demo's tracking) keeps its threads
+
+
+def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir: Path) -> dict:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    pl.seed_everything(int(cfg.seed), workers=False, verbose=False)
     module, dm = build_module(cfg, obj), build_datamodule(cfg, obj, view)
 
     tk = OmegaConf.to_container(cfg.trainer, resolve=True)
@@ -92,7 +171,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     trainer = pl.Trainer(**tk, max_epochs=-1, check_val_every_n_epoch=None, default_root_dir=run_dir,
                          logger=make_loggers(cfg, run_dir), callbacks=[checkpoint])
     last = ckpt_dir / "last.ckpt"
-    ckpt_path = str(last) if cfg.resume and last.is_file() else None
+    ckpt_path = str(last) if cfg.resume and _resumable(last, module.resume_key) else None
     metrics_path = run_dir / "metrics.json"
     previous = json.loads(metrics_path.read_text()) if ckpt_path and metrics_path.is_file() else {}
 
@@ -105,29 +184,33 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
         "object": obj.name, "preset": cfg.preset_name, "run_dir": str(run_dir), "resumed_from": ckpt_path,
         "start_step": module.start_step, "global_step": int(trainer.global_step), "fit_s": fit_s,
         "steps_per_s": (trainer.global_step - (module.start_step or 0)) / fit_s if fit_s > 0 else None,
+        "samples_per_s": (trainer.global_step - (module.start_step or 0)) * dm.batch_size / fit_s if fit_s > 0 else None,
         "precision": str(tk.get("precision")), "topk": module.topk, "view": asdict(view),
         "heldout_loss_initial": initial, "heldout_loss_final": final,
-        "heldout_loss_ratio": final / initial if initial else None,
+        "heldout_loss_ratio": final / initial if initial else None, "train_key": key, "reused": False,
     }
     if trainer.is_global_zero:
-        metrics.update(_export(cfg, obj, view, module, run_dir))
+        metrics.update(_export(cfg, obj, view, module, run_dir, key))
         metrics_path.write_text(json.dumps(metrics, indent=2))
+        (Path(cfg.paths.models) / "metrics.json").write_text(json.dumps(metrics, indent=2))
         OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
     return metrics
 
 
-def _export(cfg: DictConfig, obj, view: CanonicalView, module: AAEModule, run_dir: Path) -> dict:
+def _export(cfg: DictConfig, obj, view: CanonicalView, module: AAEModule, run_dir: Path, key: str) -> dict:
     """Save the encoder and (when configured) build + evaluate the codebook in ``paths.models``."""
     from trainers.codebook import build_and_save, evaluate_and_save
 
     models = Path(cfg.paths.models)
     encoder = module.model.float().to(memory_format=torch.contiguous_format).eval()
     extra = {"object": obj.name, "object_digest": obj.digest, "view": asdict(view), "preset": cfg.preset_name,
-             "run_dir": str(run_dir), "global_step": int(module.global_step)}
+             "run_dir": str(run_dir), "global_step": int(module.global_step), "train_key": key}
     out = {"encoder": str(save_autoencoder(encoder, models / "encoder.pt", extra))}
     if cfg.codebook.build:
+        t = time.perf_counter()
         book, pair_renderer = build_and_save(cfg, obj, view, encoder, rebuild=True)
         out["codebook"] = str(cfg.codebook.path)
+        out["codebook_build_s"] = time.perf_counter() - t
         out["codebook_build"] = {k: book.meta[k] for k in ("render_s", "encode_s", "renders_per_s", "encodes_per_s")}
         if cfg.codebook.evaluate:
             out["lookup"] = evaluate_and_save(cfg, obj, view, encoder, book, pair_renderer)
@@ -137,8 +220,8 @@ def _export(cfg: DictConfig, obj, view: CanonicalView, module: AAEModule, run_di
 @hydra.main(config_path="../conf", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     metrics = train(cfg, HydraConfig.get().runtime.output_dir)
-    summary = {k: metrics.get(k) for k in ("global_step", "heldout_loss_initial", "heldout_loss_final", "encoder",
-                                            "codebook")}
+    summary = {k: metrics.get(k) for k in ("reused", "global_step", "heldout_loss_initial", "heldout_loss_final",
+                                            "encoder", "codebook")}
     print(json.dumps(summary | {"lookup": {k: v.get("share_within") for k, v in metrics.get("lookup", {}).items()}},
                      indent=2))
 

@@ -1,5 +1,8 @@
-# Online domain-randomised AE training pairs (datamodules.render_ae.RenderAEDataModule).
+# Domain-randomised AE training pairs (datamodules.render_ae.RenderAEDataModule): rendered object views
+# composed per batch with background photos, occluder sprites and colour augmentation.
 batch_size: 64
+pool_size: null           # rendered samples kept per worker; null → every sample rendered online (paper)
+pool_refresh: null        # samples re-rendered per batch when pooled
 num_workers: 1            # render workers per rank (each owns its GL context)
 mp_context: spawn         # worker start method; fork hangs if the parent already holds a GL context
 val_batches: 2            # fixed held-out batches (seed + val_seed_offset)
@@ -16,6 +19,8 @@ augment:                  # datamodules.render_ae.AugmentConfig
   distractor_pool: 24
   distractor_depth: [0.7, 0.95]
   distractor_spread: 1.5     # occluder centres within ±1.5 half-images: ~20% of samples unoccluded
+  sprite_pool: null          # rendered occluder sprites kept per worker; null → fresh for every occluder
+  sprite_refresh: 8          # sprites re-rendered per batch when pooled
   n_lights: 2
   ambient_range: [0.1, 0.5]
   background_prob: 1.0

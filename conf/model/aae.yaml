@@ -2,4 +2,5 @@
 input_size: 128
 channels: [128, 256, 256, 512]
 code_dim: 128
+norm: null              # null (the paper's network) | batch (BatchNorm after each conv: escapes the mean-image plateau in far fewer steps)
 channels_last: true

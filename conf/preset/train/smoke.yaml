@@ -8,8 +8,12 @@ data:
   batch_size: 8
   num_workers: 0
   val_batches: 1
+  pool_size: 64
+  pool_refresh: 8
   augment:
     distractor_pool: 6
+    sprite_pool: 32
+    sprite_refresh: 8
 optim:
   lr: 3.0e-3
 log:
