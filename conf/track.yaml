@@ -36,8 +36,6 @@ boxes:
   min_visib_fract: 0.1
   centre_noise: 0.0       # std of the box-centre shift per axis, share of the box side
   scale_noise: 0.0        # std of the relative change of the box size
-  init_depth_spread: 0.25 # (re-)init depth hypotheses within z_box · [1 ∓ spread], z_box from the box size
-                          # (filter.box_fill); null → the fixed filter.init_z_range
   seed: ${seed}
 
 evaluation:

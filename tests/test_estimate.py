@@ -26,6 +26,21 @@ def test_bimodal_estimate_picks_mode_near_previous():
     assert geodesic_angle(first, R[b]) < math.radians(1)
 
 
+def test_estimate_leaves_a_faded_mode_for_the_global_one():
+    # below REFOCUS_RATIO of the global mode's mass, the neighbourhood of the previous estimate is abandoned
+    from rbpf.filter.estimate import REFOCUS_RATIO
+
+    a, b = _bin(2, 6, 3), _bin(14, 8, 10)
+    summary = torch.full((GRID.size,), 1e-9)
+    summary[a], summary[b] = 0.9 * REFOCUS_RATIO, 1.0
+    t = torch.tensor([0.0, 0.0, 1.0])
+    est = rotation_estimate(summary, Q, t, R[a], math.radians(30))
+    assert geodesic_angle(est, R[b]) < math.radians(1)
+    summary[a] = 1.1 * REFOCUS_RATIO  # just above: stays with the mode near the previous estimate
+    est = rotation_estimate(summary, Q, t, R[a], math.radians(30))
+    assert geodesic_angle(est, R[a]) < math.radians(1)
+
+
 def test_estimate_is_egocentric():
     m = _bin(5, 7, 9)
     summary = torch.zeros(GRID.size)

@@ -67,6 +67,16 @@ def test_initialisation_stays_on_the_box_ray_and_in_range():
     assert 0.4 <= float(est.t[2]) <= 0.9
 
 
+def test_initialisation_depths_follow_the_box_size_with_init_depth_spread():
+    _, cb = _parts()
+    z_box = float(box_translation(torch.tensor(BOX), K.tensor(), cb.view, 0.8)[2])
+    cfg = FilterConfig(num_particles=8, init_hypotheses=16, init_depth_spread=0.1, init_z_range=(5.0, 6.0))
+    est = _run(cfg, _frames(1))[0]
+    assert 0.9 * z_box - 1e-6 <= float(est.t[2]) <= 1.1 * z_box + 1e-6  # the fixed range is not used
+    with pytest.raises(ValueError, match="init_depth_spread"):
+        FilterConfig(init_depth_spread=1.5)
+
+
 def test_gt_box_translation_comes_from_the_box():
     ests = _run(FilterConfig(variant="gt_box", num_particles=6, init_hypotheses=6, lost_threshold=-1.0), _frames(3))
     _, cb = _parts()

@@ -52,7 +52,7 @@ from rbpf.objects import load_object
 from rbpf.rotations import egocentric_to_allocentric
 
 __all__ = ["track", "run_job", "main", "load_models", "open_sequence", "synthetic_scene", "stand_in_box",
-           "build_tracker", "box_depth_range", "write_estimates", "read_estimates", "STAGES"]
+           "build_tracker", "write_estimates", "read_estimates", "STAGES"]
 
 #: Per-stage timings written to diagnostics.csv (milliseconds).
 STAGES = ("crop", "encode", "match", "likelihood", "blur", "motion", "resample", "estimate", "depth_render",
@@ -256,33 +256,13 @@ def _particle_boxes(tracker, frame, box) -> np.ndarray | None:
     return roi_boxes(tracker.state.translations, K, view.z0, view.size, view.focal).cpu().numpy()
 
 
-def box_depth_range(box, frame, view, fill: float, spread: float) -> tuple[float, float]:
-    """Depth range ``z_box · [1 − spread, 1 + spread]`` around the depth implied by the box size
-    (:func:`rbpf.filter.box_translation`): the scale prior of (re-)initialisation, as the authors' code
-    samples ``z_init ± 0.2`` around the detection's depth instead of the whole working range.
-
-    Shape: box (4,) → two floats (metres)
-    """
-    K = frame.intrinsics.tensor(torch.float32)
-    z = float(box_translation(torch.as_tensor(box, dtype=torch.float32), K, view, fill)[2])
-    return max(z * (1.0 - spread), 1e-3), z * (1.0 + spread)
-
-
-def _step(tracker, variant: str, frame, box, depth_spread: float | None):
-    """One frame; returns the estimate or None (no box to start from / to read the translation from).
-
-    A (re-)initialisation (first frame, or the filter is lost and a box is there) samples its depth
-    hypotheses in :func:`box_depth_range` when ``depth_spread`` is set, else in ``filter.init_z_range``.
-    """
+def _step(tracker, variant: str, frame, box):
+    """One frame; returns the estimate or None (no box to start from / to read the translation from)."""
     if isinstance(tracker, SingleFrameEstimator):
         return tracker.step(frame, box)
     if tracker.state is None or tracker.lost or variant in ("gt_box", "plusplus"):
         if box is None and (tracker.state is None or variant == "gt_box"):
             return None
-        if box is not None and depth_spread is not None and (tracker.state is None or tracker.lost):
-            # PoseRBPF.initialize reads config.init_z_range at call time
-            tracker.config.init_z_range = box_depth_range(box, frame, tracker.view, tracker.config.box_fill,
-                                                          depth_spread)
         return tracker.step(frame, box)
     return tracker.step(frame)
 
@@ -321,7 +301,6 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
         if n == 0:
             raise TrackError(f"the sequence {cfg.data.get('_target_')} has no frames")
         rng = np.random.default_rng(int(cfg.boxes.seed))
-        depth_spread = None if cfg.boxes.init_depth_spread is None else float(cfg.boxes.init_depth_spread)
         spec = CoverageSpec(baseline_sigma_deg=float(cfg.evaluation.baseline_sigma_deg))
         dist_frame = n // 2 if cfg.evaluation.distribution_frame is None else int(cfg.evaluation.distribution_frame)
         records, gt, visib, views, diag_rows, overlay = [], [], [], [], [], []
@@ -331,7 +310,7 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
             ann = frame.annotation(obj_id)
             box = stand_in_box(ann, cfg.boxes, rng)
             t0 = time.perf_counter()
-            est = _step(tracker, variant, frame, box, depth_spread)
+            est = _step(tracker, variant, frame, box)
             step_s = time.perf_counter() - t0
             d = {} if est is None else est.diagnostics
             rec = FrameRecord(frame.im_id, None, None, time_s=step_s, lost=bool(tracker.lost),

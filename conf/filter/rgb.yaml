@@ -25,7 +25,9 @@ neighbourhood_deg: 30.0                 # Markley average over bins within this 
 lost_threshold: 0.5                     # max similarity below this → lost (re-initialised from the next box)
 # initialisation from a 2D box
 init_hypotheses: 100
-init_z_range: [0.3, 1.5]                # metres
+init_z_range: [0.3, 1.5]                # metres, used when init_depth_spread is null
+init_depth_spread: 0.25                 # depth hypotheses within z_box · [1 ∓ spread], z_box from the box size
+                                        # (box_fill), as the authors' code samples around the detection's depth
 init_centre_jitter: 0.05                # std, share of the box size
 # RGB-D (used by rgbd)
 depth_size: 64                          # rendered/observed depth RoI side, pixels

@@ -56,7 +56,7 @@ class FilterConfig:
     ``match_dtype``); resampling
     (``resample_method``, ``resample_every_frame``, ``ess_threshold`` · N); estimate and failure
     (``neighbourhood_deg``, ``lost_threshold`` on the max similarity); initialisation (``init_hypotheses``,
-    ``init_z_range`` m, ``init_centre_jitter`` std as a share of the box size); RGB-D (``depth_size`` px,
+    ``init_z_range`` m, or ``init_depth_spread`` around the box's depth when set, ``init_centre_jitter`` std as a share of the box size); RGB-D (``depth_size`` px,
     ``depth_margin`` m, ``depth_tau`` m, ``depth_sigma``); PoseRBPF++ (``plusplus_fraction``,
     ``plusplus_translation_sigma`` m); boxes (``box_fill``: share of the codebook RoI side covered by the
     object's diameter, for ``gt_box`` translations); ``sync_timings`` (synchronise CUDA per stage).
@@ -82,6 +82,7 @@ class FilterConfig:
     lost_threshold: float = 0.5
     init_hypotheses: int = 100
     init_z_range: tuple = (0.3, 1.5)
+    init_depth_spread: float | None = None
     init_centre_jitter: float = 0.05
     depth_size: int = 64
     depth_margin: float = 0.02
@@ -107,6 +108,8 @@ class FilterConfig:
              "plusplus_translation_sigma must be 3 non-negative stds (m)"),
             (len(self.init_z_range) == 2 and 0 < self.init_z_range[0] <= self.init_z_range[1],
              "init_z_range must be [z_min, z_max] with 0 < z_min <= z_max (m)"),
+            (self.init_depth_spread is None or 0 <= self.init_depth_spread < 1,
+             "init_depth_spread must be null or in [0, 1)"),
             (self.similarity_sigma > 0 and self.depth_sigma > 0, "similarity_sigma and depth_sigma must be > 0"),
             (self.rotation_sigma_deg >= 0, "rotation_sigma_deg must be >= 0"),
             (0.0 <= self.plusplus_fraction <= 1.0, "plusplus_fraction must be in [0, 1]"),
@@ -225,7 +228,8 @@ class PoseRBPF:
     # -- filter steps -----------------------------------------------------------------------------------
     @torch.no_grad()
     def initialize(self, frame: Frame, box) -> Estimate:
-        """Initialise from a 2D box: back-project its (jittered) centre at z uniform in ``init_z_range``,
+        """Initialise from a 2D box: back-project its (jittered) centre at z uniform in ``init_z_range`` (or, with
+        ``init_depth_spread`` set, in ``z_box · [1 − spread, 1 + spread]`` around the depth the box size implies),
         score all hypotheses in one batch (``P(Z | T) = Σ_R`` likelihood), keep the best translation and its
         rotation likelihood as the distribution of all particles. Returns the estimate of this frame.
 
@@ -238,7 +242,11 @@ class PoseRBPF:
         K = frame.intrinsics.tensor(torch.float32, self.device)
         centre, size = box_centre_and_size(box)
         h = cfg.init_hypotheses
-        z_min, z_max = cfg.init_z_range
+        if cfg.init_depth_spread is None:
+            z_min, z_max = cfg.init_z_range
+        else:  # the box's scale prior, as the authors' code samples around the detection's depth
+            z_box = float(box_translation(box, K, self.view, cfg.box_fill)[2])
+            z_min, z_max = max(z_box * (1.0 - cfg.init_depth_spread), 1e-3), z_box * (1.0 + cfg.init_depth_spread)
         z = z_min + (z_max - z_min) * torch.rand(h, generator=self.generator).to(self.device)
         centres = centre + self._randn(h, 2) * cfg.init_centre_jitter * size
         hypotheses = backproject(centres, z, K)
