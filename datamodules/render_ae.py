@@ -27,8 +27,10 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from functools import lru_cache
 from dataclasses import dataclass, fields
 
+import kornia.augmentation as K
 import lightning.pytorch as pl
 import numpy as np
 import torch
@@ -322,61 +324,30 @@ def compose(views: RenderedViews, sprites: Sprites, backgrounds: BackgroundSourc
         occluder_mask=cover, shift=torch.from_numpy(views.shift), scale=torch.from_numpy(views.scale))
 
 
-_RGB_TO_YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
-
-
-def _hue_matrices(angle: Tensor) -> Tensor:
-    """RGB → RGB hue rotations by ``angle`` radians about the luma axis (in YIQ). Shape: (B,) → (B, 3, 3)"""
-    cos, sin = angle.cos(), angle.sin()
-    rot = torch.zeros(len(angle), 3, 3)
-    rot[:, 0, 0], rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = 1, cos, -sin, sin, cos
-    return torch.linalg.inv(_RGB_TO_YIQ) @ rot @ _RGB_TO_YIQ
-
-
-def _gaussian_blur(x: Tensor, sigma: Tensor) -> Tensor:
-    """Separable 5-tap Gaussian blur with one sigma per image (reflect padding), as weighted sums of shifted
-    copies. Shape: (B, 3, H, W), (B,) → (B, 3, H, W)"""
-    B, _, H, W = x.shape
-    taps = torch.arange(-2, 3, dtype=x.dtype)
-    k = torch.exp(-taps.square() / (2 * sigma[:, None].square()))
-    k = (k / k.sum(1, keepdim=True)).view(B, 5, 1, 1, 1)
-    p = torch.nn.functional.pad(x, (2, 2, 2, 2), mode="reflect")
-    p = sum(k[:, t] * p[..., :, t:t + W] for t in range(5))
-    return sum(k[:, t] * p[..., t:t + H, :] for t in range(5))
+@lru_cache(maxsize=8)
+def _kornia_augmentation(brightness: float, contrast: float, saturation: float, hue: float, jitter_prob: float,
+                         blur_sigma: tuple, blur_prob: float, noise_std: float, noise_prob: float) -> torch.nn.Module:
+    """The photometric half of the augmentation as one kornia pipeline (HSV colour jitter, blur, noise)."""
+    return torch.nn.Sequential(
+        K.ColorJitter(brightness, contrast, saturation, hue, p=jitter_prob),
+        K.RandomGaussianBlur((5, 5), blur_sigma, p=blur_prob),
+        K.RandomGaussianNoise(std=noise_std, p=noise_prob if noise_std > 0 else 0.0),
+    )
 
 
 def batch_augment(images: Tensor, aug: AugmentConfig, seed: int) -> Tensor:
-    """Colour jitter (with probability ``jitter_prob``: brightness gain, contrast about the mean grey,
-    saturation about the per-pixel grey, hue rotation by up to ±``hue`` turns), Gaussian blur and Gaussian
-    noise on a whole batch, one random draw per image from a generator seeded with ``seed`` (the global RNG
-    state is untouched).
+    """kornia.augmentation on a whole batch: colour jitter in HSV (brightness, contrast, saturation, hue in
+    turns) with probability ``jitter_prob``, Gaussian blur (5×5, σ in ``blur_sigma``) with ``blur_prob``,
+    Gaussian noise (``noise_std``) with ``noise_prob``; one random draw per image, seeded with ``seed`` (the
+    global RNG state is restored afterwards).
 
     Shape: (B, 3, S, S) in [0, 1] → (B, 3, S, S) in [0, 1]
     """
-    g = torch.Generator().manual_seed(int(seed) % 2**63)
-    x = images.float()
-    B = x.shape[0]
-
-    def uniform(lo: float, hi: float) -> Tensor:
-        return torch.empty(B).uniform_(lo, hi, generator=g)
-
-    def chosen(p: float) -> Tensor:
-        return (torch.rand(B, generator=g) < p).view(B, 1, 1, 1)
-
-    luma = _RGB_TO_YIQ[0].view(1, 3, 1, 1)
-    j = x * uniform(1 - aug.brightness, 1 + aug.brightness).view(B, 1, 1, 1)
-    mean = (j * luma).sum(1, keepdim=True).mean((2, 3), keepdim=True)
-    j = (j - mean) * uniform(1 - aug.contrast, 1 + aug.contrast).view(B, 1, 1, 1) + mean
-    grey = (j * luma).sum(1, keepdim=True)
-    j = (j - grey) * uniform(1 - aug.saturation, 1 + aug.saturation).view(B, 1, 1, 1) + grey
-    j = torch.einsum("bij,bjhw->bihw", _hue_matrices(uniform(-aug.hue, aug.hue) * 2 * torch.pi), j)
-    x = torch.where(chosen(aug.jitter_prob), j, x).clamp(0.0, 1.0)
-    if aug.blur_prob > 0:
-        x = torch.where(chosen(aug.blur_prob), _gaussian_blur(x, uniform(*aug.blur_sigma)), x)
-    if aug.noise_prob > 0 and aug.noise_std > 0:
-        noise = torch.randn(x.shape, generator=g) * aug.noise_std
-        x = torch.where(chosen(aug.noise_prob), x + noise, x)
-    return x.clamp_(0.0, 1.0)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(seed) % 2**63)
+        pipeline = _kornia_augmentation(aug.brightness, aug.contrast, aug.saturation, aug.hue, aug.jitter_prob,
+                                        tuple(aug.blur_sigma), aug.blur_prob, aug.noise_std, aug.noise_prob)
+        return pipeline(images.float()).clamp_(0.0, 1.0)
 
 
 def fresh_batch(pr: PairRenderer, rng: np.random.Generator, n: int) -> ComposedBatch:

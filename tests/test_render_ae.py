@@ -5,7 +5,6 @@ from torch.utils.data import DataLoader
 
 from datamodules.backgrounds import BackgroundSource, folder_photos, packaged_photos
 from datamodules.render_ae import AEPairStream, AugmentConfig, RingPool, Sprites, batch_augment, fresh_batch
-from datamodules.render_ae import _gaussian_blur
 from rbpf.codebook import CanonicalView
 from rbpf.objects import default_object
 
@@ -89,17 +88,13 @@ def test_batch_augment_changes_images_and_keeps_global_rng():
     assert torch.allclose(batch_augment(grey, only_hue, 3), grey, atol=1e-5)
 
 
-def test_blur_keeps_constants_and_spreads_a_point_by_the_gaussian():
+def test_blur_keeps_constants_and_smooths_noise():
+    only_blur = AugmentConfig(jitter_prob=0.0, noise_prob=0.0, blur_prob=1.0, blur_sigma=(1.0, 1.0))
     flat = torch.full((1, 3, 9, 9), 0.3)
-    assert torch.allclose(_gaussian_blur(flat, torch.tensor([1.0])), flat, atol=1e-6)
-    point = torch.zeros(1, 3, 9, 9)
-    point[..., 4, 4] = 1.0
-    out = _gaussian_blur(point, torch.tensor([1.0]))
-    k = torch.exp(-torch.arange(-2.0, 3.0) ** 2 / 2)
-    k = k / k.sum()
-    assert torch.allclose(out[0, 0, 2:7, 2:7], torch.outer(k, k), atol=1e-6)
-    assert out.sum().item() == pytest.approx(3.0, abs=1e-5)
-
+    assert torch.allclose(batch_augment(flat, only_blur, 0), flat, atol=1e-6)
+    noise = torch.rand(2, 3, 32, 32, generator=torch.Generator().manual_seed(0))
+    out = batch_augment(noise, only_blur, 0)
+    assert out.std() < 0.6 * noise.std() and abs(float(out.mean() - noise.mean())) < 0.01
 
 def test_ring_pool_replaces_the_oldest_and_draws_distinct():
     items = Sprites(np.arange(5)[:, None, None, None] * np.ones((5, 2, 2, 3), np.uint8), np.zeros((5, 2, 2), bool))
