@@ -31,8 +31,9 @@ track:
 # optionally jittered; the filter never sees ground truth otherwise. A frame whose visible fraction is below
 # min_visib_fract (e.g. fully occluded) has no box, like a detector miss.
 boxes:
-  kind: visib             # visib: box of the visible mask | obj: full silhouette (BOP readers; YCB-Video
-                          # in the PoseCNN layout has one box, its -box.txt)
+  kind: obj               # obj: the whole silhouette, as an amodal detector gives (its size is the depth
+                          # prior of re-initialisation, so a half-hidden object does not look twice as far)
+                          # | visib: box of the visible mask (BOP readers; YCB-Video's -box.txt is its one box)
   min_visib_fract: 0.1
   centre_noise: 0.0       # std of the box-centre shift per axis, share of the box side
   scale_noise: 0.0        # std of the relative change of the box size
