@@ -10,16 +10,17 @@ import pytest
 
 CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
-#: The test encoder: the smoke network trained longer than the smoke preset (40 steps learn nothing that
-#: tracks), ~2 minutes on 2 idle cores including the 15° codebook.
-TRAIN_OVERRIDES = ["object=default", "preset=smoke", "trainer.max_steps=600", "trainer.val_check_interval=600",
-                   "trainer.ckpt_every_n_steps=600", "data.batch_size=16", "codebook.evaluate=false", "resume=false"]
+#: The test encoder: the `cpu` preset's recipe (pooled renders, BatchNorm, cosine schedule) for half its steps
+#: and on the 15° grid: ~5 minutes on 2 idle cores; measured lookup within 15°: 97 % clean, 59 % augmented.
+TRAIN_OVERRIDES = ["object=default", "preset=cpu", "trainer.max_steps=900", "trainer.val_check_interval=900",
+                   "trainer.enable_progress_bar=false", "codebook.grid_step_deg=15", "codebook.evaluate=false",
+                   "resume=false", "reuse=false"]
 
-#: The test sequence: 36 frames at 320×240 (focal halved with the size), slow motion, no moving occluders,
+#: The test sequence: 36 frames at 640×480, slow motion, no moving occluders,
 #: the object fully hidden in frames 18–23.
 OCCLUSION = (18, 6)
-SEQUENCE_OVERRIDES = ["data=synthetic_easy", "data.n_frames=36", "data.width=320", "data.height=240",
-                      "data.fx=286.2", "data.fy=286.8", f"data.full_occlusion=[[{OCCLUSION[0]},{OCCLUSION[1]}]]",
+SEQUENCE_OVERRIDES = ["data=synthetic_easy", "data.n_frames=36",
+                      f"data.full_occlusion=[[{OCCLUSION[0]},{OCCLUSION[1]}]]",
                       "data.occlusion_ramp=3", "data.seed=3"]
 
 
@@ -63,6 +64,6 @@ def sequence_cache(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def track_overrides(trained_models, sequence_cache) -> list[str]:
-    """Overrides that point trainers.track at the test encoder and the test sequence (smoke preset)."""
-    return ["preset=smoke", f"paths.models={trained_models}", f"paths.sequences={sequence_cache}",
+    """Overrides that point trainers.track at the test encoder and the test sequence (cpu preset numbers)."""
+    return ["preset=cpu", f"paths.models={trained_models}", f"paths.sequences={sequence_cache}",
             "track.progress=false"] + SEQUENCE_OVERRIDES

@@ -129,7 +129,7 @@ def test_track_end_to_end_outputs(track_overrides, tmp_path):
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert {"add_auc", "adds_auc", "add_acc_10", "adds_acc_10", "rot_err_deg", "trans_err_cm", "n_frames", "n_lost",
             "reinit_count", "fps", "variant", "num_particles", "encoder", "coverage"} <= set(saved)
-    assert saved["variant"] == "rgb" and saved["num_particles"] == 20 and saved["n_frames"] == 8
+    assert saved["variant"] == "rgb" and saved["num_particles"] == cfg.filter.num_particles and saved["n_frames"] == 8
     assert saved["encoder"]["path"] == str(Path(cfg.paths.models) / "encoder.pt")
     assert set(saved["coverage"]) == {"filter", "gaussian_baseline", "percentiles"}
     assert metrics["add_auc"] == saved["add_auc"]
@@ -159,7 +159,7 @@ def test_gt_box_and_single_frame_have_no_estimate_without_a_box(track_overrides,
         ims = [r["im_id"] for r in read_estimates(tmp_path / variant / "estimates.csv")]
         hidden = set(range(OCCLUSION[0], OCCLUSION[0] + OCCLUSION[1]))
         assert hidden.isdisjoint(ims) and len(ims) >= 36 - len(hidden) - 6  # the ramps may hide a few more
-        assert metrics["num_particles"] == (None if variant == "single_frame" else 20)
+        assert metrics["num_particles"] == (None if variant == "single_frame" else cfg.filter.num_particles)
 
 
 def _run_cli(args, cwd):
