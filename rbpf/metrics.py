@@ -60,6 +60,14 @@ def _check_poses(R: np.ndarray, t: np.ndarray, name: str) -> None:
         raise ValueError(f"t_{name} must have shape {R.shape[:-2] + (3,)} to match R_{name}, got {t.shape}")
 
 
+def _pose_pair(R_est, t_est, R_gt, t_gt) -> tuple[np.ndarray, ...]:
+    """float64 copies of an estimated and a ground-truth pose, with their shapes checked."""
+    R_est, t_est, R_gt, t_gt = _np(R_est, "R_est"), _np(t_est, "t_est"), _np(R_gt, "R_gt"), _np(t_gt, "t_gt")
+    _check_poses(R_est, t_est, "est")
+    _check_poses(R_gt, t_gt, "gt")
+    return R_est, t_est, R_gt, t_gt
+
+
 def _check_points(points: np.ndarray) -> None:
     if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] == 0:
         raise ValueError(f"points must have shape (N, 3) with N >= 1, got {points.shape}")
@@ -89,9 +97,7 @@ def add(points, R_est, t_est, R_gt, t_gt):
 
     Shape: points (N, 3), R_* (..., 3, 3), t_* (..., 3) → (...)
     """
-    R_est, t_est, R_gt, t_gt = _np(R_est, "R_est"), _np(t_est, "t_est"), _np(R_gt, "R_gt"), _np(t_gt, "t_gt")
-    _check_poses(R_est, t_est, "est")
-    _check_poses(R_gt, t_gt, "gt")
+    R_est, t_est, R_gt, t_gt = _pose_pair(R_est, t_est, R_gt, t_gt)
     diff = transform_points(points, R_est, t_est) - transform_points(points, R_gt, t_gt)
     return _scalar_or_array(np.linalg.norm(diff, axis=-1).mean(axis=-1))
 
@@ -107,9 +113,7 @@ def adds(points, R_est, t_est, R_gt, t_gt):
 
     Shape: points (N, 3), R_* (..., 3, 3), t_* (..., 3) → (...)
     """
-    R_est, t_est, R_gt, t_gt = _np(R_est, "R_est"), _np(t_est, "t_est"), _np(R_gt, "R_gt"), _np(t_gt, "t_gt")
-    _check_poses(R_est, t_est, "est")
-    _check_poses(R_gt, t_gt, "gt")
+    R_est, t_est, R_gt, t_gt = _pose_pair(R_est, t_est, R_gt, t_gt)
     batch = np.broadcast_shapes(R_est.shape[:-2], R_gt.shape[:-2])
     p_est = transform_points(points, R_est, t_est)
     p_gt = transform_points(points, R_gt, t_gt)
