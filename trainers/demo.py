@@ -96,7 +96,8 @@ def write_report(out: Path, train_metrics: dict, results: dict[str, dict], wall_
         "## Tracking the synthetic sequence",
         "",
         f"Sequence: `{first.get('sequence', '')}` ({first.get('n_frames_tracked', '?')} frames, with a span of full "
-        "occlusion). Boxes for (re-)initialisation come from the annotated visible box (a detector stand-in); "
+        "occlusion). Boxes for (re-)initialisation come from the annotated 2D box of the object (a detector "
+        "stand-in, amodal by default; none while it is hidden); "
         "ground-truth poses are used only for scoring. ADD / ADD-S AUC as in the YCB-Video toolbox (≤ 10 cm, "
         "×100); ADD < 0.1d is the share of frames with ADD below 10 % of the object diameter.",
         "",
