@@ -92,12 +92,19 @@ def _elevation_fold(n_e: int, taps: Tensor) -> Tensor:
 class BlurOperators:
     """Banded 1-D blur matrices of :func:`rotation_prior_blur` for one grid (see :func:`rotation_blur_operators`).
 
-    Shape: azimuth (n_a, n_a), elevation (n_e, 2 n_e), inplane (n_g, n_g)
+    The elevation blur reads the sheet itself (``elevation``) and, for the few rows within the kernel radius of
+    a pole (``pole_out_rows``), the half-turn-rolled sheet (its ``pole_rows``, weighted by ``elevation_rolled``).
+
+    Shape: azimuth (n_a, n_a), elevation (n_e, n_e), elevation_rolled (Q, P), pole_rows (P,), pole_out_rows (Q,),
+        inplane (n_g, n_g)
     """
 
     shape: tuple[int, int, int]
     azimuth: Tensor
     elevation: Tensor
+    elevation_rolled: Tensor
+    pole_rows: Tensor
+    pole_out_rows: Tensor
     inplane: Tensor
 
 
@@ -112,8 +119,13 @@ def rotation_blur_operators(grid: EulerGrid, sigma_deg: float, truncate: float =
     """
     taps = gaussian_taps(float(sigma_deg) / grid.step_deg, truncate)
     n_a, n_e, n_g = grid.shape
-    ops = (_circulant(n_a, taps), _elevation_fold(n_e, taps), _circulant(n_g, taps).T)
-    return BlurOperators(grid.shape, *(o.to(dtype=dtype, device=device).contiguous() for o in ops))
+    fold = _elevation_fold(n_e, taps)
+    rolled = fold[:, n_e:]
+    rows = torch.nonzero(rolled.abs().sum(0) > 0).flatten()  # rolled rows read …
+    out_rows = torch.nonzero(rolled.abs().sum(1) > 0).flatten()  # … by these rows (both near the poles)
+    mats = (_circulant(n_a, taps), fold[:, :n_e], rolled[out_rows][:, rows], _circulant(n_g, taps).T)
+    a, e, e_rolled, g = (o.to(dtype=dtype, device=device).contiguous() for o in mats)
+    return BlurOperators(grid.shape, a, e, e_rolled, rows.to(device), out_rows.to(device), g)
 
 
 def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor | None = None,
@@ -130,7 +142,7 @@ def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor |
         distributions: non-negative distributions (any scale).
         ops: from :func:`rotation_blur_operators`.
         out: optional result buffer (same shape, contiguous).
-        workspace: optional buffers ``(U·M,)`` and ``(2·U·M,)`` of the same dtype, reused across calls.
+        workspace: optional buffers ``(U·M,)`` and ``(U·M,)`` (or larger) of the same dtype, reused across calls.
 
     Shape: distributions (U, M) → (U, M), M = n_a · n_e · n_g
     """
@@ -139,22 +151,19 @@ def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor |
     if M != n_a * n_e * n_g:
         raise ValueError(f"distributions have {M} bins, the blur is for a {ops.shape} grid")
     if workspace is None:
-        workspace = (distributions.new_empty(U * M), distributions.new_empty(2 * U * M))
+        workspace = (distributions.new_empty(U * M), distributions.new_empty(U * M))
     y = workspace[0][: U * M]
     torch.mm(distributions.view(-1, n_g), ops.inplane, out=y.view(U * n_a * n_e, n_g))
-    z = workspace[1][: 2 * U * M].view(U, n_a, 2 * n_e, n_g)
-    ha, hg = n_a // 2, n_g // 2
-    src = y.view(U, n_a, n_e, n_g)
-    z[:, :, :n_e] = src
-    rolled = z[:, :, n_e:]
-    rolled[:, :ha, :, :hg] = src[:, ha:, :, hg:]
-    rolled[:, :ha, :, hg:] = src[:, ha:, :, :hg]
-    rolled[:, ha:, :, :hg] = src[:, :ha, :, hg:]
-    rolled[:, ha:, :, hg:] = src[:, :ha, :, :hg]
-    torch.matmul(ops.elevation, z.view(U * n_a, 2 * n_e, n_g), out=y.view(U * n_a, n_e, n_g))
+    src = y.view(U * n_a, n_e, n_g)
+    blurred = workspace[1][: U * M].view(U * n_a, n_e, n_g)
+    torch.matmul(ops.elevation, src, out=blurred)
+    if ops.pole_rows.numel():  # over a pole the elevation continues on the half-turn-rolled sheet
+        band = src.view(U, n_a, n_e, n_g).index_select(2, ops.pole_rows)
+        band = torch.roll(band, shifts=(n_a // 2, n_g // 2), dims=(1, 3))
+        blurred.index_add_(1, ops.pole_out_rows, torch.matmul(ops.elevation_rolled, band.reshape(U * n_a, -1, n_g)))
     if out is None:
         out = torch.empty_like(distributions)
-    torch.matmul(ops.azimuth, y.view(U, n_a, n_e * n_g), out=out.view(U, n_a, n_e * n_g))
+    torch.matmul(ops.azimuth, blurred.view(U, n_a, n_e * n_g), out=out.view(U, n_a, n_e * n_g))
     mass_in = distributions.sum(1, keepdim=True)
     mass_out = out.sum(1, keepdim=True)
     out.mul_(mass_in / mass_out.clamp_min(torch.finfo(out.dtype).tiny))

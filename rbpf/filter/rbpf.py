@@ -193,7 +193,7 @@ class PoseRBPF:
         self._posterior = torch.empty(n + 1, m, **f32)
         self._prior = torch.empty(n + 1, m, **f32)
         self._distributions = torch.empty(n + 1, m, **f32)
-        self._workspace = (torch.empty((n + 1) * m, **f32), torch.empty(2 * (n + 1) * m, **f32))
+        self._workspace = (torch.empty((n + 1) * m, **f32), torch.empty((n + 1) * m, **f32))
         self.state: ParticleState | None = None
         self.lost = False
         self._prior_index: Tensor | None = None
