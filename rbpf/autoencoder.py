@@ -122,7 +122,8 @@ def save_autoencoder(model: AutoEncoder, path: str | Path, extra: dict | None = 
 
 def load_autoencoder(checkpoint_path: str | Path, device="cpu") -> AutoEncoder:
     """Rebuild an :class:`AutoEncoder` in eval mode from a file of :func:`save_autoencoder` or a Lightning
-    checkpoint of ``trainers.autoencoder.AAEModule`` (weights under ``model.``)."""
+    checkpoint of ``trainers.autoencoder.AAEModule`` (weights under ``model.``); ``.extra`` holds the metadata
+    saved with the weights (empty for a Lightning checkpoint)."""
     path = Path(checkpoint_path)
     if not path.is_file():
         raise FileNotFoundError(f"auto-encoder checkpoint not found: {path}")
@@ -138,6 +139,7 @@ def load_autoencoder(checkpoint_path: str | Path, device="cpu") -> AutoEncoder:
         raise ValueError(f"{path} is neither a save_autoencoder file nor an AAEModule Lightning checkpoint")
     model = AutoEncoder(**hparams)
     model.load_state_dict(state)
+    model.extra = dict(blob.get("extra", {}))  # the metadata saved with the weights (training step, keys, …)
     return model.to(device).eval()
 
 

@@ -342,13 +342,12 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
             raise TrackError(f"object {obj_id} is not annotated in any of the {n} tracked frames")
         evaluation = _evaluate(cfg, records, np.stack(gt), visib, views, obj, renderer_fn, spec)
         metrics = dict(evaluation.metrics)
-        blob = torch.load(Path(cfg.paths.models) / "encoder.pt", map_location="cpu", weights_only=False)
         metrics.update({
             "variant": variant, "num_particles": None if variant == "single_frame" else int(cfg.filter.num_particles),
             "object": obj.name, "preset": cfg.preset_name, "n_frames_tracked": n,
             "encoder": {"path": str(Path(cfg.paths.models) / "encoder.pt"),
-                        "global_step": blob.get("extra", {}).get("global_step"),
-                        "input_size": blob["hparams"]["input_size"], "grid_step_deg": codebook.grid.step_deg,
+                        "global_step": encoder.extra.get("global_step"),
+                        "input_size": encoder.hparams()["input_size"], "grid_step_deg": codebook.grid.step_deg,
                         "codebook_key": codebook.key[:16]},
             "sequence": str(getattr(seq, "scene_dir", cfg.data.get("_target_"))),
             "coverage": evaluation.coverage,
