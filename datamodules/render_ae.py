@@ -43,7 +43,7 @@ from rbpf.codebook import CanonicalView, to_tensor_images
 from rbpf.rotations import quaternion_to_matrix
 
 __all__ = ["AugmentConfig", "SampleParams", "RenderedViews", "Sprites", "RingPool", "ComposedBatch",
-           "PairRenderer", "compose", "batch_augment", "AEPairStream", "RenderAEDataModule", "benchmark_stream"]
+           "PairRenderer", "compose", "batch_augment", "background_batch", "fresh_batch", "AEPairStream", "RenderAEDataModule", "benchmark_stream"]
 
 
 @dataclass
@@ -54,6 +54,10 @@ class AugmentConfig:
         shift_px: max crop shift in pixels at 128² (scaled with the image size).
         scale_range: crop zoom range.
         n_distractors: occluder sprites pasted per sample.
+        n_clutter: with probability ``clutter_prob``, up to this many more sprites pasted *behind* the object
+            (other objects in the background).
+        retexture_prob: share of sprites whose colours are replaced by a procedural background pattern
+            (random textures and colours on the distractors beyond their own).
         distractor_pool: distinct occluder meshes per worker (reused; a new mesh costs an upload).
         distractor_depth: occluder depth range as fractions of z0 (in front of the object).
         distractor_spread: sprite centres uniform within ± this fraction of the half image.
@@ -71,6 +75,9 @@ class AugmentConfig:
     shift_px: float = 5.0
     scale_range: tuple = (0.975, 1.025)
     n_distractors: int = 3
+    n_clutter: int = 0
+    clutter_prob: float = 0.5
+    retexture_prob: float = 0.0
     distractor_pool: int = 24
     distractor_depth: tuple = (0.7, 0.95)
     distractor_spread: float = 1.5
@@ -89,7 +96,18 @@ class AugmentConfig:
     blur_prob: float = 0.3
     blur_sigma: tuple = (0.1, 1.2)
 
+    @property
+    def sprites_per_sample(self) -> int:
+        """Sprites :func:`compose` consumes per sample (occluders in front, clutter behind)."""
+        return int(self.n_distractors) + int(self.n_clutter)
+
     def __post_init__(self) -> None:
+        for name in ("clutter_prob", "retexture_prob", "background_prob", "jitter_prob", "noise_prob", "blur_prob"):
+            if not 0.0 <= float(getattr(self, name)) <= 1.0:
+                raise ValueError(f"augment.{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.n_distractors < 0 or self.n_clutter < 0:
+            raise ValueError(f"augment.n_distractors and augment.n_clutter must be >= 0, "
+                             f"got {self.n_distractors} and {self.n_clutter}")
         if self.sprite_pool is not None and not 1 <= self.sprite_refresh <= self.sprite_pool:
             raise ValueError(f"augment.sprite_refresh must be in [1, sprite_pool={self.sprite_pool}], "
                              f"got {self.sprite_refresh}")
@@ -211,7 +229,7 @@ class PairRenderer:
         from rbpf.objects import distractor_objects
 
         self.obj, self.view, self.aug, self.backgrounds = obj, view, augment, backgrounds
-        self.distractors = distractor_objects(rng, augment.distractor_pool) if augment.n_distractors else []
+        self.distractors = distractor_objects(rng, augment.distractor_pool) if augment.sprites_per_sample else []
         self._renderer = None
 
     @property
@@ -285,16 +303,35 @@ def _paste(canvas: Tensor, cover: Tensor, image: Tensor, mask: Tensor, dx: int, 
     cover[dst] |= m
 
 
+def _retexture(images: Tensor, masks: Tensor, backgrounds: BackgroundSource | None, rng: np.random.Generator,
+               prob: float) -> None:
+    """Replace the colours of a share ``prob`` of the sprites by a procedural pattern, keeping their shading
+    (the pattern times the sprite's relative brightness). In place. Shape: images (N, 3, S, S); masks (N, S, S)"""
+    from datamodules.backgrounds import FAMILIES, procedural_background
+
+    if prob <= 0:
+        return
+    families = (backgrounds.families if backgrounds is not None and backgrounds.families else tuple(FAMILIES))
+    S = images.shape[-1]
+    for k in np.flatnonzero(rng.random(len(images)) < prob):
+        pattern = to_tensor_images(procedural_background(rng, families[int(rng.integers(len(families)))], S)[None])[0]
+        lum = images[k].mean(0, keepdim=True)
+        shade = lum / lum[:, masks[k]].mean().clamp_min(1e-3) if masks[k].any() else lum
+        images[k] = torch.where(masks[k], (pattern * shade).clamp(0, 1), images[k])
+
+
 def compose(views: RenderedViews, sprites: Sprites, backgrounds: BackgroundSource | None, aug: AugmentConfig,
             rng: np.random.Generator) -> ComposedBatch:
-    """Compose a batch: background crops under the object masks, ``aug.n_distractors`` sprites per sample
-    pasted in front at random offsets (centres within ± ``distractor_spread`` half images), then
-    :func:`batch_augment`.
+    """Compose a batch: a background (photo or procedural; black for a share ``1 − background_prob``),
+    with probability ``clutter_prob`` up to ``n_clutter`` sprites pasted on it (behind the object), the
+    object under its mask, ``n_distractors`` sprites pasted in front at random offsets (centres within
+    ± ``distractor_spread`` half images), a share ``retexture_prob`` of all sprites re-coloured with
+    procedural patterns, then :func:`batch_augment`.
 
     Args:
         views: the batch's rendered views (B samples).
-        sprites: at least ``B · n_distractors`` sprites, used in order.
-        backgrounds: photo crops (None → black).
+        sprites: at least ``B · (n_distractors + n_clutter)`` sprites, used in order.
+        backgrounds: background source (None → black).
 
     Returns:
         :class:`ComposedBatch`.
@@ -306,17 +343,31 @@ def compose(views: RenderedViews, sprites: Sprites, backgrounds: BackgroundSourc
     for b in range(B):
         if backgrounds is not None and rng.random() < aug.background_prob:
             background[b] = to_tensor_images(backgrounds.sample(rng, S)[None])[0]
+    n, c = aug.n_distractors, aug.n_clutter
+    per = n + c
+    if per and len(sprites) < B * per:
+        raise ValueError(f"compose needs {B * per} sprites for {B} samples × {per} sprites, got {len(sprites)}")
+    images = to_tensor_images(sprites.image[: B * per]) if per else None
+    masks = torch.from_numpy(sprites.mask[: B * per]) if per else None
+    if per:
+        _retexture(images, masks, backgrounds, rng, aug.retexture_prob)
+    spread = aug.distractor_spread * S / 2
+    if c:
+        clutter = rng.random(B) < aug.clutter_prob
+        counts = rng.integers(1, c + 1, B)
+        offsets = np.rint(rng.uniform(-1, 1, (B, c, 2)) * spread).astype(int)
+        junk = torch.zeros(S, S, dtype=torch.bool)
+        for b in np.flatnonzero(clutter):
+            for j in range(int(counts[b])):
+                k = b * per + n + j
+                _paste(background[b], junk, images[k], masks[k], int(offsets[b, j, 0]), int(offsets[b, j, 1]))
     canvas = torch.where(mask[:, None], obj, background)
     cover = torch.zeros(B, S, S, dtype=torch.bool)
-    n = aug.n_distractors
     if n:
-        if len(sprites) < B * n:
-            raise ValueError(f"compose needs {B * n} sprites for {B} samples × {n} occluders, got {len(sprites)}")
-        images, masks = to_tensor_images(sprites.image[: B * n]), torch.from_numpy(sprites.mask[: B * n])
-        offsets = np.rint(rng.uniform(-1, 1, (B, n, 2)) * aug.distractor_spread * S / 2).astype(int)
+        offsets = np.rint(rng.uniform(-1, 1, (B, n, 2)) * spread).astype(int)
         for b in range(B):
             for j in range(n):
-                k = b * n + j
+                k = b * per + j
                 _paste(canvas[b], cover[b], images[k], masks[k], int(offsets[b, j, 0]), int(offsets[b, j, 1]))
     return ComposedBatch(
         input=batch_augment(canvas, aug, int(rng.integers(2**62))), composite=canvas, target=target,
@@ -353,7 +404,20 @@ def batch_augment(images: Tensor, aug: AugmentConfig, seed: int) -> Tensor:
 def fresh_batch(pr: PairRenderer, rng: np.random.Generator, n: int) -> ComposedBatch:
     """``n`` samples rendered and composed from scratch (no pools): held-out sets."""
     views = pr.render_views(rng, n)
-    return compose(views, pr.render_sprites(rng, n * pr.aug.n_distractors), pr.backgrounds, pr.aug, rng)
+    return compose(views, pr.render_sprites(rng, n * pr.aug.sprites_per_sample), pr.backgrounds, pr.aug, rng)
+
+
+def background_batch(pr: PairRenderer, rng: np.random.Generator, n: int) -> Tensor:
+    """``n`` crops with no target object: backgrounds of ``pr`` with clutter and occluder sprites pasted,
+    colour-augmented as training inputs (for calibrating the failure threshold).
+
+    Shape: → (n, 3, S, S) float32 in [0, 1]
+    """
+    S = pr.view.size
+    empty = RenderedViews(np.zeros((n, 3, 3)), np.zeros((n, 2)), np.ones(n), np.zeros((n, S, S, 3), np.uint8),
+                          np.zeros((n, S, S), bool), np.zeros((n, S, S, 3), np.uint8))
+    aug = AugmentConfig(**{**pr.aug.__dict__, "background_prob": 1.0})
+    return compose(empty, pr.render_sprites(rng, n * aug.sprites_per_sample), pr.backgrounds, aug, rng).input
 
 
 class AEPairStream(IterableDataset):
@@ -399,7 +463,8 @@ class AEPairStream(IterableDataset):
         a, B = self.augment, self.batch_size
         views = None if self.pool_size is None else RingPool(pr.render_views(rng, self.pool_size))
         sprites = None
-        if a.n_distractors and a.sprite_pool is not None:
+        per = a.sprites_per_sample
+        if per and a.sprite_pool is not None:
             sprites = RingPool(pr.render_sprites(rng, a.sprite_pool))
         count = None if self.n_batches is None else len(range(worker_id, self.n_batches, n_workers))
         produced = 0
@@ -411,11 +476,11 @@ class AEPairStream(IterableDataset):
                     views.refresh(pr.render_views(rng, self.pool_refresh))
                 batch_views = views.draw(rng, B)
             if sprites is None:
-                batch_sprites = pr.render_sprites(rng, B * a.n_distractors)
+                batch_sprites = pr.render_sprites(rng, B * per)
             else:
                 if produced:
                     sprites.refresh(pr.render_sprites(rng, a.sprite_refresh))
-                batch_sprites = sprites.draw(rng, B * a.n_distractors, replace=len(sprites) < B * a.n_distractors)
+                batch_sprites = sprites.draw(rng, B * per, replace=len(sprites) < B * per)
             yield compose(batch_views, batch_sprites, pr.backgrounds, a, rng)
             produced += 1
 

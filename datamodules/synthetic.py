@@ -39,7 +39,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from datamodules.backgrounds import packaged_photos
+from datamodules.backgrounds import BackgroundSource, packaged_photos
 from datamodules.bop import mask_bop_box
 from rbpf.camera import Intrinsics
 from rbpf.objects import ObjectModel, default_object, distractor_objects
@@ -85,6 +85,9 @@ class SequenceConfig:
         camera_translation: bound of the camera's translation per axis from its start (metres).
         camera_rotation_deg: bound of the camera's rotation-vector components from its start (degrees).
         n_lights: number of random lights (fixed for the sequence).
+        backgrounds: ``'heldout'`` — only backgrounds auto-encoder training never sees (the held-out photos
+            and procedural families of :meth:`datamodules.backgrounds.BackgroundSource.heldout`), so tracking
+            scores measure generalisation — or ``'photos'`` (every bundled photo).
         seed: seed of all randomness.
     """
 
@@ -113,6 +116,7 @@ class SequenceConfig:
     camera_translation: float = 0.03
     camera_rotation_deg: float = 3.0
     n_lights: int = 2
+    backgrounds: str = "heldout"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -133,6 +137,7 @@ class SequenceConfig:
             (self.depth_noise_std >= 0 and 0 <= self.depth_dropout < 1,
              "need depth_noise_std >= 0 and 0 <= depth_dropout < 1"),
             (self.background_depth >= 0 and self.depth_scale > 0, "need background_depth >= 0 and depth_scale > 0"),
+            (self.backgrounds in ("heldout", "photos"), "backgrounds must be 'heldout' or 'photos'"),
         ]
         for ok, message in checks:
             if not ok:
@@ -280,15 +285,20 @@ def camera_trajectory(rng: np.random.Generator, config: SequenceConfig) -> np.nd
 
 
 def background_image(rng: np.random.Generator, width: int, height: int, photos: Sequence[np.ndarray] | None = None,
-                     pad: int = 0) -> np.ndarray:
-    """A random crop of a real photo resized to cover ``(height + 2 pad) × (width + 2 pad)``.
+                     pad: int = 0, kind: str = "photos") -> np.ndarray:
+    """The backdrop of a sequence, covering ``(height + 2 pad) × (width + 2 pad)``: with ``kind='heldout'``
+    one of :meth:`BackgroundSource.heldout` (a held-out photo or procedural family, half each), else a
+    random crop of a real photo.
 
     Args:
-        photos: RGB uint8 photos; default the scikit-image ones (:func:`datamodules.backgrounds.packaged_photos`).
+        photos: RGB uint8 photos; default the bundled ones (:func:`datamodules.backgrounds.packaged_photos`).
         pad: extra border on each side (room to shift the view under camera motion).
+        kind: ``'photos'`` or ``'heldout'``.
 
     Shape: → (height + 2 pad, width + 2 pad, 3) uint8
     """
+    if kind == "heldout":
+        return BackgroundSource.heldout(colour_jitter=0.1).sample(rng, height + 2 * pad, width + 2 * pad)
     photos = packaged_photos() if photos is None else photos
     img = photos[int(rng.integers(len(photos)))]
     W, H = width + 2 * pad, height + 2 * pad
@@ -460,7 +470,7 @@ def generate_sequence(
     if config.camera_motion:
         shift = np.deg2rad(config.camera_rotation_deg) + config.camera_translation / max(config.background_depth, 1.0)
         pad = int(np.ceil(max(K.fx, K.fy) * shift)) + 2  # bounds the background shift below
-    backdrop = background_image(rng, K.width, K.height, pad=pad)
+    backdrop = background_image(rng, K.width, K.height, pad=pad, kind=config.backgrounds)
 
     own_renderer = renderer is None
     renderer = Renderer(K.width, K.height) if own_renderer else renderer

@@ -7,15 +7,21 @@ num_workers: 1            # render workers per rank (each owns its GL context)
 mp_context: spawn         # worker start method; fork hangs if the parent already holds a GL context
 val_batches: 2            # fixed held-out batches (seed + val_seed_offset)
 val_seed_offset: 100000
-backgrounds:              # null → black; folder: null → photos bundled with scikit-image
-  folder: null
+backgrounds:              # datamodules.backgrounds.BackgroundSource; null → black
+  folder: null            # a folder of photos (PASCAL VOC, COCO, …); null → the photos bundled with installed packages
   limit: null
+  photos: train           # bundled photos: train (never the held-out ones) | all | none
+  families: [noise, shapes, lines, gradient, stripes, checker]   # procedural families (never grain / cells: held out)
+  procedural_prob: 0.0    # share of procedural backgrounds
   min_scale: 0.2
   colour_jitter: 0.3
 augment:                  # datamodules.render_ae.AugmentConfig
   shift_px: 5.0           # at 128², scaled with size
   scale_range: [0.975, 1.025]
   n_distractors: 3
+  n_clutter: 0               # up to this many sprites behind the object (other objects in the background) …
+  clutter_prob: 0.5          # … in this share of the samples
+  retexture_prob: 0.0        # share of sprites re-coloured with a procedural pattern
   distractor_pool: 24
   distractor_depth: [0.7, 0.95]
   distractor_spread: 1.5     # occluder centres within ±1.5 half-images: ~20% of samples unoccluded

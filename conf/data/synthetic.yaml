@@ -28,4 +28,5 @@ camera_motion: false
 camera_translation: 0.03
 camera_rotation_deg: 3.0
 n_lights: 2
+backgrounds: heldout    # heldout: only backgrounds AE training never sees | photos: every bundled photo
 seed: 0
