@@ -30,6 +30,8 @@ loss:
   topk: null              # pixels per image; null → topk_textured/topk_textureless (at 128²) by object.textured
   topk_textured: 2000
   topk_textureless: 1000
+  code_weight: 0.0        # weight of the code-consistency term (rbpf.autoencoder.code_consistency_loss); 0 → the paper's loss
+  code_temperature: 0.1
 
 optim:                    # Adam
   lr: 2.0e-4

@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-__all__ = ["AutoEncoder", "topk_l2_loss", "topk_for_size", "save_autoencoder", "load_autoencoder", "load_encoder"]
+__all__ = ["AutoEncoder", "topk_l2_loss", "code_consistency_loss", "topk_for_size", "save_autoencoder", "load_autoencoder", "load_encoder"]
 
 
 class AutoEncoder(nn.Module):
@@ -104,6 +104,48 @@ def topk_l2_loss(recon: Tensor, target: Tensor, k: int) -> Tensor:
     err = (recon.float() - target.float()).square().sum(dim=1).flatten(1)
     k = min(int(k), err.shape[1])
     return err.topk(k, dim=1, sorted=False).values.mean()
+
+
+def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, temperature: float = 0.1,
+                          same_view_cosine: float = 0.995) -> Tensor:
+    """Symmetric InfoNCE between the codes of augmented inputs and the codes of their clean targets, with
+    the other clean targets of the batch as negatives — the property the tracker relies on, trained
+    directly: the cosine similarity of a crop's code to the code of its own clean view must beat its
+    similarity to every other view's code, whatever the background, light and occluders.
+
+    The reconstruction loss alone asks only that the decoder can tell codes apart; it is satisfied by codes
+    that share one dominant direction (a collapsed codebook, cosine ≥ 0.96 between all views) and it never
+    compares a code to the code of the clean view, so a background can move a code further than a rotation
+    does. This term acts on the cosine geometry matching uses. Negatives whose clean targets are (nearly) the
+    same image — symmetric objects, views a few degrees apart — are left out (image cosine ≥
+    ``same_view_cosine``).
+
+    Args:
+        codes: raw codes of the augmented inputs.
+        anchors: raw codes of the clean targets (same order).
+        targets: the clean target images (to find same-looking views).
+        temperature: softmax temperature on cosine similarities.
+
+    Returns:
+        scalar loss (float32); ``log B`` for codes that carry no information.
+
+    Shape: codes, anchors (B, D); targets (B, C, H, W) → ()
+    """
+    if codes.shape != anchors.shape or codes.ndim != 2 or targets.shape[0] != codes.shape[0]:
+        raise ValueError(f"code_consistency_loss needs codes and anchors (B, D) and B targets, got "
+                         f"{tuple(codes.shape)}, {tuple(anchors.shape)}, {tuple(targets.shape)}")
+    if not temperature > 0:
+        raise ValueError(f"code_consistency_loss temperature must be > 0, got {temperature}")
+    q = nn.functional.normalize(codes.float(), dim=-1)
+    k = nn.functional.normalize(anchors.float(), dim=-1)
+    logits = q @ k.T / temperature
+    with torch.no_grad():
+        t = nn.functional.normalize(targets.float().flatten(1), dim=-1)
+        same = (t @ t.T) >= same_view_cosine
+        same.fill_diagonal_(False)
+    logits = logits.masked_fill(same, float("-inf"))
+    labels = torch.arange(len(q), device=q.device)
+    return 0.5 * (nn.functional.cross_entropy(logits, labels) + nn.functional.cross_entropy(logits.T, labels))
 
 
 def topk_for_size(k_at_128: int, size: int) -> int:

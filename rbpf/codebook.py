@@ -37,6 +37,11 @@ __all__ = [
     "build_codebook",
     "load_or_build",
     "lookup_accuracy",
+    "codebook_spread",
+    "collapse_warning",
+    "calibrate_lost_threshold",
+    "symmetry_rotations",
+    "view_boxes",
 ]
 
 
@@ -140,8 +145,11 @@ class Codebook:
         view: canonical view the codes were rendered in.
         key: provenance key (see :func:`provenance_key`).
         meta: free-form information (object name, build time, ...).
+        boxes: the tight 2D box of every view in the canonical image (continuous pixels, edge to edge), for
+            translations from a 2D box (:func:`rbpf.camera.translation_from_box`); None in codebooks built
+            before they were stored.
 
-    Shape: codes (M, D) float32
+    Shape: codes (M, D) float32; boxes (M, 4) float32
     """
 
     codes: Tensor
@@ -149,12 +157,23 @@ class Codebook:
     view: CanonicalView
     key: str
     meta: dict = field(default_factory=dict)
+    boxes: Tensor | None = None
 
     def __post_init__(self) -> None:
         if self.codes.ndim != 2 or self.codes.shape[0] != self.grid.size:
             raise ValueError(f"codebook codes must have shape ({self.grid.size}, D) for {self.grid}, "
                              f"got {tuple(self.codes.shape)}")
+        if self.boxes is not None and tuple(self.boxes.shape) != (self.grid.size, 4):
+            raise ValueError(f"codebook boxes must have shape ({self.grid.size}, 4), got {tuple(self.boxes.shape)}")
         self._cast: dict = {}
+
+    @property
+    def diagonal_range(self) -> tuple[float, float] | None:
+        """(min, max) box diagonal over the views, pixels in the canonical image; None without boxes."""
+        if self.boxes is None:
+            return None
+        d = torch.hypot(self.boxes[:, 2] - self.boxes[:, 0], self.boxes[:, 3] - self.boxes[:, 1])
+        return float(d.min()), float(d.max())
 
     def codes_as(self, dtype: torch.dtype = torch.float32, device=None) -> Tensor:
         """The codes transposed ``(D, M)`` in ``dtype`` on ``device`` (cached)."""
@@ -188,7 +207,8 @@ class Codebook:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         torch.save({"codes": self.codes.cpu(), "grid_step_deg": self.grid.step_deg, "view": asdict(self.view),
-                    "key": self.key, "meta": self.meta}, path)
+                    "key": self.key, "meta": self.meta,
+                    "boxes": None if self.boxes is None else self.boxes.cpu()}, path)
         return path
 
     @classmethod
@@ -206,7 +226,7 @@ class Codebook:
                 f"expected {expected_key[:12]}…; built for {blob['meta'].get('object', '?')}); rebuild it "
                 "(python -m trainers.codebook ... rebuild=true)")
         return cls(blob["codes"], EulerGrid(blob["grid_step_deg"]), CanonicalView(**blob["view"]), blob["key"],
-                   blob["meta"])
+                   blob["meta"], blob.get("boxes"))
 
 
 @torch.no_grad()
@@ -250,7 +270,20 @@ def build_codebook(encoder, renderer, obj, grid: EulerGrid, view: CanonicalView,
     key = codebook_key(obj, view, grid, encoder, settings)
     meta = {"object": obj.name, "render_s": t_render, "encode_s": t_encode, "renders_per_s": grid.size / t_render,
             "encodes_per_s": grid.size / t_encode, "render_settings": settings}
-    return Codebook(codes, grid, view, key, meta)
+    return Codebook(codes, grid, view, key, meta, view_boxes(obj, grid, view))
+
+
+def view_boxes(obj, grid: EulerGrid, view: CanonicalView) -> Tensor:
+    """The tight 2D box of every grid view of ``obj`` in the canonical image, from its convex-hull vertices
+    (exact for the mesh, independent of the render resolution).
+
+    Shape: → (M, 4) float32
+    """
+    from rbpf.camera import projected_boxes
+
+    hull = torch.as_tensor(np.asarray(obj.mesh.convex_hull.vertices), dtype=torch.float64)
+    K = torch.as_tensor(view.intrinsics.K, dtype=torch.float64)
+    return projected_boxes(hull, grid.matrices(torch.float64), torch.as_tensor(view.t0), K).float()
 
 
 def load_or_build(path: str | Path, key: str, build_fn: Callable[[], Codebook], rebuild: bool = False) -> Codebook:
@@ -267,27 +300,132 @@ def load_or_build(path: str | Path, key: str, build_fn: Callable[[], Codebook], 
     return book
 
 
+def symmetry_rotations(symmetry) -> Tensor | None:
+    """Rotation parts of an object's discrete symmetry transforms (identity first), or None without one.
+
+    Shape: → (K, 3, 3) float64
+    """
+    if symmetry is None or getattr(symmetry, "kind", "none") != "discrete":
+        return None
+    return torch.as_tensor(np.asarray(symmetry.transforms)[:, :3, :3], dtype=torch.float64)
+
+
+def _symmetric_error(R_est: Tensor, R_gt: Tensor, symmetry=None) -> Tensor:
+    """Geodesic error, minimised over the object's symmetries: discrete → ``min_k ∠(R_est, R_gt S_k)``;
+    continuous about axis ``a`` → the angle between ``R_est a`` and ``R_gt a`` (rotation about ``a`` is free).
+
+    Shape: R_est, R_gt (N, 3, 3) → (N,) radians
+    """
+    kind = getattr(symmetry, "kind", "none") if symmetry is not None else "none"
+    if kind == "continuous":
+        a = torch.as_tensor(symmetry.axis, dtype=torch.float64)
+        cos = ((R_est.double() @ a) * (R_gt.double() @ a)).sum(-1).clamp(-1.0, 1.0)
+        return torch.arccos(cos)
+    S = symmetry_rotations(symmetry)
+    if S is None:
+        return geodesic_angle(R_est.double(), R_gt.double())
+    return geodesic_angle(R_est.double()[:, None], R_gt.double()[:, None] @ S[None]).amin(dim=1)
+
+
+@torch.no_grad()
+def best_similarities(encoder, codebook: Codebook, images: Tensor, device="cpu",
+                      batch_size: int = 256) -> tuple[Tensor, Tensor]:
+    """Best codebook bin and its cosine similarity for each image.
+
+    Shape: images (N, 3, S, S) → index (N,) long, similarity (N,) float32
+    """
+    index, value = [], []
+    for part in images.split(batch_size):
+        sims = codebook.similarity(encode_images(encoder, part, device).to(codebook.codes.device))
+        v, i = sims.max(dim=-1)
+        index.append(i)
+        value.append(v.float())
+    return torch.cat(index), torch.cat(value)
+
+
 @torch.no_grad()
 def lookup_accuracy(encoder, codebook: Codebook, images: Tensor, rotations: Tensor, threshold_deg: float = 15.0,
-                    device="cpu", batch_size: int = 256) -> dict:
+                    device="cpu", batch_size: int = 256, symmetry=None) -> dict:
     """Nearest-code rotation lookup on images of known rotation.
 
     Args:
         images: views of the object at the canonical distance.
         rotations: their true object-to-camera rotations.
         threshold_deg: success threshold on the geodesic error.
+        symmetry: the object's :class:`rbpf.objects.Symmetry` (errors are minimised over it) or None.
 
     Returns:
-        ``{"n", "threshold_deg", "share_within", "median_error_deg", "errors_deg"}``.
+        ``{"n", "threshold_deg", "share_within", "median_error_deg", "median_similarity", "errors_deg",
+        "similarities"}``.
 
     Shape: images (N, 3, S, S) in [0, 1], rotations (N, 3, 3)
     """
-    best = []
-    for part in images.split(batch_size):
-        sims = codebook.similarity(encode_images(encoder, part, device).to(codebook.codes.device))
-        best.append(sims.argmax(dim=-1))
-    index = torch.cat(best)
-    err = torch.rad2deg(geodesic_angle(codebook.grid.matrices(torch.float64)[index], rotations.double()))
+    index, sims = best_similarities(encoder, codebook, images, device, batch_size)
+    err = torch.rad2deg(_symmetric_error(codebook.grid.matrices(torch.float64)[index], rotations.double(), symmetry))
     return {"n": int(len(err)), "threshold_deg": float(threshold_deg),
             "share_within": float((err <= threshold_deg).double().mean()), "median_error_deg": float(err.median()),
-            "errors_deg": [round(float(e), 2) for e in err]}
+            "median_similarity": float(sims.median()),
+            "errors_deg": [round(float(e), 2) for e in err], "similarities": [round(float(v), 4) for v in sims]}
+
+
+def codebook_spread(codes: Tensor, n: int = 2048, seed: int = 0) -> dict:
+    """How far apart the codebook's codes are: percentiles of the pairwise cosine similarities of ``n``
+    random codes (pairs of distinct codes), and the norm of the mean code (1 when every code points the same
+    way, near 0 for codes spread over the sphere).
+
+    Returns:
+        ``{"cosine_p01", "cosine_p50", "cosine_p99", "mean_code_norm", "n"}``
+
+    Shape: codes (M, D) unit rows
+    """
+    g = torch.Generator().manual_seed(int(seed))
+    sample = codes[torch.randperm(len(codes), generator=g)[: min(n, len(codes))]].float()
+    sims = sample @ sample.T
+    off = sims[~torch.eye(len(sample), dtype=torch.bool)]
+    q = torch.quantile(off[torch.randperm(off.numel(), generator=g)[:1_000_000]],
+                       torch.tensor([0.01, 0.5, 0.99]))
+    return {"cosine_p01": float(q[0]), "cosine_p50": float(q[1]), "cosine_p99": float(q[2]),
+            "mean_code_norm": float(codes.float().mean(0).norm()), "n": int(len(sample))}
+
+
+#: A codebook whose 1st-percentile pairwise cosine exceeds this tells hardly any rotations apart.
+COLLAPSE_P01 = 0.9
+
+
+def collapse_warning(spread: dict, name: str = "the encoder") -> str | None:
+    """A loud one-paragraph warning when a codebook is collapsed (see :data:`COLLAPSE_P01`), else None."""
+    if spread["cosine_p01"] <= COLLAPSE_P01:
+        return None
+    return (f"WARNING: the codebook of {name} is collapsed: 99 % of its code pairs have cosine >= "
+            f"{spread['cosine_p01']:.3f} (mean code norm {spread['mean_code_norm']:.2f}), so it tells almost no "
+            "rotations apart and tracking with it is noise. Train longer or change the recipe (see README, "
+            "'When the encoder does not generalise').")
+
+
+def calibrate_lost_threshold(object_scores, background_scores) -> dict:
+    """Object-specific failure threshold on the best codebook similarity: the value that best separates
+    crops of the object (held-out backgrounds, occluders) from crops of background only — the threshold
+    minimising the balanced error (missed objects + accepted backgrounds, each as a share).
+
+    Returns:
+        ``{"lost_threshold", "balanced_error", "object_p05", "object_p50", "background_p50", "background_p95"}``
+
+    Shape: object_scores (A,), background_scores (B,)
+    """
+    obj = np.sort(np.asarray(object_scores, dtype=np.float64))
+    bg = np.sort(np.asarray(background_scores, dtype=np.float64))
+    if obj.size == 0 or bg.size == 0:
+        raise ValueError("calibrate_lost_threshold needs object and background scores")
+    candidates = np.unique(np.concatenate((obj, bg)))
+    candidates = np.concatenate((candidates, [candidates[-1] + 1e-6]))
+    missed = np.searchsorted(obj, candidates, side="left") / obj.size      # object scores below t
+    accepted = 1.0 - np.searchsorted(bg, candidates, side="left") / bg.size  # background scores >= t
+    err = 0.5 * (missed + accepted)
+    best = np.flatnonzero(err == err.min())
+    # the middle of the best plateau, midway between the neighbouring scores
+    i, j = best[0], best[-1]
+    lo = candidates[i - 1] if i > 0 else candidates[i]
+    threshold = 0.5 * (lo + candidates[j]) if i == j else 0.5 * (candidates[i] + candidates[j])
+    return {"lost_threshold": float(threshold), "balanced_error": float(err.min()),
+            "object_p05": float(np.quantile(obj, 0.05)), "object_p50": float(np.median(obj)),
+            "background_p50": float(np.median(bg)), "background_p95": float(np.quantile(bg, 0.95))}

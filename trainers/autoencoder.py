@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from rbpf.autoencoder import AutoEncoder, topk_l2_loss
+from rbpf.autoencoder import AutoEncoder, code_consistency_loss, topk_l2_loss
 
 __all__ = ["AAEModule", "image_grid"]
 
@@ -45,11 +45,15 @@ class AAEModule(pl.LightningModule):
         total_steps: schedule horizon (needed for ``'cosine'``).
         min_lr_ratio: final learning rate of the cosine schedule relative to ``lr``.
         resume_key: identity of the training run, stored in checkpoints (see trainers.train).
+        code_weight: weight of :func:`rbpf.autoencoder.code_consistency_loss` (0 → the paper's loss only); when
+            > 0 the clean targets are encoded in the same batch as the inputs (one BatchNorm statistic).
+        code_temperature: its softmax temperature.
     """
 
     def __init__(self, model: dict, topk: int, lr: float = 2e-4, image_every: int = 500,
                  channels_last: bool = True, schedule: str = "constant", warmup_steps: int = 0,
-                 total_steps: int | None = None, min_lr_ratio: float = 0.0, resume_key: str = "") -> None:
+                 total_steps: int | None = None, min_lr_ratio: float = 0.0, resume_key: str = "",
+                 code_weight: float = 0.0, code_temperature: float = 0.1) -> None:
         super().__init__()
         if schedule not in ("constant", "cosine"):
             raise ValueError(f"optim.schedule must be 'constant' or 'cosine', got {schedule!r}")
@@ -60,6 +64,10 @@ class AAEModule(pl.LightningModule):
         self.topk, self.lr, self.image_every, self.channels_last = int(topk), float(lr), int(image_every), channels_last
         self.schedule, self.warmup_steps, self.total_steps = schedule, int(warmup_steps), total_steps
         self.min_lr_ratio, self.resume_key = float(min_lr_ratio), resume_key
+        if code_weight < 0 or not code_temperature > 0:
+            raise ValueError(f"loss.code_weight must be >= 0 and loss.code_temperature > 0, got {code_weight} "
+                             f"and {code_temperature}")
+        self.code_weight, self.code_temperature = float(code_weight), float(code_temperature)
         if channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         self.start_step: int | None = None
@@ -73,11 +81,25 @@ class AAEModule(pl.LightningModule):
     def on_train_start(self) -> None:
         self.start_step = int(self.global_step)
 
+    def losses(self, inp: Tensor, target: Tensor) -> tuple[Tensor, Tensor, Tensor | None]:
+        """Reconstruction of ``inp``, its top-k L2 loss, and (with ``code_weight``) the code-consistency loss."""
+        if not self.code_weight:
+            recon, _ = self(inp)
+            return recon, topk_l2_loss(recon, target, self.topk), None
+        codes = self.model.encode(self._fmt(torch.cat((inp, target))))
+        code, anchor = codes.split(len(inp))
+        recon = self.model.decode(code)
+        return (recon, topk_l2_loss(recon, target, self.topk),
+                code_consistency_loss(code, anchor, target, self.code_temperature))
+
     def training_step(self, batch, batch_idx):
         inp, target = batch
-        recon, _ = self(inp)
-        loss = topk_l2_loss(recon, target, self.topk)
+        recon, rec_loss, code_loss = self.losses(inp, target)
+        loss = rec_loss if code_loss is None else rec_loss + self.code_weight * code_loss
         self.log("train/loss", loss, prog_bar=True)
+        if code_loss is not None:
+            self.log("train/recon_loss", rec_loss)
+            self.log("train/code_loss", code_loss)
         self.log("train/lr", self.lr * self.lr_factor(int(self.global_step)))
         if self.image_every and self.global_step % self.image_every == 0:
             self._log_grid(image_grid(inp, target, recon), "train")
@@ -85,8 +107,10 @@ class AAEModule(pl.LightningModule):
 
     def validation_step(self, batch, batch_idx):
         inp, target = batch
-        recon, _ = self(inp)
-        self.log("val/loss", topk_l2_loss(recon, target, self.topk), on_epoch=True, prog_bar=True)
+        recon, rec_loss, code_loss = self.losses(inp, target)
+        self.log("val/loss", rec_loss, on_epoch=True, prog_bar=True)
+        if code_loss is not None:
+            self.log("val/code_loss", code_loss, on_epoch=True)
         self.log("val/mse", torch.nn.functional.mse_loss(recon.float(), target.float()), on_epoch=True)
         if batch_idx == 0 and self.image_every:
             self._log_grid(image_grid(inp, target, recon), "val")

@@ -20,14 +20,18 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from datamodules.render_ae import AEPairStream, AugmentConfig, PairRenderer, benchmark_stream, fresh_batch
+from datamodules.backgrounds import BackgroundSource
+from datamodules.render_ae import (AEPairStream, AugmentConfig, PairRenderer, background_batch, benchmark_stream,
+                                   fresh_batch)
 from rbpf.autoencoder import AutoEncoder, load_encoder, topk_l2_loss
-from rbpf.codebook import (Codebook, CanonicalView, build_codebook, canonical_poses, codebook_key, encode_images,
+from rbpf.codebook import (Codebook, CanonicalView, best_similarities, build_codebook, calibrate_lost_threshold,
+                           canonical_poses, codebook_key, codebook_spread, collapse_warning, encode_images,
                            load_or_build, lookup_accuracy, to_tensor_images)
 from rbpf.objects import load_object
 from rbpf.rotations import EulerGrid
 
-__all__ = ["main", "pair_renderer", "build_and_save", "lookup_sets", "evaluate_and_save", "bench"]
+__all__ = ["main", "pair_renderer", "build_and_save", "heldout_renderer", "lookup_sets", "evaluate",
+           "evaluate_and_save", "bench", "HELDOUT_AUGMENT"]
 
 
 def pair_renderer(cfg: DictConfig, obj, view: CanonicalView, seed_offset: int = 200_000) -> tuple[PairRenderer, np.random.Generator]:
@@ -51,31 +55,79 @@ def build_and_save(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEncod
     return book, pr
 
 
-def lookup_sets(pr: PairRenderer, rng: np.random.Generator, n: int) -> dict:
+#: How the held-out set differs from training beyond its backgrounds: more crop jitter, a wider zoom range.
+HELDOUT_AUGMENT = {"shift_px": 8.0, "scale_range": (0.93, 1.07)}
+
+
+def heldout_renderer(pr: PairRenderer, cfg: DictConfig) -> PairRenderer:
+    """A :class:`PairRenderer` drawing only on what training never sees — the held-out photos and
+    procedural families of :class:`datamodules.backgrounds.BackgroundSource.heldout` — with the training
+    occluders, clutter, lights and colour augmentation, more crop jitter and zoom (:data:`HELDOUT_AUGMENT`),
+    and a background on every sample. Shares ``pr``'s renderer (one GL context)."""
+    aug = AugmentConfig(**{**OmegaConf.to_container(cfg.data.augment, resolve=True), **HELDOUT_AUGMENT,
+                           "background_prob": 1.0})
+    held = PairRenderer(pr.obj, pr.view, aug, BackgroundSource.heldout(), np.random.default_rng(int(cfg.seed) + 400_000))
+    held._renderer = pr.renderer
+    return held
+
+
+def lookup_sets(pr: PairRenderer, rng: np.random.Generator, n: int, heldout: PairRenderer | None = None) -> dict:
     """Held-out views at random rotations, rendered afresh: ``clean`` (canonical view: the reconstruction
-    targets) and ``augmented`` (random lights, crop jitter, background photo, occluder sprites and colour
-    augmentation, as in training).
+    targets), ``augmented`` (random lights, crop jitter, background, occluder sprites and colour
+    augmentation, as in training) and, with ``heldout``, ``heldout`` (the same over backgrounds training
+    never used, see :func:`heldout_renderer`).
 
     Returns:
         ``{name: (images (n, 3, S, S), rotations (n, 3, 3))}``
     """
     batch = fresh_batch(pr, rng, n)
-    return {"clean": (batch.target, batch.rotation), "augmented": (batch.input, batch.rotation)}
+    sets = {"clean": (batch.target, batch.rotation), "augmented": (batch.input, batch.rotation)}
+    if heldout is not None:
+        held = fresh_batch(heldout, rng, n)
+        sets["heldout"] = (held.input, held.rotation)
+    return sets
+
+
+def evaluate(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEncoder, book: Codebook,
+             pr: PairRenderer) -> dict:
+    """Everything training reports about an encoder + codebook: lookup accuracy within
+    ``codebook.eval_threshold_deg`` (symmetry-aware) on ``clean``, ``augmented`` and ``heldout`` views;
+    the codebook's spread (:func:`rbpf.codebook.codebook_spread`, with a collapse warning); and the
+    calibrated failure threshold: best similarity of held-out object views vs held-out background-only crops
+    (:func:`rbpf.codebook.calibrate_lost_threshold`)."""
+    rng = np.random.default_rng(int(cfg.seed) + 300_000)
+    n = int(cfg.codebook.eval_n)
+    held = heldout_renderer(pr, cfg)
+    result = {}
+    for name, (images, R) in lookup_sets(pr, rng, n, held).items():
+        r = lookup_accuracy(encoder, book, images, R, float(cfg.codebook.eval_threshold_deg), symmetry=obj.symmetry)
+        result[name] = {k: v for k, v in r.items() if k not in ("errors_deg", "similarities")}
+        if name == "heldout":
+            object_scores = r["similarities"]
+    _, background_scores = best_similarities(encoder, book, background_batch(held, rng, n))
+    result["lost_threshold"] = calibrate_lost_threshold(object_scores, background_scores.numpy())
+    result["spread"] = codebook_spread(book.codes)
+    warning = collapse_warning(result["spread"], f"{obj.name}")
+    result["collapsed"] = warning is not None
+    if warning:
+        print(warning)
+    return result
 
 
 def evaluate_and_save(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEncoder, book: Codebook,
                       pr: PairRenderer) -> dict:
-    """Lookup accuracy (share within ``codebook.eval_threshold_deg``) on clean and augmented held-out renders,
-    written to ``paths.bench/lookup_<object>_<preset>.json``."""
-    rng = np.random.default_rng(int(cfg.seed) + 300_000)
-    result = {}
-    for name, (images, R) in lookup_sets(pr, rng, int(cfg.codebook.eval_n)).items():
-        r = lookup_accuracy(encoder, book, images, R, float(cfg.codebook.eval_threshold_deg))
-        result[name] = {k: v for k, v in r.items() if k != "errors_deg"}
+    """:func:`evaluate`, written to ``paths.bench/lookup_<object>_<preset>.json`` and into the codebook's
+    meta (``lookup``, ``spread``, ``lost_threshold``: what the tracker uses by default), re-saved at
+    ``codebook.path``."""
+    result = evaluate(cfg, obj, view, encoder, book, pr)
     path = Path(cfg.paths.bench) / f"lookup_{obj.name}_{cfg.preset_name}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({"object": obj.name, "preset": cfg.preset_name, "grid_step_deg": book.grid.step_deg,
                                 "codebook_key": book.key, **result}, indent=2))
+    book.meta.update(lookup={k: result[k] for k in ("clean", "augmented", "heldout")}, spread=result["spread"],
+                     lost_threshold=result["lost_threshold"]["lost_threshold"],
+                     lost_calibration=result["lost_threshold"], collapsed=result["collapsed"])
+    book.save(cfg.codebook.path)
     return result
 
 

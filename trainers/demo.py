@@ -77,7 +77,7 @@ def write_report(out: Path, train_metrics: dict, results: dict[str, dict], wall_
     """Write ``out/report.md`` from the training metrics, the per-variant tracking metrics and the figures."""
     lookup = train_metrics.get("lookup", {})
     lookup_line = ", ".join(f"{name}: {100 * v['share_within']:.1f} % within {v['threshold_deg']:g}°"
-                            for name, v in lookup.items() if "share_within" in v)
+                            for name, v in lookup.items() if isinstance(v, dict) and "share_within" in v)
     first = next(iter(results.values()), {})
     lines = [
         f"# PoseRBPF demo — object `{object_name}`, preset `{preset}`",

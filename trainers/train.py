@@ -29,7 +29,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from datamodules.render_ae import RenderAEDataModule
 from rbpf.autoencoder import load_autoencoder, save_autoencoder, topk_for_size
-from rbpf.codebook import CanonicalView, Codebook, CodebookMismatchError, codebook_key
+from rbpf.codebook import CanonicalView, Codebook, CodebookMismatchError, codebook_key, codebook_spread, collapse_warning
 from rbpf.objects import load_object
 from rbpf.rotations import EulerGrid
 from trainers.autoencoder import AAEModule
@@ -83,7 +83,8 @@ def build_module(cfg: DictConfig, obj) -> AAEModule:
              "norm": m.norm}
     return AAEModule(model, resolve_topk(cfg, obj), float(o.lr), int(cfg.log.image_every), bool(m.channels_last),
                      o.schedule, int(o.warmup_steps), int(cfg.trainer.max_steps), float(o.min_lr_ratio),
-                     train_key(cfg, obj, with_max_steps=False))
+                     train_key(cfg, obj, with_max_steps=False), float(cfg.loss.code_weight),
+                     float(cfg.loss.code_temperature))
 
 
 def make_loggers(cfg: DictConfig, run_dir: Path) -> list:
@@ -214,6 +215,14 @@ def _export(cfg: DictConfig, obj, view: CanonicalView, module: AAEModule, run_di
         out["codebook_build"] = {k: book.meta[k] for k in ("render_s", "encode_s", "renders_per_s", "encodes_per_s")}
         if cfg.codebook.evaluate:
             out["lookup"] = evaluate_and_save(cfg, obj, view, encoder, book, pair_renderer)
+            out["spread"] = out["lookup"]["spread"]
+        else:
+            out["spread"] = codebook_spread(book.codes)
+            warning = collapse_warning(out["spread"], obj.name)
+            if warning:
+                print(warning)
+            book.meta.update(spread=out["spread"], collapsed=warning is not None)
+            book.save(cfg.codebook.path)
     return out
 
 
@@ -222,8 +231,11 @@ def main(cfg: DictConfig) -> None:
     metrics = train(cfg, HydraConfig.get().runtime.output_dir)
     summary = {k: metrics.get(k) for k in ("reused", "global_step", "heldout_loss_initial", "heldout_loss_final",
                                             "encoder", "codebook")}
-    print(json.dumps(summary | {"lookup": {k: v.get("share_within") for k, v in metrics.get("lookup", {}).items()}},
-                     indent=2))
+    lookup = {k: v.get("share_within") for k, v in metrics.get("lookup", {}).items()
+              if isinstance(v, dict) and "share_within" in v}
+    extra = {"lookup": lookup, "lost_threshold": metrics.get("lookup", {}).get("lost_threshold", {}).get("lost_threshold"),
+             "spread_p01": metrics.get("spread", {}).get("cosine_p01")}
+    print(json.dumps(summary | extra, indent=2))
 
 
 if __name__ == "__main__":

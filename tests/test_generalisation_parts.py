@@ -1,0 +1,118 @@
+"""The parts that make the encoder generalise and tell when it does not: background families and their
+train / held-out split, clutter and re-textured sprites, the code-consistency loss, codebook spread, and the
+per-object failure-threshold calibration."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from datamodules.backgrounds import (FAMILIES, HELDOUT_FAMILIES, HELDOUT_PHOTOS, TRAIN_FAMILIES, BackgroundSource,
+                                     packaged_photos, procedural_background)
+from rbpf.autoencoder import code_consistency_loss
+from rbpf.codebook import calibrate_lost_threshold, codebook_spread, collapse_warning
+
+
+@pytest.mark.parametrize("family", sorted(FAMILIES))
+def test_every_family_is_deterministic_varied_and_sized(family):
+    a = procedural_background(np.random.default_rng(3), family, 48, 80)
+    b = procedural_background(np.random.default_rng(3), family, 48, 80)
+    c = procedural_background(np.random.default_rng(4), family, 48, 80)
+    assert a.shape == (48, 80, 3) and a.dtype == np.uint8
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert a.astype(float).std() > 1.0  # not a flat image
+
+
+def test_training_never_sees_the_heldout_backgrounds():
+    assert not set(TRAIN_FAMILIES) & set(HELDOUT_FAMILIES)
+    assert set(TRAIN_FAMILIES) | set(HELDOUT_FAMILIES) == set(FAMILIES)
+    train, held = packaged_photos("train"), packaged_photos("heldout")
+    assert len(held) == len(HELDOUT_PHOTOS) and len(train) >= 10
+    train_sigs = {(p.shape, p[::37, ::41].tobytes()) for p in train}
+    assert not any((p.shape, p[::37, ::41].tobytes()) in train_sigs for p in held)
+    # the default training source draws from the training split and training families only
+    src = BackgroundSource.from_config(photos="train", families=TRAIN_FAMILIES, procedural_prob=0.5)
+    assert src.families == TRAIN_FAMILIES and len(src.photos) == len(train)
+    assert BackgroundSource.heldout().families == HELDOUT_FAMILIES
+
+
+def test_background_source_errors_name_the_field():
+    with pytest.raises(ValueError, match="backgrounds.families"):
+        BackgroundSource([], families=("wood",), procedural_prob=1.0)
+    with pytest.raises(ValueError, match="procedural_prob"):
+        BackgroundSource([], families=("noise",), procedural_prob=1.5)
+    with pytest.raises(ValueError, match="at least one photo"):
+        BackgroundSource([], families=("noise",), procedural_prob=0.5)
+    with pytest.raises(ValueError, match="photo split"):
+        packaged_photos("test")
+    img = BackgroundSource([], families=("noise",), procedural_prob=1.0).sample(np.random.default_rng(0), 32, 48)
+    assert img.shape == (32, 48, 3)
+
+
+def test_code_consistency_loss_known_values():
+    B, D = 8, 16
+    targets = torch.rand(B, 3, 8, 8, generator=torch.Generator().manual_seed(0))
+    anchors = torch.eye(B, D)  # orthogonal clean codes
+    # codes equal to their anchors: logits 1/τ on the diagonal, 0 elsewhere
+    tau = 0.1
+    expect = -math.log(math.exp(1 / tau) / (math.exp(1 / tau) + (B - 1)))
+    assert float(code_consistency_loss(anchors * 3.0, anchors, targets, tau)) == pytest.approx(expect, abs=1e-5)
+    # codes that carry no information (all the same): log B
+    same = torch.ones(B, D)
+    assert float(code_consistency_loss(same, same, targets, tau)) == pytest.approx(math.log(B), rel=1e-5)
+    # identical targets are not negatives of each other: a batch of one repeated view costs nothing
+    dup = targets[:1].expand(B, -1, -1, -1)
+    assert float(code_consistency_loss(same, same, dup, tau)) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_code_consistency_loss_has_gradients_and_checks_shapes():
+    codes = torch.randn(6, 8, requires_grad=True)
+    loss = code_consistency_loss(codes, torch.randn(6, 8), torch.rand(6, 3, 4, 4))
+    loss.backward()
+    assert torch.isfinite(codes.grad).all() and codes.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="code_consistency_loss"):
+        code_consistency_loss(torch.randn(6, 8), torch.randn(5, 8), torch.rand(6, 3, 4, 4))
+
+
+def test_codebook_spread_and_collapse_warning():
+    spread = codebook_spread(torch.eye(64))  # orthonormal codes: every pair has cosine 0
+    assert spread["cosine_p01"] == pytest.approx(0.0) and spread["cosine_p99"] == pytest.approx(0.0)
+    assert spread["mean_code_norm"] == pytest.approx(1 / 8)
+    assert collapse_warning(spread) is None
+    collapsed = torch.nn.functional.normalize(torch.ones(64, 8) + 0.01 * torch.randn(64, 8), dim=1)
+    s = codebook_spread(collapsed)
+    assert s["cosine_p01"] > 0.99 and s["mean_code_norm"] > 0.99
+    assert "collapsed" in collapse_warning(s, "brick")
+
+
+def test_lost_threshold_calibration_hand_computed():
+    # separated: the threshold lies midway between the highest background and the lowest object score
+    r = calibrate_lost_threshold([0.9, 0.95, 0.97], [0.5, 0.6, 0.7])
+    assert r["lost_threshold"] == pytest.approx(0.8) and r["balanced_error"] == 0.0
+    # overlapping: one object view (0.6) below two background crops; best balanced error 1/6 at 0.8
+    r = calibrate_lost_threshold([0.6, 0.9, 0.95], [0.5, 0.65, 0.7])
+    assert r["balanced_error"] == pytest.approx(1 / 6) and r["lost_threshold"] == pytest.approx(0.8)
+    with pytest.raises(ValueError):
+        calibrate_lost_threshold([], [0.5])
+
+
+def test_compose_pastes_clutter_behind_and_retextures_sprites():
+    from datamodules.render_ae import AugmentConfig, RenderedViews, Sprites, compose
+
+    S, B = 16, 2
+    views = RenderedViews(np.tile(np.eye(3), (B, 1, 1)), np.zeros((B, 2)), np.ones(B),
+                          np.full((B, S, S, 3), 200, np.uint8), np.zeros((B, S, S), bool),
+                          np.zeros((B, S, S, 3), np.uint8))
+    views.mask[:, 4:12, 4:12] = True  # the object in the middle
+    sprites = Sprites(np.full((B * 2, S, S, 3), 90, np.uint8), np.ones((B * 2, S, S), bool))
+    aug = AugmentConfig(n_distractors=0, n_clutter=2, clutter_prob=1.0, distractor_spread=0.0, jitter_prob=0.0,
+                        noise_prob=0.0, blur_prob=0.0, background_prob=0.0)
+    batch = compose(views, sprites, None, aug, np.random.default_rng(0))
+    # the clutter covers the whole background but stays behind the object
+    assert torch.allclose(batch.composite[:, :, 0, 0], torch.full((B, 3), 90 / 255))
+    assert torch.allclose(batch.composite[:, :, 8, 8], torch.full((B, 3), 200 / 255))
+    aug_rt = AugmentConfig(**{**aug.__dict__, "retexture_prob": 1.0})
+    bgs = BackgroundSource([], families=("checker",), procedural_prob=1.0)
+    batch = compose(views, sprites, bgs, aug_rt, np.random.default_rng(0))
+    assert batch.composite[0, :, :4, :4].std() > 0.01  # a pattern, no longer the flat sprite colour
