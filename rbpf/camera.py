@@ -23,6 +23,10 @@ __all__ = [
     "roi_boxes",
     "depth_from_box_size",
     "box_centre_and_size",
+    "projected_boxes",
+    "box_diagonal",
+    "translation_from_box",
+    "depth_range_from_box",
 ]
 
 
@@ -166,3 +170,63 @@ def depth_from_box_size(size: Tensor, z0: float, size0: float, f: float | Tensor
     Shape: size (...) → (...)
     """
     return z0 * (size0 / size) * (f / f0)
+
+
+def projected_boxes(points: Tensor, R: Tensor, t: Tensor, K: Tensor, chunk: int = 4096) -> Tensor:
+    """Tight 2D boxes of an object's points seen at rotations ``R`` and translation ``t``: the extremes of
+    the projected points (for a mesh, pass its convex-hull vertices: a silhouette's box is that of its
+    extreme vertices).
+
+    Returns:
+        boxes ``(x0, y0, x1, y1)`` in continuous pixel coordinates.
+
+    Shape: points (P, 3); R (M, 3, 3); t (3,) or (M, 3); K (3, 3) → (M, 4)
+    """
+    out = torch.empty(len(R), 4, dtype=R.dtype, device=R.device)
+    t = torch.as_tensor(t, dtype=R.dtype, device=R.device).expand(len(R), 3)
+    pts = points.to(R)
+    for s in range(0, len(R), chunk):
+        cam = torch.einsum("mij,pj->mpi", R[s:s + chunk], pts) + t[s:s + chunk, None]
+        uv = project(cam, K.to(R))
+        out[s:s + chunk, :2], out[s:s + chunk, 2:] = uv.amin(dim=1), uv.amax(dim=1)
+    return out
+
+
+def box_diagonal(boxes: Tensor) -> Tensor:
+    """Length of the diagonal of boxes ``(x0, y0, x1, y1)``. Shape: (..., 4) → (...)"""
+    return torch.hypot(boxes[..., 2] - boxes[..., 0], boxes[..., 3] - boxes[..., 1])
+
+
+def translation_from_box(box: Tensor, K: Tensor, ref_box: Tensor, z0: float, f0: float, c0: float) -> Tensor:
+    """Translation of an object from its tight 2D box, given the box ``ref_box`` the same view (rotation
+    relative to the viewing ray) has in a reference camera at distance ``z0`` on the optical axis, focal
+    ``f0`` and principal point ``(c0, c0)`` — the Augmented Autoencoder's rule with the box of the matched
+    codebook view: the scale ``k`` is the ratio of the box diagonals, ``z = z0 · (f / f0) / k``, and the
+    object origin projects to the box centre minus ``k`` times the reference box's centre offset.
+
+    Exact for a pinhole camera when the object is on the optical axis; off axis the view changes by the
+    ray rotation, a second-order effect in the field angle.
+
+    Shape: box (..., 4); K (3, 3); ref_box (..., 4) → (..., 3)
+    """
+    fx, fy = K[..., 0, 0], K[..., 1, 1]
+    f = 0.5 * (fx + fy)
+    k = box_diagonal(box) / box_diagonal(ref_box)
+    centre, ref_centre = 0.5 * (box[..., :2] + box[..., 2:]), 0.5 * (ref_box[..., :2] + ref_box[..., 2:])
+    offset = (ref_centre - c0) * k[..., None] * torch.stack((fx / f, fy / f), -1)
+    z = z0 * (f / f0) / k
+    return backproject(centre - offset, z, K)
+
+
+def depth_range_from_box(box: Tensor, K: Tensor, diagonal_range: tuple[float, float], z0: float, f0: float,
+                         margin: float = 0.05) -> tuple[float, float]:
+    """Depths an object can have given its tight 2D box, over all its rotations: ``diagonal_range`` is the
+    (min, max) box diagonal over the reference views (pixels, at ``z0`` under focal ``f0``); widened by
+    ``margin`` on both sides for box noise.
+
+    Shape: box (4,); K (3, 3)
+    """
+    f = 0.5 * float(K[0, 0] + K[1, 1])
+    d = float(box_diagonal(box))
+    lo, hi = diagonal_range
+    return z0 * (f / f0) * lo / d * (1.0 - margin), z0 * (f / f0) * hi / d * (1.0 + margin)

@@ -58,7 +58,8 @@ def test_same_seed_identical_outputs_and_other_seed_differs():
 
 
 def test_initialisation_stays_on_the_box_ray_and_in_range():
-    cfg = FilterConfig(num_particles=8, init_hypotheses=16, init_centre_jitter=0.0, init_z_range=(0.4, 0.9))
+    cfg = FilterConfig(num_particles=8, init_hypotheses=16, init_centre_jitter=0.0, init_depth="range",
+                       init_z_range=(0.4, 0.9))
     est = _run(cfg, _frames(1))[0]
     assert est.diagnostics["initialized"]
     u = K.fx * est.t[0] / est.t[2] + K.cx
@@ -67,14 +68,16 @@ def test_initialisation_stays_on_the_box_ray_and_in_range():
     assert 0.4 <= float(est.t[2]) <= 0.9
 
 
-def test_initialisation_depths_follow_the_box_size_with_init_depth_spread():
+def test_initialisation_depths_come_from_the_box_not_the_fixed_range():
     _, cb = _parts()
-    z_box = float(box_translation(torch.tensor(BOX), K.tensor(), cb.view, 0.8)[2])
-    cfg = FilterConfig(num_particles=8, init_hypotheses=16, init_depth_spread=0.1, init_z_range=(5.0, 6.0))
+    z_box = float(box_translation(torch.tensor(BOX), K.tensor(), cb.view, 0.8)[2])  # an upper bound
+    cfg = FilterConfig(num_particles=8, init_hypotheses=16, init_z_range=(5.0, 6.0))  # init_depth="box"
     est = _run(cfg, _frames(1))[0]
-    assert 0.9 * z_box - 1e-6 <= float(est.t[2]) <= 1.1 * z_box + 1e-6  # the fixed range is not used
-    with pytest.raises(ValueError, match="init_depth_spread"):
-        FilterConfig(init_depth_spread=1.5)
+    z_min, z_max = est.diagnostics["init_depth_range"]
+    assert (z_min, z_max) == pytest.approx((z_box / 3, z_box * 1.05))  # no view boxes: [z/3, z (1 + margin)]
+    assert z_min - 1e-6 <= float(est.t[2]) <= z_max + 1e-6  # the fixed range is not used
+    with pytest.raises(ValueError, match="init_depth"):
+        FilterConfig(init_depth="spread")
 
 
 def test_gt_box_translation_comes_from_the_box():
@@ -86,7 +89,7 @@ def test_gt_box_translation_comes_from_the_box():
 
 def test_lost_flag_and_reinitialisation():
     ae, cb = _parts()
-    f = PoseRBPF(FilterConfig(num_particles=6, init_hypotheses=6, lost_threshold=1.1), ae, cb)
+    f = PoseRBPF(FilterConfig(num_particles=6, init_hypotheses=6, lost_threshold=1.0), ae, cb)
     frames = _frames(3)
     assert f.step(frames[0], BOX).lost
     assert f.step(frames[1], BOX).diagnostics["initialized"]  # lost + a box → re-initialised

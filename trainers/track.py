@@ -342,6 +342,8 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
             raise TrackError(f"object {obj_id} is not annotated in any of the {n} tracked frames")
         evaluation = _evaluate(cfg, records, np.stack(gt), visib, views, obj, renderer_fn, spec)
         metrics = dict(evaluation.metrics)
+        boxed = [r for r, v in zip(records, visib) if v >= float(cfg.boxes.min_visib_fract)]
+        metrics["lost_visible_share"] = float(np.mean([r.lost for r in boxed])) if boxed else None
         metrics.update({
             "variant": variant, "num_particles": None if variant == "single_frame" else int(cfg.filter.num_particles),
             "object": obj.name, "preset": cfg.preset_name, "n_frames_tracked": n,

@@ -22,12 +22,14 @@ resample_every_frame: true
 ess_threshold: 0.5                      # · N, used when resample_every_frame is false
 # estimate and failure detection
 neighbourhood_deg: 30.0                 # Markley average over bins within this of the previous estimate
-lost_threshold: 0.5                     # max similarity below this → lost (re-initialised from the next box)
+lost_threshold: null                    # max similarity below this → lost (re-initialised from the next box);
+                                        # null → the object's threshold calibrated at training (codebook meta)
 # initialisation from a 2D box
 init_hypotheses: 100
-init_z_range: [0.3, 1.5]                # metres, used when init_depth_spread is null
-init_depth_spread: 0.25                 # depth hypotheses within z_box · [1 ∓ spread], z_box from the box size
-                                        # (box_fill), as the authors' code samples around the detection's depth
+init_depth: box                         # box: depths the box allows for any rotation (codebook view boxes; rgbd:
+                                        # ∩ the measured depth in the box) | range: init_z_range
+init_depth_margin: 0.05                 # widening of the box's depth range for box noise
+init_z_range: [0.3, 1.5]                # metres, used when init_depth is range
 init_centre_jitter: 0.05                # std, share of the box size
 # RGB-D (used by rgbd)
 depth_size: 64                          # rendered/observed depth RoI side, pixels

@@ -35,10 +35,10 @@ from rbpf.filter.motion import constant_velocity_prior, rotation_blur_operators,
 from rbpf.filter.observation import (FusedEncoder, crop_rois, depth_likelihood, gaussian_likelihood_, image_tensor,
                                      rotation_likelihood, rotation_posterior, translation_likelihood)
 from rbpf.filter.resample import effective_sample_size, stratified_resample, systematic_resample
-from rbpf.filter.sources import box_translation
+from rbpf.filter.sources import box_depth_range, matched_box_translation
 from rbpf.filter.state import ParticleState
 
-__all__ = ["FilterConfig", "PoseRBPF", "VARIANTS"]
+__all__ = ["FilterConfig", "PoseRBPF", "VARIANTS", "resolve_lost_threshold", "FALLBACK_LOST_THRESHOLD"]
 
 VARIANTS = ("rgb", "rgbd", "plusplus", "gt_box")
 _RESAMPLERS = {"systematic": systematic_resample, "stratified": stratified_resample}
@@ -55,8 +55,11 @@ class FilterConfig:
     :class:`~rbpf.autoencoder.AutoEncoder` through :class:`~rbpf.filter.observation.FusedEncoder`,
     ``match_dtype``); resampling
     (``resample_method``, ``resample_every_frame``, ``ess_threshold`` · N); estimate and failure
-    (``neighbourhood_deg``, ``lost_threshold`` on the max similarity); initialisation (``init_hypotheses``,
-    ``init_z_range`` m, or ``init_depth_spread`` around the box's depth when set, ``init_centre_jitter`` std as a share of the box size); RGB-D (``depth_size`` px,
+    (``neighbourhood_deg``, ``lost_threshold`` on the max similarity, None → the object-specific threshold
+    calibrated at training time and stored with the codebook); initialisation (``init_hypotheses``;
+    ``init_depth``: ``'box'`` → depths over the range the box allows for any rotation of the object (from the
+    codebook's view boxes; for ``rgbd`` intersected with the measured depth in the box), ``'range'`` →
+    ``init_z_range`` m; ``init_depth_margin``; ``init_centre_jitter`` std as a share of the box size); RGB-D (``depth_size`` px,
     ``depth_margin`` m, ``depth_tau`` m, ``depth_sigma``); PoseRBPF++ (``plusplus_fraction``,
     ``plusplus_translation_sigma`` m); boxes (``box_fill``: share of the codebook RoI side covered by the
     object's diameter, for ``gt_box`` translations); ``sync_timings`` (synchronise CUDA per stage).
@@ -79,10 +82,11 @@ class FilterConfig:
     resample_every_frame: bool = True
     ess_threshold: float = 0.5
     neighbourhood_deg: float = 30.0
-    lost_threshold: float = 0.5
+    lost_threshold: float | None = None
     init_hypotheses: int = 100
+    init_depth: str = "box"
+    init_depth_margin: float = 0.05
     init_z_range: tuple = (0.3, 1.5)
-    init_depth_spread: float | None = None
     init_centre_jitter: float = 0.05
     depth_size: int = 64
     depth_margin: float = 0.02
@@ -108,8 +112,10 @@ class FilterConfig:
              "plusplus_translation_sigma must be 3 non-negative stds (m)"),
             (len(self.init_z_range) == 2 and 0 < self.init_z_range[0] <= self.init_z_range[1],
              "init_z_range must be [z_min, z_max] with 0 < z_min <= z_max (m)"),
-            (self.init_depth_spread is None or 0 <= self.init_depth_spread < 1,
-             "init_depth_spread must be null or in [0, 1)"),
+            (self.init_depth in ("box", "range"), "init_depth must be 'box' or 'range'"),
+            (0 <= self.init_depth_margin < 1, "init_depth_margin must be in [0, 1)"),
+            (self.lost_threshold is None or -1.0 <= self.lost_threshold <= 1.0,
+             "lost_threshold must be null (the codebook's calibrated value) or a cosine in [-1, 1]"),
             (self.similarity_sigma > 0 and self.depth_sigma > 0, "similarity_sigma and depth_sigma must be > 0"),
             (self.rotation_sigma_deg >= 0, "rotation_sigma_deg must be >= 0"),
             (0.0 <= self.plusplus_fraction <= 1.0, "plusplus_fraction must be in [0, 1]"),
@@ -133,6 +139,26 @@ class FilterConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+#: Failure threshold of a codebook without a calibrated one (built before calibration was stored).
+FALLBACK_LOST_THRESHOLD = 0.5
+
+
+def resolve_lost_threshold(value: float | None, codebook) -> float:
+    """``value`` when set, else the object-specific threshold calibrated at training time and stored in the
+    codebook's meta (``lost_threshold``), else :data:`FALLBACK_LOST_THRESHOLD` with a warning."""
+    if value is not None:
+        return float(value)
+    stored = codebook.meta.get("lost_threshold")
+    if stored is None:
+        import warnings
+
+        warnings.warn(f"codebook of {codebook.meta.get('object', '?')} has no calibrated lost_threshold (built "
+                      f"before calibration; re-run trainers.codebook action=evaluate); using "
+                      f"{FALLBACK_LOST_THRESHOLD}", stacklevel=3)
+        return FALLBACK_LOST_THRESHOLD
+    return float(stored)
 
 
 @contextmanager
@@ -179,6 +205,7 @@ class PoseRBPF:
             if config.fused_encoder and FusedEncoder.supports(self.encoder, self.device) else None
         self.depth_renderer, self.pose_source = depth_renderer, pose_source
         self.grid, self.view = codebook.grid, codebook.view
+        self.lost_threshold = resolve_lost_threshold(config.lost_threshold, codebook)
         self.generator = torch.Generator().manual_seed(int(config.seed))
         self.blur = rotation_blur_operators(self.grid, config.rotation_sigma_deg, config.blur_truncate,
                                             device=self.device)
@@ -226,12 +253,49 @@ class PoseRBPF:
         return codes, boxes, self._tick("encode", t0)
 
     # -- filter steps -----------------------------------------------------------------------------------
+    def _init_depths(self, frame: Frame, box: Tensor, K: Tensor) -> tuple[float, float]:
+        """Depth range of the initial hypotheses (see ``FilterConfig.init_depth``)."""
+        cfg = self.config
+        if cfg.init_depth == "range":
+            return cfg.init_z_range
+        z_min, z_max = box_depth_range(box, K, self.codebook, cfg.box_fill, cfg.init_depth_margin)
+        if cfg.variant == "rgbd" and frame.depth is not None:
+            measured = self._box_depth(frame, box)
+            if measured is not None:  # the object's origin lies within a diameter behind its visible surface
+                near, far = measured[0] - 0.1 * self._diameter(), measured[1] + 0.6 * self._diameter()
+                if near < z_max and far > z_min:
+                    z_min, z_max = max(z_min, near), min(z_max, far)
+        return max(z_min, 1e-3), max(z_max, z_min + 1e-6)
+
+    def _diameter(self) -> float:
+        """The object's diameter in metres, from the canonical view (``z0 = focal · d / (fill · size)``)."""
+        return self.view.z0 * self.config.box_fill * self.view.size / self.view.focal
+
+    @staticmethod
+    def _box_depth(frame: Frame, box: Tensor) -> tuple[float, float] | None:
+        """10th and 50th percentile of the valid (finite, > 0) depth in the central half of the box, or None."""
+        import numpy as np
+
+        depth = np.asarray(frame.depth)
+        x0, y0, x1, y1 = box.tolist()
+        cx, cy, hw, hh = 0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.25 * (x1 - x0), 0.25 * (y1 - y0)
+        H, W = depth.shape[:2]
+        r0, r1 = max(int(cy - hh), 0), min(int(np.ceil(cy + hh)) + 1, H)
+        c0, c1 = max(int(cx - hw), 0), min(int(np.ceil(cx + hw)) + 1, W)
+        patch = depth[r0:r1, c0:c1]
+        valid = patch[np.isfinite(patch) & (patch > 0)]
+        if valid.size < 10:
+            return None
+        return float(np.quantile(valid, 0.1)), float(np.median(valid))
+
     @torch.no_grad()
     def initialize(self, frame: Frame, box) -> Estimate:
-        """Initialise from a 2D box: back-project its (jittered) centre at z uniform in ``init_z_range`` (or, with
-        ``init_depth_spread`` set, in ``z_box · [1 − spread, 1 + spread]`` around the depth the box size implies),
-        score all hypotheses in one batch (``P(Z | T) = Σ_R`` likelihood), keep the best translation and its
-        rotation likelihood as the distribution of all particles. Returns the estimate of this frame.
+        """Initialise from a 2D box: back-project its (jittered) centre at depths uniform in inverse depth
+        (i.e. in image scale) over the range the box allows (``init_depth``), score all hypotheses in one batch
+        (``P(Z | T) = Σ_R`` likelihood; × the depth likelihood for ``rgbd``), then re-place the best one with
+        the box of its best codebook view (:func:`~rbpf.filter.sources.matched_box_translation`) and keep
+        whichever of the two scores higher; its translation and rotation likelihood start all particles.
+        Returns the estimate of this frame.
 
         Shape: box (4,) ``(x0, y0, x1, y1)`` pixels
         """
@@ -242,32 +306,55 @@ class PoseRBPF:
         K = frame.intrinsics.tensor(torch.float32, self.device)
         centre, size = box_centre_and_size(box)
         h = cfg.init_hypotheses
-        if cfg.init_depth_spread is None:
-            z_min, z_max = cfg.init_z_range
-        else:  # the box's scale prior, as the authors' code samples around the detection's depth
-            z_box = float(box_translation(box, K, self.view, cfg.box_fill)[2])
-            z_min, z_max = max(z_box * (1.0 - cfg.init_depth_spread), 1e-3), z_box * (1.0 + cfg.init_depth_spread)
-        z = z_min + (z_max - z_min) * torch.rand(h, generator=self.generator).to(self.device)
+        z_min, z_max = self._init_depths(frame, box, K)
+        u = torch.rand(h, generator=self.generator).to(self.device)
+        z = 1.0 / (1.0 / z_max + (1.0 / z_min - 1.0 / z_max) * u)
         centres = centre + self._randn(h, 2) * cfg.init_centre_jitter * size
         hypotheses = backproject(centres, z, K)
         image = image_tensor(frame.image, self.device)
-        codes, _, t0 = self._codes(image, hypotheses, K, t0)
+        codes, boxes, t0 = self._codes(image, hypotheses, K, t0)
         sims = self.codebook.similarity(codes)
         t0 = self._tick("match", t0)
-        lik, _, _, top = rotation_likelihood(sims, cfg.similarity_sigma, out=sims)
-        scores = translation_likelihood(lik)
+        best_bins = sims.argmax(dim=1)
+        lik, _, _, top = rotation_likelihood(sims, cfg.similarity_sigma)  # keeps the raw sims for below
+        scores = translation_likelihood(lik).double()
+        if cfg.variant == "rgbd" and frame.depth is not None:
+            scores = scores * self._depth(frame, boxes, best_bins, K, t0, hypotheses).double()
         best = int(scores.argmax())
         n = cfg.num_particles
         dist = self.state.distributions if self.state is not None else self._distributions
-        dist[0] = lik[best] / scores[best]
-        t_best = hypotheses[best]
-        self.state = ParticleState(t_best.expand(n, 3).clone(), torch.full((n,), 1.0 / n, device=self.device),
-                                   dist, torch.zeros(n, dtype=torch.long, device=self.device), 1,
-                                   t_best.clone(), t_best.clone())
+        if self.codebook.boxes is None:  # no view boxes: the diameter rule is no better than the hypotheses
+            dist[0] = lik[best] / lik[best].sum()
+            self._start(hypotheses[best])
+            self._tick("likelihood", t0)
+            return self._started(top, z_min, z_max)
+        # the best hypothesis re-placed with the box of its best view (that view's scale and centre offset)
+        refined = matched_box_translation(box, K, self.codebook, best_bins[best], cfg.box_fill)
+        codes_r, boxes_r, t0 = self._codes(image, refined[None], K, t0)
+        both = torch.cat((sims[best:best + 1], self.codebook.similarity(codes_r)))
+        lik2, _, bins2, top2 = rotation_likelihood(both, cfg.similarity_sigma)  # one φ centre for the pair
+        pair = translation_likelihood(lik2).double()
+        if cfg.variant == "rgbd" and frame.depth is not None:
+            pair = pair * self._depth(frame, torch.cat((boxes[best:best + 1], boxes_r)), bins2, K, t0,
+                                      torch.stack((hypotheses[best], refined))).double()
+        pick = int(pair.argmax())
+        dist[0] = lik2[pick] / lik2[pick].sum()
+        self._start((hypotheses[best], refined)[pick])
         self._tick("likelihood", t0)
-        self.lost = bool(top < cfg.lost_threshold)
+        return self._started(torch.maximum(top, top2), z_min, z_max)
+
+    def _start(self, t: Tensor) -> None:
+        """All particles at ``t`` sharing distribution row 0 (already written), equal weights."""
+        n = self.config.num_particles
+        dist = self.state.distributions if self.state is not None else self._distributions
+        self.state = ParticleState(t.expand(n, 3).clone(), torch.full((n,), 1.0 / n, device=self.device),
+                                   dist, torch.zeros(n, dtype=torch.long, device=self.device), 1, t.clone(), t.clone())
+
+    def _started(self, top: Tensor, z_min: float, z_max: float) -> Estimate:
+        self.lost = bool(top < self.lost_threshold)
         self._previous_R = None
-        self._diag = {"ess": float(n), "max_similarity": float(top), "initialized": True}
+        self._diag = {"ess": float(self.config.num_particles), "max_similarity": float(top), "initialized": True,
+                      "init_depth_range": (float(z_min), float(z_max))}
         return self.estimate()
 
     @torch.no_grad()
@@ -304,7 +391,8 @@ class PoseRBPF:
         if cfg.variant == "gt_box":
             if box is None:
                 raise ValueError("filter variant 'gt_box' needs the 2D box of every frame")
-            st.translations[:] = box_translation(self._box(box), K, self.view, cfg.box_fill)
+            st.translations[:] = matched_box_translation(self._box(box), K, self.codebook, self._estimate_bin(),
+                                                         cfg.box_fill)
         elif cfg.variant == "plusplus":
             self._inject(frame, box)
         t0 = self._tick("motion", t0)
@@ -333,17 +421,28 @@ class PoseRBPF:
         st.weights = torch.softmax(log_w, 0).float()
         self._mass = mass
         self._prior_index = None
-        self.lost = bool(top < cfg.lost_threshold)
+        self.lost = bool(top < self.lost_threshold)
         self._diag = {"ess": float(effective_sample_size(st.weights)), "max_similarity": float(top),
                       "initialized": False}
 
-    def _depth(self, frame: Frame, boxes: Tensor, best_bin: Tensor, K: Tensor, t0: float) -> Tensor:
+    def _estimate_bin(self) -> Tensor:
+        """The allocentric grid bin of the current rotation estimate (``gt_box``'s view for its box)."""
+        st = self._require()
+        R = self._previous_R if self._previous_R is not None else None
+        if R is None:
+            return rotation_summary(st.unique).argmax()
+        bin_, _ = self.grid.nearest(egocentric_to_allocentric(R.float(), st.mean.float())[None])
+        return bin_.reshape(()).to(self.device)
+
+    def _depth(self, frame: Frame, boxes: Tensor, best_bin: Tensor, K: Tensor, t0: float,
+               translations: Tensor | None = None) -> Tensor:
         if frame.depth is None:
             raise ValueError("filter variant 'rgbd' needs frames with depth")
-        cfg, st = self.config, self.state
-        R = allocentric_to_egocentric(self.rotations[best_bin], st.translations)
+        cfg = self.config
+        translations = self.state.translations if translations is None else translations
+        R = allocentric_to_egocentric(self.rotations[best_bin], translations)
         intrinsics = [frame.intrinsics.crop(b.tolist(), cfg.depth_size) for b in boxes.cpu()]
-        rendered = self.depth_renderer(R, st.translations, intrinsics).to(self.device).float()
+        rendered = self.depth_renderer(R, translations, intrinsics).to(self.device).float()
         t0 = self._tick("depth_render", t0)
         observed = crop_rois(image_tensor(frame.depth, self.device), boxes, cfg.depth_size, mode="nearest")[:, 0]
         lik, _, _, _ = depth_likelihood(rendered, observed, cfg.depth_margin, cfg.depth_tau, cfg.depth_sigma)

@@ -13,13 +13,14 @@ from typing import Protocol, runtime_checkable
 import torch
 from torch import Tensor
 
-from rbpf.camera import backproject, box_centre_and_size, depth_from_box_size
+from rbpf.camera import backproject, box_centre_and_size, depth_from_box_size, roi_boxes, translation_from_box
 from rbpf.codebook import encode_images
 from rbpf.frame import Frame
 from rbpf.rotations import allocentric_to_egocentric
 from rbpf.filter.observation import crop_rois, image_tensor
 
-__all__ = ["PoseSource", "NoisyGroundTruthSource", "SingleFrameSource", "box_roi", "box_translation"]
+__all__ = ["PoseSource", "NoisyGroundTruthSource", "SingleFrameSource", "BoxLookup", "box_roi", "box_translation",
+           "matched_box_translation", "box_depth_range"]
 
 
 @runtime_checkable
@@ -83,8 +84,11 @@ def box_roi(box: Tensor, fill: float) -> Tensor:
 
 
 def box_translation(box: Tensor, K: Tensor, view, fill: float) -> Tensor:
-    """Translation implied by a 2D box: its centre back-projected at the depth where the object's diameter
-    (``fill · view.size`` pixels at ``view.z0`` under focal ``view.focal``) spans ``max(w, h)`` pixels.
+    """Translation implied by a 2D box when no rotation is known: its centre back-projected at the depth
+    where the object's diameter (``fill · view.size`` pixels at ``view.z0`` under focal ``view.focal``)
+    spans ``max(w, h)`` pixels. A tight box is smaller than the projected diameter for most rotations, so
+    this depth is an upper bound (15–30 % too far for typical views); prefer
+    :func:`matched_box_translation` whenever a codebook bin is known.
 
     Shape: box (4,), K (3, 3) → (3,)
     """
@@ -94,9 +98,82 @@ def box_translation(box: Tensor, K: Tensor, view, fill: float) -> Tensor:
     return backproject(centre, z, K)
 
 
+def matched_box_translation(box: Tensor, K: Tensor, codebook, bins: Tensor, fill: float = 0.8) -> Tensor:
+    """Translation from a tight 2D box and the codebook bin(s) matched to it: the box of the matched view
+    (stored with the codebook) sets the scale and the centre offset (:func:`rbpf.camera.translation_from_box`).
+    Falls back to :func:`box_translation` for a codebook without view boxes.
+
+    Shape: box (4,), K (3, 3), bins () or (N,) → (3,) or (N, 3)
+    """
+    view = codebook.view
+    if codebook.boxes is None:
+        t = box_translation(box, K, view, fill)
+        return t if bins.ndim == 0 else t.expand(len(bins), 3)
+    ref = codebook.boxes.to(box.device)[bins]
+    return translation_from_box(box.expand(ref.shape), K, ref, view.z0, view.focal, (view.size - 1) / 2)
+
+
+def box_depth_range(box: Tensor, K: Tensor, codebook, fill: float = 0.8, margin: float = 0.05) -> tuple[float, float]:
+    """The depths the object can have given its tight 2D box, over all rotations of the codebook (from the
+    smallest and largest view-box diagonals), widened by ``margin``. Without view boxes: the diameter rule's
+    depth is an upper bound, and the range reaches down to a third of it.
+
+    Shape: box (4,), K (3, 3)
+    """
+    from rbpf.camera import depth_range_from_box
+
+    view = codebook.view
+    if codebook.boxes is None:
+        z = float(box_translation(box, K, view, fill)[2])
+        return z / 3.0, z * (1.0 + margin)
+    return depth_range_from_box(box, K, codebook.diagonal_range, view.z0, view.focal, margin)
+
+
+class BoxLookup:
+    """The single-frame auto-encoder lookup at a 2D box, shared by the ``single_frame`` baseline and the
+    PoseRBPF++ single-frame source: crop a square RoI around the box (side ``max(w, h) / fill``), encode,
+    match the codebook, translation from the box of the matched view; then ``refine`` times re-crop the RoI
+    a particle at that translation would see (side ∝ z0/z, so the crop has the codebook's scale) and match
+    again.
+
+    Args:
+        encoder: object with ``.encode(x)``.
+        codebook: :class:`rbpf.codebook.Codebook`.
+        fill: share of the RoI side covered by the object's diameter in the codebook views.
+        bf16: bf16 autocast for the encoder.
+        device: where to compute.
+        refine: re-crop passes at the estimated translation.
+
+    Returns (call): similarities (M,), best bin (), translation (3,) of the last pass.
+    """
+
+    def __init__(self, encoder, codebook, fill: float = 0.8, bf16: bool = True, device="cpu", refine: int = 1) -> None:
+        if not 0.0 < fill <= 1.0:
+            raise ValueError(f"box_fill must be in (0, 1], got {fill}")
+        if refine < 0:
+            raise ValueError(f"lookup refine passes must be >= 0, got {refine}")
+        self.encoder, self.codebook, self.fill, self.bf16 = encoder, codebook, float(fill), bool(bf16)
+        self.device, self.refine = torch.device(device), int(refine)
+
+    def similarities(self, image: Tensor, rois: Tensor) -> Tensor:
+        """Codebook similarities of RoIs. Shape: image (C, H, W); rois (N, 4) → (N, M)"""
+        crops = crop_rois(image, rois, self.codebook.view.size)
+        return self.codebook.similarity(encode_images(self.encoder, crops, self.device, autocast=self.bf16))
+
+    def __call__(self, image: Tensor, box: Tensor, K: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        view = self.codebook.view
+        sims = self.similarities(image, box_roi(box, self.fill))[0]
+        best = sims.argmax()
+        t = matched_box_translation(box, K, self.codebook, best, self.fill)
+        for _ in range(self.refine):
+            sims = self.similarities(image, roi_boxes(t[None], K, view.z0, view.size, view.focal))[0]
+            best = sims.argmax()
+            t = matched_box_translation(box, K, self.codebook, best, self.fill)
+        return sims, best, t
+
+
 class SingleFrameSource:
-    """The auto-encoder's single-frame estimate at the box: encode the box RoI, take the best codebook bin
-    (allocentric), translation from the box (:func:`box_translation`), converted to egocentric.
+    """The auto-encoder's single-frame estimate at the box (:class:`BoxLookup`), converted to egocentric.
 
     Args:
         encoder: object with ``.encode(x)``.
@@ -107,17 +184,14 @@ class SingleFrameSource:
     """
 
     def __init__(self, encoder, codebook, fill: float = 0.8, bf16: bool = True, device="cpu") -> None:
-        self.encoder, self.codebook, self.fill, self.bf16 = encoder, codebook, float(fill), bool(bf16)
-        self.device = torch.device(device)
+        self.lookup = BoxLookup(encoder, codebook, fill, bf16, device)
+        self.device = self.lookup.device
         self._rotations = codebook.grid.matrices(torch.float32, self.device)
 
     def __call__(self, frame: Frame, box: Tensor | None) -> tuple[Tensor, Tensor] | None:
         if box is None:
             return None
-        box = torch.as_tensor(box, dtype=torch.float32, device=self.device)
+        box = torch.as_tensor(box, dtype=torch.float32, device=self.device).reshape(4)
         K = frame.intrinsics.tensor(torch.float32, self.device)
-        roi = crop_rois(image_tensor(frame.image, self.device), box_roi(box, self.fill), self.codebook.view.size)
-        code = encode_images(self.encoder, roi, self.device, autocast=self.bf16)
-        best = self.codebook.similarity(code).argmax(dim=1)[0]
-        t = box_translation(box, K, self.codebook.view, self.fill)
+        _, best, t = self.lookup(image_tensor(frame.image, self.device), box, K)
         return allocentric_to_egocentric(self._rotations[best], t), t
