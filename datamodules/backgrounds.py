@@ -137,8 +137,9 @@ def _shapes(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
     img = np.empty((h, w, 3), np.uint8)
     img[:] = _colours(rng, 1)[0]
     s = max(h, w)
-    for _ in range(int(rng.integers(4, 30))):
-        colour = tuple(float(c) for c in _colours(rng, 1)[0])
+    n = int(rng.integers(4, 30))
+    for colour in _colours(rng, n):
+        colour = tuple(float(c) for c in colour)
         kind = rng.integers(3)
         cx, cy = int(rng.integers(-s // 8, w + s // 8)), int(rng.integers(-s // 8, h + s // 8))
         r = int(rng.uniform(0.03, 0.35) * s)
@@ -157,8 +158,9 @@ def _lines(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
     img = np.empty((h, w, 3), np.uint8)
     img[:] = _colours(rng, 1)[0]
     s = max(h, w)
-    for _ in range(int(rng.integers(5, 40))):
-        colour = tuple(float(c) for c in _colours(rng, 1)[0])
+    n = int(rng.integers(5, 40))
+    for colour in _colours(rng, n):
+        colour = tuple(float(c) for c in colour)
         thickness = max(1, int(rng.uniform(0.003, 0.04) * s))
         pts = rng.uniform(-0.2, 1.2, (int(rng.integers(2, 5)), 2)) * [w, h]
         cv2.polylines(img, [pts.astype(np.int32)], False, colour, thickness, lineType=cv2.LINE_AA)
@@ -281,6 +283,7 @@ class BackgroundSource:
             raise ValueError(f"backgrounds.min_scale must be in (0, 1], got {min_scale}")
         self.photos, self.min_scale, self.colour_jitter = list(photos), float(min_scale), float(colour_jitter)
         self.families, self.procedural_prob = families, float(procedural_prob)
+        self._scaled: dict[int, list[np.ndarray]] = {}
 
     @classmethod
     def from_config(cls, folder: str | None = None, limit: int | None = None, photos: str = "train",
@@ -309,8 +312,21 @@ class BackgroundSource:
         gain = 1.0 + rng.uniform(-self.colour_jitter, self.colour_jitter, size=3)
         return np.clip(img.astype(np.float32) * gain.astype(np.float32), 0, 255).astype(np.uint8)
 
+    def _photos_for(self, side: int) -> list[np.ndarray]:
+        """The photos downscaled (once per output side) so that the smallest crop is still >= ``side``
+        pixels: crops then resize from a few hundred pixels instead of the full photo."""
+        if side not in self._scaled:
+            out = []
+            for img in self.photos:
+                f = min(1.0, side / (self.min_scale * min(img.shape[:2])))
+                out.append(img if f >= 1.0 else cv2.resize(img, (max(2, round(img.shape[1] * f)),
+                                                                 max(2, round(img.shape[0] * f))),
+                                                           interpolation=cv2.INTER_AREA))
+            self._scaled[side] = out
+        return self._scaled[side]
+
     def _photo(self, rng: np.random.Generator, height: int, width: int) -> np.ndarray:
-        img = self.photos[int(rng.integers(len(self.photos)))]
+        img = self._photos_for(max(height, width))[int(rng.integers(len(self.photos)))]
         h, w = img.shape[:2]
         aspect = width / height
         side = max(int(round(min(h, w / aspect) * rng.uniform(self.min_scale, 1.0))), 2)

@@ -56,8 +56,8 @@ class AugmentConfig:
         n_distractors: occluder sprites pasted per sample.
         n_clutter: with probability ``clutter_prob``, up to this many more sprites pasted *behind* the object
             (other objects in the background).
-        retexture_prob: share of sprites whose colours are replaced by a procedural background pattern
-            (random textures and colours on the distractors beyond their own).
+        retexture_prob: share of rendered sprites whose colours are replaced by a procedural background
+            pattern, keeping their shading (random textures and colours on the distractors beyond their own).
         distractor_pool: distinct occluder meshes per worker (reused; a new mesh costs an upload).
         distractor_depth: occluder depth range as fractions of z0 (in front of the object).
         distractor_spread: sprite centres uniform within ± this fraction of the half image.
@@ -287,7 +287,16 @@ class PairRenderer:
             r = self.renderer.render([(mesh, T)], v.intrinsics, lights=random_lights(rng, int(rng.integers(1, a.n_lights + 1))),
                                      ambient=float(rng.uniform(*a.ambient_range)))
             out.image[i], out.mask[i] = r.color, r.depth > 0
+        _retexture(out.image, out.mask, self.pattern_families, rng, a.retexture_prob)
         return out
+
+    @property
+    def pattern_families(self) -> tuple:
+        """Procedural families for re-texturing sprites: the training backgrounds' (all when none are set)."""
+        from datamodules.backgrounds import FAMILIES
+
+        fams = getattr(self.backgrounds, "families", ())
+        return tuple(fams) if fams else tuple(FAMILIES)
 
 
 def _paste(canvas: Tensor, cover: Tensor, image: Tensor, mask: Tensor, dx: int, dy: int) -> None:
@@ -303,21 +312,24 @@ def _paste(canvas: Tensor, cover: Tensor, image: Tensor, mask: Tensor, dx: int, 
     cover[dst] |= m
 
 
-def _retexture(images: Tensor, masks: Tensor, backgrounds: BackgroundSource | None, rng: np.random.Generator,
+def _retexture(images: np.ndarray, masks: np.ndarray, families: tuple, rng: np.random.Generator,
                prob: float) -> None:
     """Replace the colours of a share ``prob`` of the sprites by a procedural pattern, keeping their shading
-    (the pattern times the sprite's relative brightness). In place. Shape: images (N, 3, S, S); masks (N, S, S)"""
-    from datamodules.backgrounds import FAMILIES, procedural_background
+    (the pattern times the sprite's relative brightness). In place. Shape: images (N, S, S, 3) uint8;
+    masks (N, S, S) bool"""
+    from datamodules.backgrounds import procedural_background
 
     if prob <= 0:
         return
-    families = (backgrounds.families if backgrounds is not None and backgrounds.families else tuple(FAMILIES))
-    S = images.shape[-1]
+    S = images.shape[1]
     for k in np.flatnonzero(rng.random(len(images)) < prob):
-        pattern = to_tensor_images(procedural_background(rng, families[int(rng.integers(len(families)))], S)[None])[0]
-        lum = images[k].mean(0, keepdim=True)
-        shade = lum / lum[:, masks[k]].mean().clamp_min(1e-3) if masks[k].any() else lum
-        images[k] = torch.where(masks[k], (pattern * shade).clamp(0, 1), images[k])
+        m = masks[k]
+        if not m.any():
+            continue
+        pattern = procedural_background(rng, families[int(rng.integers(len(families)))], S).astype(np.float32)
+        lum = images[k].astype(np.float32).mean(axis=2, keepdims=True)
+        shade = lum / max(float(lum[m].mean()), 1.0)
+        images[k][m] = np.clip(pattern * shade, 0, 255).astype(np.uint8)[m]
 
 
 def compose(views: RenderedViews, sprites: Sprites, backgrounds: BackgroundSource | None, aug: AugmentConfig,
@@ -325,8 +337,7 @@ def compose(views: RenderedViews, sprites: Sprites, backgrounds: BackgroundSourc
     """Compose a batch: a background (photo or procedural; black for a share ``1 − background_prob``),
     with probability ``clutter_prob`` up to ``n_clutter`` sprites pasted on it (behind the object), the
     object under its mask, ``n_distractors`` sprites pasted in front at random offsets (centres within
-    ± ``distractor_spread`` half images), a share ``retexture_prob`` of all sprites re-coloured with
-    procedural patterns, then :func:`batch_augment`.
+    ± ``distractor_spread`` half images), then :func:`batch_augment`.
 
     Args:
         views: the batch's rendered views (B samples).
@@ -339,18 +350,17 @@ def compose(views: RenderedViews, sprites: Sprites, backgrounds: BackgroundSourc
     B, S = len(views), views.image.shape[1]
     obj, target = to_tensor_images(views.image), to_tensor_images(views.target)
     mask = torch.from_numpy(views.mask)
-    background = torch.zeros(B, 3, S, S)
+    bg = np.zeros((B, S, S, 3), np.uint8)
     for b in range(B):
         if backgrounds is not None and rng.random() < aug.background_prob:
-            background[b] = to_tensor_images(backgrounds.sample(rng, S)[None])[0]
+            bg[b] = backgrounds.sample(rng, S)
+    background = to_tensor_images(bg)
     n, c = aug.n_distractors, aug.n_clutter
     per = n + c
     if per and len(sprites) < B * per:
         raise ValueError(f"compose needs {B * per} sprites for {B} samples × {per} sprites, got {len(sprites)}")
     images = to_tensor_images(sprites.image[: B * per]) if per else None
     masks = torch.from_numpy(sprites.mask[: B * per]) if per else None
-    if per:
-        _retexture(images, masks, backgrounds, rng, aug.retexture_prob)
     spread = aug.distractor_spread * S / 2
     if c:
         clutter = rng.random(B) < aug.clutter_prob

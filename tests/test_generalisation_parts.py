@@ -112,7 +112,19 @@ def test_compose_pastes_clutter_behind_and_retextures_sprites():
     # the clutter covers the whole background but stays behind the object
     assert torch.allclose(batch.composite[:, :, 0, 0], torch.full((B, 3), 90 / 255))
     assert torch.allclose(batch.composite[:, :, 8, 8], torch.full((B, 3), 200 / 255))
-    aug_rt = AugmentConfig(**{**aug.__dict__, "retexture_prob": 1.0})
-    bgs = BackgroundSource([], families=("checker",), procedural_prob=1.0)
-    batch = compose(views, sprites, bgs, aug_rt, np.random.default_rng(0))
-    assert batch.composite[0, :, :4, :4].std() > 0.01  # a pattern, no longer the flat sprite colour
+
+
+def test_retextured_sprites_keep_their_silhouette_and_get_a_pattern():
+    from datamodules.render_ae import _retexture
+
+    S = 16
+    images = np.full((3, S, S, 3), 90, np.uint8)
+    masks = np.zeros((3, S, S), bool)
+    masks[:, 2:14, 2:14] = True
+    before = images.copy()
+    _retexture(images, masks, ("checker",), np.random.default_rng(0), 1.0)
+    assert (images[~masks] == before[~masks]).all()  # outside the silhouette: untouched
+    assert images[0][masks[0]].std() > 5  # inside: a pattern, no longer the flat sprite colour
+    same = before.copy()
+    _retexture(same, masks, ("checker",), np.random.default_rng(0), 0.0)
+    assert (same == before).all()

@@ -1,20 +1,31 @@
 # @package _global_
 # Auto-encoder training numbers of the `cpu` preset (trainers.train, trainers.codebook): a small 64² network,
-# rendered views and occluder sprites pooled (a share re-rendered every step) and composed anew every step,
-# BatchNorm, Adam 5e-4 with warm-up and cosine decay. ~8-9 min on 2 idle cores.
+# rendered views and occluder sprites pooled (a share re-rendered every step) and composed anew every step
+# over photos and procedural backgrounds with clutter, BatchNorm, the code-consistency loss, Adam 5e-4 with
+# warm-up and cosine decay. ~9 min (built-in object) to ~15 min (a 15k-face scan) on 2 idle cores.
 threads: 1                # one core computes, the render worker has the other (2 threads + a worker on 2 cores thrash)
 model:
   input_size: 64
   channels: [32, 64, 64, 128]
   code_dim: 128
   norm: batch             # without it a short run stays at the mean image (measured: loss plateau 0.40)
+loss:
+  code_weight: 0.2        # without it the codebook collapses once backgrounds get hard (measured on the banana,
+                          # 600 steps: 99 % of code pairs at cosine >= 0.992) and lookup fails off the training photos
 data:
   batch_size: 64
   num_workers: 1
   val_batches: 2
   pool_size: 2048
-  pool_refresh: 16
+  pool_refresh: 8
+  backgrounds:
+    procedural_prob: 0.5  # half procedural families, half training photos
   augment:
+    shift_px: 8.0         # RoIs of tracking are off by the translation error: train for it
+    scale_range: [0.93, 1.07]
+    n_clutter: 2
+    retexture_prob: 0.3
+    background_prob: 0.9  # 10 % over black, the codebook's background
     sprite_pool: 512
     sprite_refresh: 16
 optim:
@@ -25,8 +36,8 @@ optim:
 log:
   image_every: 250
 trainer:
-  max_steps: 1800
-  val_check_interval: 600
+  max_steps: 2400
+  val_check_interval: 800
   ckpt_every_n_steps: 200
 codebook:
   grid_step_deg: 10

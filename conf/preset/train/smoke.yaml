@@ -1,9 +1,13 @@
 # @package _global_
-# Auto-encoder training numbers of the `smoke` preset (trainers.train, trainers.codebook).
+# Auto-encoder training numbers of the `smoke` preset (trainers.train, trainers.codebook): seconds, yet a
+# codebook that tells rotations apart (BatchNorm and the code-consistency loss keep it from collapsing).
 model:
   input_size: 64
   channels: [16, 32, 32, 64]
   code_dim: 32
+  norm: batch
+loss:
+  code_weight: 0.2
 data:
   batch_size: 8
   num_workers: 0
