@@ -133,13 +133,17 @@ def _noise(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
     return out * 255
 
 
-def _shapes(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+def _canvas(rng: np.random.Generator, h: int, w: int, n_min: int, n_max: int) -> tuple[np.ndarray, list]:
+    """A flat canvas of a random colour and the colours (as cv2 tuples) of ``n_min..n_max`` things on it."""
     img = np.empty((h, w, 3), np.uint8)
     img[:] = _colours(rng, 1)[0]
+    return img, [tuple(float(c) for c in colour) for colour in _colours(rng, int(rng.integers(n_min, n_max)))]
+
+
+def _shapes(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
+    img, colours = _canvas(rng, h, w, 4, 30)
     s = max(h, w)
-    n = int(rng.integers(4, 30))
-    for colour in _colours(rng, n):
-        colour = tuple(float(c) for c in colour)
+    for colour in colours:
         kind = rng.integers(3)
         cx, cy = int(rng.integers(-s // 8, w + s // 8)), int(rng.integers(-s // 8, h + s // 8))
         r = int(rng.uniform(0.03, 0.35) * s)
@@ -155,12 +159,9 @@ def _shapes(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
 
 
 def _lines(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
-    img = np.empty((h, w, 3), np.uint8)
-    img[:] = _colours(rng, 1)[0]
+    img, colours = _canvas(rng, h, w, 5, 40)
     s = max(h, w)
-    n = int(rng.integers(5, 40))
-    for colour in _colours(rng, n):
-        colour = tuple(float(c) for c in colour)
+    for colour in colours:
         thickness = max(1, int(rng.uniform(0.003, 0.04) * s))
         pts = rng.uniform(-0.2, 1.2, (int(rng.integers(2, 5)), 2)) * [w, h]
         cv2.polylines(img, [pts.astype(np.int32)], False, colour, thickness, lineType=cv2.LINE_AA)

@@ -10,10 +10,11 @@ import pytest
 
 CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
-#: The test encoder: the `cpu` preset's recipe (pooled renders, BatchNorm, cosine schedule) for half its steps
-#: and on the 15° grid: ~5 minutes on 2 idle cores; measured lookup within 15°: 97 % clean, 59 % augmented.
+#: The test encoder: the `cpu` preset's recipe (pooled renders, procedural backgrounds, BatchNorm, the
+#: code-consistency loss, cosine schedule) for 900 of its 2,400 steps and on the 15° grid, evaluated on 100
+#: held-out views (which also calibrates its failure threshold): ~4 minutes on 2 idle cores.
 TRAIN_OVERRIDES = ["object=default", "preset=cpu", "trainer.max_steps=900", "trainer.val_check_interval=900",
-                   "trainer.enable_progress_bar=false", "codebook.grid_step_deg=15", "codebook.evaluate=false",
+                   "trainer.enable_progress_bar=false", "codebook.grid_step_deg=15", "codebook.eval_n=100",
                    "resume=false", "reuse=false"]
 
 #: The test sequence: 36 frames at 640×480, slow motion, no moving occluders,
@@ -39,7 +40,7 @@ def trained_models(tmp_path_factory) -> Path:
     from trainers.train import train
 
     root = tmp_path_factory.mktemp("models")
-    cfg = compose("train", TRAIN_OVERRIDES + [f"paths.models={root / 'models'}"])
+    cfg = compose("train", TRAIN_OVERRIDES + [f"paths.models={root / 'models'}", f"paths.bench={root / 'bench'}"])
     train(cfg, root / "run")
     models = root / "models"
     assert (models / "encoder.pt").is_file() and (models / "codebook.pt").is_file()

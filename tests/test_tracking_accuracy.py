@@ -22,6 +22,11 @@ PARTICLES = "filter.num_particles=100"
 RGB_ACC_FLOOR = 1 / 36  # at least one frame of the 36
 RGB_AUC_FLOOR = 20.0
 RECOVERY_FRAMES = 10
+# The fixture encoder on 100 held-out views (measured: clean 98 %, held-out backgrounds 52 %, calibrated
+# threshold 0.65 with balanced error 0.135); floors with a margin of ~2.5 binomial std.
+CLEAN_LOOKUP_FLOOR = 0.90
+HELDOUT_LOOKUP_FLOOR = 0.40
+LOST_CALIBRATION_ERROR = 0.25
 
 def _run(track_overrides, root: Path, name: str, extra: list[str]) -> dict:
     cfg = compose("track", track_overrides + [PARTICLES, "output.plots=false"] + extra)
@@ -38,6 +43,7 @@ def runs(track_overrides, tmp_path_factory):
     root = tmp_path_factory.mktemp("accuracy")
     return {"rgb": _run(track_overrides, root, "rgb", ["filter=rgb"]),
             "rgbd": _run(track_overrides, root, "rgbd", ["filter=rgbd"]),
+            "single_frame": _run(track_overrides, root, "single_frame", ["filter=single_frame"]),
             "root": root}
 
 
@@ -51,6 +57,24 @@ def test_fixture_encoder_tells_rotations_apart(trained_models):
     spread = float(torch.quantile(sims.flatten()[:500000], 0.01))
     print(f"\n1st percentile of codebook cosine similarities: {spread:.4f}")
     assert spread < 0.9, f"the fixture encoder collapsed: 99% of codebook pairs have cosine >= {spread:.4f}"
+
+
+def test_fixture_encoder_generalises_to_heldout_backgrounds(trained_models):
+    from rbpf.codebook import Codebook
+
+    meta = Codebook.load(trained_models / "codebook.pt").meta
+    lookup = {k: meta["lookup"][k]["share_within"] for k in ("clean", "augmented", "heldout")}
+    print(f"\nfixture lookup within 15°: {lookup}; calibrated lost threshold {meta['lost_threshold']:.3f} "
+          f"(balanced error {meta['lost_calibration']['balanced_error']:.3f})")
+    assert lookup["heldout"] >= HELDOUT_LOOKUP_FLOOR
+    assert lookup["clean"] >= CLEAN_LOOKUP_FLOOR
+    assert 0.0 < meta["lost_threshold"] < 1.0 and meta["lost_calibration"]["balanced_error"] <= LOST_CALIBRATION_ERROR
+
+
+def test_rgb_tracking_beats_the_single_frame_baseline(runs):
+    rgb, single = runs["rgb"]["metrics"]["add_auc"], runs["single_frame"]["metrics"]["add_auc"]
+    print(f"\nADD AUC: RGB {rgb:.1f}, single frame {single:.1f}")
+    assert rgb > single
 
 
 def _visible(n: int) -> np.ndarray:

@@ -61,6 +61,11 @@ def test_smoke_run_lowers_heldout_loss_and_exports(tmp_path):
     book = Codebook.load(models / "codebook.pt", expected_key=json.loads(
         (tmp_path / "bench" / "lookup_default_smoke.json").read_text())["codebook_key"])
     assert book.grid.step_deg == 30 and book.codes.shape[1] == encoder.code_dim
+    # a smoke codebook tells rotations apart: measured 1st-percentile pairwise cosine 0.03 (0.99997 before
+    # BatchNorm and the code-consistency loss); the spread and the calibrated threshold travel with it
+    assert metrics["spread"]["cosine_p01"] < 0.9 and book.meta["spread"]["cosine_p01"] < 0.9
+    assert 0.0 < book.meta["lost_threshold"] < 1.0 and book.boxes is not None
+    assert set(metrics["lookup"]) >= {"clean", "augmented", "heldout", "spread", "lost_threshold"}
     assert (run / "checkpoints" / "last.ckpt").is_file() and (run / "config.yaml").is_file()
     assert list((run / "logs").glob("version_*/images/train_step*.png"))
     assert list((run / "logs").glob("version_*/metrics.csv"))

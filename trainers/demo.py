@@ -90,7 +90,15 @@ def write_report(out: Path, train_metrics: dict, results: dict[str, dict], wall_
         f"- {'Reused the cached encoder (provenance key matched)' if train_metrics.get('reused') else 'Trained'}: "
         f"{train_metrics.get('global_step', '?')} steps; held-out top-k loss "
         f"{_cell('x', train_metrics.get('heldout_loss_initial'))} → {_cell('x', train_metrics.get('heldout_loss_final'))}.",
-        f"- Codebook lookup on held-out renders ({lookup_line})." if lookup_line else "- Codebook built.",
+        f"- Codebook lookup on held-out renders ({lookup_line}; `heldout`: backgrounds training never used)."
+        if lookup_line else "- Codebook built.",
+        *([f"- Codebook spread: 1st / 50th / 99th percentile of pairwise code cosines "
+           f"{sp['cosine_p01']:.2f} / {sp['cosine_p50']:.2f} / {sp['cosine_p99']:.2f}" + (
+               " — **collapsed**" if sp["cosine_p01"] > 0.9 else "") + "."]
+          if (sp := lookup.get("spread") or train_metrics.get("spread")) else []),
+        *([f"- Failure threshold calibrated for this object: best similarity < {lt['lost_threshold']:.3f} → lost "
+           f"(balanced error {100 * lt['balanced_error']:.1f} % between held-out object views and background crops)."]
+          if isinstance(lt := lookup.get("lost_threshold"), dict) else []),
         f"- Files: `{train_metrics.get('encoder', '')}`, `{train_metrics.get('codebook', '')}`.",
         "",
         "## Tracking the synthetic sequence",

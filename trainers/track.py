@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import logging
 import math
 import os
 import sys
@@ -42,7 +43,7 @@ from datamodules.synthetic import SequenceConfig, generate_sequence
 from rbpf import viz
 from rbpf.autoencoder import load_autoencoder
 from rbpf.camera import roi_boxes
-from rbpf.codebook import Codebook, CodebookMismatchError, codebook_key
+from rbpf.codebook import Codebook, CodebookMismatchError, codebook_key, codebook_spread, collapse_warning
 from rbpf.evaluation import CoverageSpec, FrameRecord, evaluate_sequence, frame_coverage, vsd_errors
 from rbpf.filter import FilterConfig, MeshDepthRenderer, NoisyGroundTruthSource, PoseRBPF, SingleFrameSource
 from rbpf.filter.estimate import rotation_summary
@@ -50,6 +51,8 @@ from rbpf.filter.single_frame import SingleFrameEstimator
 from rbpf.filter.sources import box_roi, box_translation
 from rbpf.objects import load_object
 from rbpf.rotations import egocentric_to_allocentric
+
+log = logging.getLogger(__name__)
 
 __all__ = ["track", "run_job", "main", "load_models", "open_sequence", "synthetic_scene", "stand_in_box",
            "build_tracker", "write_estimates", "read_estimates", "STAGES"]
@@ -87,6 +90,10 @@ def load_models(cfg: DictConfig, obj, device="cpu"):
     if book.key != codebook_key(obj, book.view, book.grid, encoder):
         raise CodebookMismatchError(f"{book_path} was not built with {enc_path} for object {obj.name!r} "
                                     f"(provenance key differs); rebuild it with python -m trainers.codebook")
+    spread = book.meta.get("spread") or codebook_spread(book.codes)
+    warning = collapse_warning(spread, f"{obj.name} ({book_path})")
+    if warning:
+        log.warning(warning)
     return encoder, book
 
 
