@@ -29,6 +29,8 @@ Convention:
 
 from __future__ import annotations
 
+import csv
+
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,7 +41,7 @@ import numpy as np
 from rbpf.camera import Intrinsics
 from rbpf.frame import Frame, ObjectAnnotation
 
-__all__ = [
+__all__ = ["write_estimates", "read_estimates", 
     "DatasetFormatError",
     "require_file",
     "load_json",
@@ -328,3 +330,32 @@ class BopDataset:
     def model_path(self, obj_id: int) -> Path:
         """Mesh file ``models/obj_<obj_id:06d>.ply`` (BOP meshes are in millimetres)."""
         return require_file(self.root / "models" / f"obj_{int(obj_id):06d}.ply", f"the mesh of object {obj_id}")
+
+
+# -- BOP results files ------------------------------------------------------------------------------
+def write_estimates(path: str | Path, records, scene_id: int, obj_id: int) -> Path:
+    """BOP results CSV: ``scene_id,im_id,obj_id,score,R,t,time``, R row-major 9 values and t (mm) 3 values,
+    space-separated; frames without an estimate are left out (as BOP expects)."""
+    path = Path(path)
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["scene_id", "im_id", "obj_id", "score", "R", "t", "time"])
+        for r in records:
+            if r.R is None:
+                continue
+            R = " ".join(f"{v:.8f}" for v in np.asarray(r.R, dtype=np.float64).reshape(-1))
+            t = " ".join(f"{v:.4f}" for v in np.asarray(r.t, dtype=np.float64).reshape(-1) * 1000.0)
+            w.writerow([scene_id, r.im_id, obj_id, f"{r.score:.6f}", R, t, f"{r.time_s:.6f}"])
+    return path
+
+
+def read_estimates(path: str | Path) -> list[dict]:
+    """Parse a BOP results CSV back (R as (3, 3), t in metres). Shape: → rows with R (3, 3), t (3,)"""
+    rows = []
+    with Path(path).open(newline="") as f:
+        for row in csv.DictReader(f):
+            rows.append({"scene_id": int(row["scene_id"]), "im_id": int(row["im_id"]), "obj_id": int(row["obj_id"]),
+                         "score": float(row["score"]), "time": float(row["time"]),
+                         "R": np.array(row["R"].split(), dtype=np.float64).reshape(3, 3),
+                         "t": np.array(row["t"].split(), dtype=np.float64) / 1000.0})
+    return rows

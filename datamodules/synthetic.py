@@ -27,7 +27,9 @@ Convention:
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import os
 import shutil
 import time
 from collections.abc import Mapping, Sequence
@@ -46,6 +48,7 @@ from rbpf.objects import ObjectModel, default_object, distractor_objects
 from rbpf.render import Renderer, random_lights
 
 __all__ = [
+    "synthetic_scene",
     "SequenceConfig",
     "PRESETS",
     "smooth_signal",
@@ -522,6 +525,31 @@ def generate_sequence(
     for name, table in (("scene_camera", camera_json), ("scene_gt", gt_json), ("scene_gt_info", info_json)):
         (scene / f"{name}.json").write_text(json.dumps(table, indent=1))
     (scene / "sequence_config.json").write_text(json.dumps(asdict(config), indent=1))
+    return scene
+
+
+
+def synthetic_scene(config: SequenceConfig, obj, root: str | Path, renderer=None) -> Path:
+    """The scene folder of ``config`` rendered with ``obj``, from the cache ``<root>/<object>/<hash>/`` or
+    rendered there first (the hash covers the sequence config and the mesh digest). Concurrent jobs render
+    into private temporary folders and the first rename wins.
+
+    Returns: ``<root>/<object>/<hash>/test/000000`` (open with :meth:`BopSequence.from_scene_dir`).
+    """
+    blob = json.dumps(asdict(config), sort_keys=True) + obj.digest
+    digest = hashlib.sha256(blob.encode()).hexdigest()[:12]
+    final = Path(root) / obj.name / digest
+    scene = final / "test" / "000000"
+    if (scene / "sequence_config.json").is_file():
+        return scene
+    tmp = final.parent / f".{digest}.tmp-{os.getpid()}"
+    generate_sequence(tmp, [obj], config, renderer=renderer)
+    try:
+        tmp.rename(final)
+    except OSError:  # another job finished first
+        import shutil
+
+        shutil.rmtree(tmp, ignore_errors=True)
     return scene
 
 

@@ -28,8 +28,7 @@ from rbpf.codebook import CanonicalView, Codebook
 from rbpf.filter import FilterConfig, FusedEncoder, MeshDepthRenderer, PoseRBPF
 from rbpf.frame import Frame
 from rbpf.rotations import EulerGrid
-
-STAGES = ("crop", "encode", "match", "likelihood", "blur", "resample", "estimate", "depth_render")
+from rbpf.tracking import STAGES
 
 
 def machine() -> dict:

@@ -53,7 +53,8 @@ def sequence_cache(tmp_path_factory) -> Path:
     from omegaconf import OmegaConf
 
     from rbpf.objects import load_object
-    from trainers.track import sequence_config, synthetic_scene
+    from datamodules.synthetic import synthetic_scene
+    from trainers.track import sequence_config
 
     root = tmp_path_factory.mktemp("sequences")
     cfg = compose("track", SEQUENCE_OVERRIDES)

@@ -140,8 +140,8 @@ def test_config_errors_are_clear():
     ae, cb = _parts()
     with pytest.raises(ValueError, match="depth_renderer"):
         PoseRBPF(FilterConfig(variant="rgbd"), ae, cb)
-    with pytest.raises(ValueError, match="first frame needs a 2D box"):
-        PoseRBPF(FilterConfig(num_particles=2), ae, cb).step(_frames(1)[0])
+    # no box to start from: nothing to report yet (a detector miss on the first frames of a video)
+    assert PoseRBPF(FilterConfig(num_particles=2, lost_threshold=0.5), ae, cb).step(_frames(1)[0]) is None
     assert systematic_resample(torch.ones(3)).tolist() == [0, 1, 2]
 
 

@@ -16,7 +16,9 @@ from datamodules.synthetic import SequenceConfig
 from rbpf.evaluation import FrameRecord
 from rbpf.filter import FilterConfig
 from rbpf.frame import ObjectAnnotation
-from trainers.track import (STAGES, filter_settings, read_estimates, stand_in_box, track, write_estimates)
+from datamodules.bop import read_estimates, write_estimates
+from rbpf.tracking import STAGES, StandInBoxes
+from trainers.track import filter_settings, track
 
 REPO = Path(__file__).resolve().parents[1]
 VARIANTS = ("rgb", "rgbd", "plusplus", "gt_box", "single_frame")
@@ -98,17 +100,13 @@ def test_estimates_csv_round_trip_in_bop_units(tmp_path):
 
 
 def test_detector_stand_in_box_noise_and_misses():
-    from omegaconf import OmegaConf
-
     ann = ObjectAnnotation(1, np.eye(4), np.array([10.0, 20.0, 50.0, 100.0]), visib_fract=0.5)
-    exact = OmegaConf.create({"min_visib_fract": 0.1, "centre_noise": 0.0, "scale_noise": 0.0})
-    assert np.array_equal(stand_in_box(ann, exact, np.random.default_rng(0)), ann.box)
+    assert np.array_equal(StandInBoxes(0.1)(None, ann), ann.box)
     hidden = ObjectAnnotation(1, np.eye(4), ann.box, visib_fract=0.05)
-    assert stand_in_box(hidden, exact, np.random.default_rng(0)) is None
-    assert stand_in_box(None, exact, np.random.default_rng(0)) is None
-    noisy = OmegaConf.create({"min_visib_fract": 0.1, "centre_noise": 0.1, "scale_noise": 0.0})
-    a = stand_in_box(ann, noisy, np.random.default_rng(1))
-    b = stand_in_box(ann, noisy, np.random.default_rng(1))
+    assert StandInBoxes(0.1)(None, hidden) is None
+    assert StandInBoxes(0.1)(None, None) is None
+    a = StandInBoxes(0.1, centre_noise=0.1, seed=1)(None, ann)
+    b = StandInBoxes(0.1, centre_noise=0.1, seed=1)(None, ann)
     assert np.array_equal(a, b) and not np.array_equal(a, ann.box)
     assert np.allclose(a[2:] - a[:2], [40.0, 80.0])  # centre noise only: same size
 

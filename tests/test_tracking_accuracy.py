@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from conftest import OCCLUSION, compose
-from trainers.track import read_estimates, track
+from datamodules.bop import read_estimates
+from trainers.track import track
 
 PARTICLES = "filter.num_particles=100"
 # Floors: the values measured on this machine with the fixture encoder (900 cpu-recipe steps), with margin.

@@ -20,15 +20,10 @@ t in mm), ``metrics.json``, ``diagnostics.csv`` (per frame), ``distances.npz`` (
 
 from __future__ import annotations
 
-import csv
-import hashlib
 import json
 import logging
 import math
-import os
 import sys
-import time
-from dataclasses import asdict
 from pathlib import Path
 
 import hydra
@@ -38,28 +33,24 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from datamodules.bop import BopSequence
-from datamodules.synthetic import SequenceConfig, generate_sequence
+from datamodules.bop import BopSequence, read_estimates, write_estimates
+from datamodules.synthetic import SequenceConfig, synthetic_scene
 from rbpf import viz
 from rbpf.autoencoder import load_autoencoder
-from rbpf.camera import roi_boxes
 from rbpf.codebook import Codebook, CodebookMismatchError, codebook_key, codebook_spread, collapse_warning
-from rbpf.evaluation import CoverageSpec, FrameRecord, evaluate_sequence, frame_coverage, vsd_errors
+from rbpf.evaluation import CoverageSpec, evaluate_sequence, vsd_errors
 from rbpf.filter import FilterConfig, MeshDepthRenderer, NoisyGroundTruthSource, PoseRBPF, SingleFrameSource
-from rbpf.filter.estimate import rotation_summary
 from rbpf.filter.single_frame import SingleFrameEstimator
-from rbpf.filter.sources import box_roi, box_translation
 from rbpf.objects import load_object
 from rbpf.rotations import egocentric_to_allocentric
+from rbpf.tracking import (DiagnosticsRecorder, DistributionSnapshot, EvaluationRecorder, OverlayRecorder,
+                           StandInBoxes, run_sequence)
 
 log = logging.getLogger(__name__)
 
-__all__ = ["track", "run_job", "main", "load_models", "open_sequence", "synthetic_scene", "stand_in_box",
-           "build_tracker", "write_estimates", "read_estimates", "STAGES"]
+__all__ = ["track", "run_job", "main", "load_models", "sequence_config", "open_sequence", "filter_settings",
+           "build_tracker", "TrackError"]
 
-#: Per-stage timings written to diagnostics.csv (milliseconds).
-STAGES = ("crop", "encode", "match", "likelihood", "blur", "motion", "resample", "estimate", "depth_render",
-          "depth_likelihood")
 _SOURCE_KINDS = ("noisy_gt", "single_frame")
 
 
@@ -102,30 +93,6 @@ def sequence_config(cfg: DictConfig) -> SequenceConfig:
     return SequenceConfig.from_mapping(OmegaConf.to_container(cfg.data, resolve=True))
 
 
-def synthetic_scene(config: SequenceConfig, obj, root: str | Path, renderer=None) -> Path:
-    """The scene folder of ``config`` rendered with ``obj``, from the cache ``<root>/<object>/<hash>/`` or
-    rendered there first (the hash covers the sequence config and the mesh digest). Concurrent jobs render
-    into private temporary folders and the first rename wins.
-
-    Returns: ``<root>/<object>/<hash>/test/000000`` (open with :meth:`BopSequence.from_scene_dir`).
-    """
-    blob = json.dumps(asdict(config), sort_keys=True) + obj.digest
-    digest = hashlib.sha256(blob.encode()).hexdigest()[:12]
-    final = Path(root) / obj.name / digest
-    scene = final / "test" / "000000"
-    if (scene / "sequence_config.json").is_file():
-        return scene
-    tmp = final.parent / f".{digest}.tmp-{os.getpid()}"
-    generate_sequence(tmp, [obj], config, renderer=renderer)
-    try:
-        tmp.rename(final)
-    except OSError:  # another job finished first
-        import shutil
-
-        shutil.rmtree(tmp, ignore_errors=True)
-    return scene
-
-
 def open_sequence(cfg: DictConfig, obj, renderer=None):
     """The sequence of ``cfg.data`` and the object id to track in it.
 
@@ -144,25 +111,6 @@ def open_sequence(cfg: DictConfig, obj, renderer=None):
         kwargs["box"] = cfg.boxes.kind
     seq = hydra.utils.instantiate(cfg.data, **kwargs)
     return seq, obj_id, int(getattr(seq, "scene_id", 0) or 0)
-
-
-def stand_in_box(annotation, boxes_cfg, rng: np.random.Generator) -> np.ndarray | None:
-    """Detector stand-in: the annotated 2D box, None when the object is missing or less visible than
-    ``min_visib_fract``, else jittered (centre shift ``centre_noise`` · side, size × (1 + ``scale_noise`` ·
-    N(0, 1))). The generator is drawn from every frame, so the noise does not depend on visibility.
-
-    Shape: → (4,) ``(x0, y0, x1, y1)`` or None
-    """
-    shift, scale = rng.normal(size=2), rng.normal()
-    if annotation is None or annotation.box is None:
-        return None
-    if annotation.visib_fract is not None and annotation.visib_fract < boxes_cfg.min_visib_fract:
-        return None
-    box = np.asarray(annotation.box, dtype=np.float64)
-    centre, size = 0.5 * (box[:2] + box[2:]), box[2:] - box[:2]
-    centre = centre + float(boxes_cfg.centre_noise) * size * shift
-    size = size * max(1.0 + float(boxes_cfg.scale_noise) * scale, 0.2)
-    return np.concatenate((centre - 0.5 * size, centre + 0.5 * size))
 
 
 def filter_settings(cfg: DictConfig) -> tuple[dict, dict | None]:
@@ -199,43 +147,6 @@ def build_tracker(cfg: DictConfig, encoder, codebook, obj, obj_id: int, renderer
 
 
 # -- outputs --------------------------------------------------------------------------------------------
-def write_estimates(path: str | Path, records, scene_id: int, obj_id: int) -> Path:
-    """BOP results CSV: ``scene_id,im_id,obj_id,score,R,t,time``, R row-major 9 values and t (mm) 3 values,
-    space-separated; frames without an estimate are left out (as BOP expects)."""
-    path = Path(path)
-    with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["scene_id", "im_id", "obj_id", "score", "R", "t", "time"])
-        for r in records:
-            if r.R is None:
-                continue
-            R = " ".join(f"{v:.8f}" for v in np.asarray(r.R, dtype=np.float64).reshape(-1))
-            t = " ".join(f"{v:.4f}" for v in np.asarray(r.t, dtype=np.float64).reshape(-1) * 1000.0)
-            w.writerow([scene_id, r.im_id, obj_id, f"{r.score:.6f}", R, t, f"{r.time_s:.6f}"])
-    return path
-
-
-def read_estimates(path: str | Path) -> list[dict]:
-    """Parse a BOP results CSV back (R as (3, 3), t in metres). Shape: → rows with R (3, 3), t (3,)"""
-    rows = []
-    with Path(path).open(newline="") as f:
-        for row in csv.DictReader(f):
-            rows.append({"scene_id": int(row["scene_id"]), "im_id": int(row["im_id"]), "obj_id": int(row["obj_id"]),
-                         "score": float(row["score"]), "time": float(row["time"]),
-                         "R": np.array(row["R"].split(), dtype=np.float64).reshape(3, 3),
-                         "t": np.array(row["t"].split(), dtype=np.float64) / 1000.0})
-    return rows
-
-
-def _write_diagnostics(path: Path, rows: list[dict]) -> None:
-    keys = ["frame", "im_id", "has_box", "has_estimate", "ess", "max_similarity", "entropy", "unique", "lost",
-            "reinit", "visib_fract", "step_ms"] + [f"{s}_ms" for s in STAGES]
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys, restval="")
-        w.writeheader()
-        w.writerows(rows)
-
-
 def _json_safe(value):
     if isinstance(value, dict):
         return {k: _json_safe(v) for k, v in value.items()}
@@ -247,33 +158,6 @@ def _json_safe(value):
 
 
 # -- the run --------------------------------------------------------------------------------------------
-def _summary(tracker) -> torch.Tensor | None:
-    if isinstance(tracker, SingleFrameEstimator):
-        return tracker.distribution
-    return None if tracker.state is None else rotation_summary(tracker.state.unique)
-
-
-def _particle_boxes(tracker, frame, box) -> np.ndarray | None:
-    if isinstance(tracker, SingleFrameEstimator):
-        return None if box is None else box_roi(torch.as_tensor(box, dtype=torch.float32), tracker.fill).numpy()
-    if tracker.state is None:
-        return None
-    view = tracker.view
-    K = frame.intrinsics.tensor(torch.float32, tracker.device)
-    return roi_boxes(tracker.state.translations, K, view.z0, view.size, view.focal).cpu().numpy()
-
-
-def _step(tracker, variant: str, frame, box):
-    """One frame; returns the estimate or None (no box to start from / to read the translation from)."""
-    if isinstance(tracker, SingleFrameEstimator):
-        return tracker.step(frame, box)
-    if tracker.state is None or tracker.lost or variant in ("gt_box", "plusplus"):
-        if box is None and (tracker.state is None or variant == "gt_box"):
-            return None
-        return tracker.step(frame, box)
-    return tracker.step(frame)
-
-
 def track(cfg: DictConfig, run_dir: str | Path) -> dict:
     """Track the configured sequence, evaluate it and write every output into ``run_dir``.
 
@@ -288,8 +172,7 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
     torch.manual_seed(int(cfg.seed))
     obj = load_object(OmegaConf.to_container(cfg.object, resolve=True))
     variant = str(cfg.filter.variant)
-    device = str(cfg.filter.device)
-    encoder, codebook = load_models(cfg, obj, device)
+    encoder, codebook = load_models(cfg, obj, str(cfg.filter.device))
     renderer = None
 
     def renderer_fn():
@@ -307,49 +190,26 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
         n = len(seq) if cfg.track.max_frames is None else min(len(seq), int(cfg.track.max_frames))
         if n == 0:
             raise TrackError(f"the sequence {cfg.data.get('_target_')} has no frames")
-        rng = np.random.default_rng(int(cfg.boxes.seed))
         spec = CoverageSpec(baseline_sigma_deg=float(cfg.evaluation.baseline_sigma_deg))
-        dist_frame = n // 2 if cfg.evaluation.distribution_frame is None else int(cfg.evaluation.distribution_frame)
-        records, gt, visib, views, diag_rows, overlay = [], [], [], [], [], []
-        snapshot = None
-        for i in tqdm(range(n), desc=f"track {obj.name} {variant}", unit="frame", disable=not cfg.track.progress):
-            frame = seq[i]
-            ann = frame.annotation(obj_id)
-            box = stand_in_box(ann, cfg.boxes, rng)
-            t0 = time.perf_counter()
-            est = _step(tracker, variant, frame, box)
-            step_s = time.perf_counter() - t0
-            d = {} if est is None else est.diagnostics
-            rec = FrameRecord(frame.im_id, None, None, time_s=step_s, lost=bool(tracker.lost),
-                              reinit=bool(d.get("initialized", False)) and not isinstance(tracker, SingleFrameEstimator))
-            if est is not None:
-                rec.R, rec.t = est.R.double().cpu().numpy(), est.t.double().cpu().numpy()
-                rec.score = float(d["max_similarity"])
-            summary = _summary(tracker) if est is not None else None
-            if ann is not None and est is not None and cfg.evaluation.coverage and summary is not None:
-                rec.coverage, rec.baseline_coverage = frame_coverage(summary, codebook.grid, ann.pose[:3, :3],
-                                                                     rec.t, rec.R, spec)
-            if i == dist_frame and summary is not None and ann is not None:
-                snapshot = (summary.detach().float().cpu(), ann.pose, rec.t)
-            diag_rows.append({"frame": i, "im_id": frame.im_id, "has_box": box is not None,
-                              "has_estimate": est is not None, "ess": d.get("ess", ""),
-                              "max_similarity": d.get("max_similarity", ""), "entropy": d.get("entropy", ""),
-                              "unique": d.get("unique", ""), "lost": rec.lost, "reinit": rec.reinit,
-                              "visib_fract": "" if ann is None or ann.visib_fract is None else ann.visib_fract,
-                              "step_ms": round(1e3 * step_s, 3),
-                              **{f"{k}_ms": round(1e3 * v, 3) for k, v in d.get("timings", {}).items() if k in STAGES}})
-            if ann is not None:
-                records.append(rec)
-                gt.append(ann.pose)
-                visib.append(1.0 if ann.visib_fract is None else ann.visib_fract)
-                views.append((frame.depth, frame.intrinsics) if cfg.evaluation.vsd else None)
-            if cfg.output.save_overlay and i % int(cfg.output.overlay_every) == 0:
-                overlay.append(_overlay(frame, ann, box, tracker, rec, obj, renderer_fn(), i))
+        evaluation_cb = EvaluationRecorder(codebook.grid, spec, bool(cfg.evaluation.coverage), bool(cfg.evaluation.vsd))
+        diagnostics = DiagnosticsRecorder()
+        snapshot = DistributionSnapshot(n // 2 if cfg.evaluation.distribution_frame is None
+                                        else int(cfg.evaluation.distribution_frame))
+        callbacks = [evaluation_cb, diagnostics, snapshot]
+        overlay = OverlayRecorder(obj, renderer_fn, int(cfg.output.overlay_every)) if cfg.output.save_overlay else None
+        callbacks += [overlay] if overlay is not None else []
+        bx = cfg.boxes
+        boxes = StandInBoxes(bx.min_visib_fract, bx.centre_noise, bx.scale_noise, bx.seed)
+        progress = lambda it: tqdm(it, total=n, desc=f"track {obj.name} {variant}", unit="frame",
+                                   disable=not cfg.track.progress)
+        run_sequence(tracker, seq, boxes, obj_id, callbacks, max_frames=n, progress=progress)
+        records = evaluation_cb.records
         if not records:
             raise TrackError(f"object {obj_id} is not annotated in any of the {n} tracked frames")
-        evaluation = _evaluate(cfg, records, np.stack(gt), visib, views, obj, renderer_fn, spec)
+        evaluation = _evaluate(cfg, records, np.stack(evaluation_cb.gt), evaluation_cb.visib, evaluation_cb.views,
+                               obj, renderer_fn, spec)
         metrics = dict(evaluation.metrics)
-        boxed = [r for r, v in zip(records, visib) if v >= float(cfg.boxes.min_visib_fract)]
+        boxed = [r for r, v in zip(records, evaluation_cb.visib) if v >= float(cfg.boxes.min_visib_fract)]
         metrics["lost_visible_share"] = float(np.mean([r.lost for r in boxed])) if boxed else None
         metrics.update({
             "variant": variant, "num_particles": None if variant == "single_frame" else int(cfg.filter.num_particles),
@@ -362,14 +222,14 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
             "coverage": evaluation.coverage,
         })
         write_estimates(run_dir / "estimates.csv", records, scene_id, obj_id)
-        _write_diagnostics(run_dir / "diagnostics.csv", diag_rows)
+        diagnostics.write(run_dir / "diagnostics.csv")
         np.savez(run_dir / "distances.npz", add=evaluation.add, adds=evaluation.adds,
                  im_id=np.array([r.im_id for r in records]), lost=np.array([r.lost for r in records]),
                  diameter=obj.diameter)
         if cfg.output.plots:
-            _plots(run_dir, variant, evaluation, snapshot, codebook)
-        if overlay:
-            viz.write_animation(overlay, run_dir / "overlay.gif", fps=float(cfg.output.overlay_fps))
+            _plots(run_dir, variant, evaluation, snapshot.snapshot, codebook)
+        if overlay is not None and overlay.images:
+            viz.write_animation(overlay.images, run_dir / "overlay.gif", fps=float(cfg.output.overlay_fps))
         (run_dir / "metrics.json").write_text(json.dumps(_json_safe(metrics), indent=2))
         return metrics
     finally:
@@ -393,18 +253,6 @@ def _evaluate(cfg, records, gt, visib, views, obj, renderer_fn, spec):
                                      float(cfg.evaluation.vsd_tau))[0])
         vsd = np.asarray(errors)
     return evaluate_sequence(records, gt, obj.points, obj.diameter, visib_fract=visib, vsd=vsd, spec=spec)
-
-
-def _overlay(frame, ann, box, tracker, rec, obj, renderer, i: int) -> np.ndarray:
-    render = None
-    if rec.R is not None:
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = rec.R, rec.t
-        out = renderer.render([(obj, T)], frame.intrinsics)
-        render = (out.color, out.depth)
-    text = f"#{i} sim {rec.score:.2f}" + (" LOST" if rec.lost else "") + (" reinit" if rec.reinit else "")
-    return viz.tracking_overlay(frame.image, gt_box=None if ann is None else ann.box,
-                                particle_boxes=_particle_boxes(tracker, frame, box), render=render, text=text)
 
 
 def _plots(run_dir: Path, variant: str, evaluation, snapshot, codebook) -> None:

@@ -517,17 +517,36 @@ class PoseRBPF:
         return Estimate(R, t, self.lost, diag)
 
     @torch.no_grad()
-    def step(self, frame: Frame, box=None) -> Estimate:
-        """One frame: (re-)initialise from ``box`` when not yet tracking or lost, else predict → update →
-        resample → estimate."""
+    def step(self, frame: Frame, box=None) -> Estimate | None:
+        """One frame of :class:`rbpf.tracking.Tracker`: (re-)initialise from ``box`` when not yet tracking or
+        lost, else predict → update → resample → estimate (``box`` reaches the update only for the variants
+        that use it: ``gt_box`` every frame, ``plusplus``'s pose source). Returns None when there is nothing to
+        report: no box to start from, or ``gt_box`` without a box."""
         if self.state is None or (self.lost and box is not None):
-            if box is None:
-                raise ValueError("PoseRBPF.step(): the first frame needs a 2D box to initialise from")
-            return self.initialize(frame, box)
+            return None if box is None else self.initialize(frame, box)
+        if self.config.variant == "gt_box" and box is None:
+            return None
         self.predict()
-        self.update(frame, box)
+        self.update(frame, box if self.config.variant in ("gt_box", "plusplus") else None)
         self.resample()
         return self.estimate()
+
+    #: :class:`rbpf.tracking.Tracker`: an ``initialized`` estimate (re-)starts the filter's state.
+    temporal = True
+
+    def rotation_summary(self) -> Tensor | None:
+        """Max over the particles' rotation distributions, per bin (None before the first box)."""
+        return None if self.state is None else rotation_summary(self.state.unique)
+
+    def particle_boxes(self, frame: Frame, box=None):
+        """The particles' RoIs in ``frame`` (continuous pixels), or None before the first box.
+
+        Shape: → (N, 4) numpy
+        """
+        if self.state is None:
+            return None
+        K = frame.intrinsics.tensor(torch.float32, self.device)
+        return roi_boxes(self.state.translations, K, self.view.z0, self.view.size, self.view.focal).cpu().numpy()
 
     def _require(self) -> ParticleState:
         if self.state is None:

@@ -19,7 +19,7 @@ from rbpf.frame import Frame
 from rbpf.rotations import allocentric_to_egocentric
 from rbpf.filter.estimate import Estimate, summary_entropy
 from rbpf.filter.observation import image_tensor, rotation_likelihood
-from rbpf.filter.sources import BoxLookup
+from rbpf.filter.sources import BoxLookup, box_roi
 
 __all__ = ["SingleFrameEstimator"]
 
@@ -72,7 +72,18 @@ class SingleFrameEstimator:
         self.distribution = lik[0] / lik[0].sum()
         self.lost = bool(top < self.lost_threshold)
         t2 = time.perf_counter()
-        diag = {"ess": 1.0, "max_similarity": float(top), "initialized": True, "lost": self.lost, "unique": 1,
+        diag = {"ess": 1.0, "max_similarity": float(top), "initialized": False, "lost": self.lost, "unique": 1,
                 "entropy": float(summary_entropy(self.distribution)),
                 "timings": {"lookup": t1 - t0, "estimate": t2 - t1}}
         return Estimate(R, t, self.lost, diag)
+
+    #: :class:`rbpf.tracking.Tracker`: no temporal state to (re-)start.
+    temporal = False
+
+    def rotation_summary(self) -> Tensor | None:
+        """The last frame's rotation likelihood (normalised), or None without an estimate."""
+        return self.distribution
+
+    def particle_boxes(self, frame: Frame, box=None):
+        """The RoI cropped at ``box`` (None without a box). Shape: → (1, 4) numpy"""
+        return None if box is None else box_roi(torch.as_tensor(box, dtype=torch.float32), self.fill).numpy()

@@ -1,0 +1,283 @@
+"""The tracking loop of the library: one protocol every tracker implements, one loop over a sequence that takes
+its boxes from a box source, and everything recorded while tracking as callbacks. The entry points
+(``trainers.track``, the demo, a dataset runner, a video) compose these; nothing here reads a config.
+
+    from rbpf.tracking import run_sequence, StandInBoxes, DiagnosticsRecorder
+    diag = DiagnosticsRecorder()
+    results = run_sequence(tracker, sequence, StandInBoxes(), obj_id=1, callbacks=[diag])
+    diag.write("diagnostics.csv")
+
+Convention:
+    A box is ``(x0, y0, x1, y1)`` pixels (edge to edge) or None (no detection this frame). A tracker returns
+    None when it has nothing to report (no box to start from). Ground truth (the frame's annotations) reaches
+    only box sources that are detector stand-ins and the recorders that evaluate; never the tracker.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from rbpf.evaluation import CoverageSpec, FrameRecord, frame_coverage
+from rbpf.filter.estimate import Estimate
+from rbpf.frame import Frame, ObjectAnnotation
+
+__all__ = ["STAGES", "Tracker", "BoxSource", "StandInBoxes", "FrameResult", "Callback", "run_sequence",
+           "DiagnosticsRecorder", "EvaluationRecorder", "DistributionSnapshot", "OverlayRecorder"]
+
+#: Per-stage timings a tracker may report in ``Estimate.diagnostics["timings"]`` (seconds), in table order.
+STAGES = ("crop", "encode", "match", "likelihood", "blur", "motion", "resample", "estimate", "depth_render",
+          "depth_likelihood")
+
+
+@runtime_checkable
+class Tracker(Protocol):
+    """What :func:`run_sequence` drives: :class:`rbpf.filter.PoseRBPF` and
+    :class:`rbpf.filter.single_frame.SingleFrameEstimator`.
+
+    ``step(frame, box)`` decides itself what the box is for (starting, re-starting after a failure, a
+    box-driven variant) and returns None when it has nothing to report; ``lost`` is the failure flag of the
+    last step; ``temporal`` says whether an ``initialized`` estimate means a (re-)start of a temporal state.
+    """
+
+    lost: bool
+    temporal: bool
+
+    def step(self, frame: Frame, box) -> Estimate | None: ...
+
+    def rotation_summary(self) -> Tensor | None: ...
+
+    def particle_boxes(self, frame: Frame, box) -> np.ndarray | None: ...
+
+
+#: ``(frame, annotation of the target or None) → box or None``.
+BoxSource = Callable[[Frame, ObjectAnnotation | None], np.ndarray | None]
+
+
+class StandInBoxes:
+    """Detector stand-in: the annotated 2D box, None when the object is missing or less visible than
+    ``min_visib_fract``, else jittered (centre shift ``centre_noise`` · side, size × (1 + ``scale_noise`` ·
+    N(0, 1))). The generator is drawn from every frame, so the noise does not depend on visibility.
+
+    Args:
+        min_visib_fract: visible fraction below which the object counts as undetected.
+        centre_noise, scale_noise: box jitter (shares of the box side).
+        seed: seed of the jitter.
+
+    Shape: call → (4,) ``(x0, y0, x1, y1)`` or None
+    """
+
+    def __init__(self, min_visib_fract: float = 0.1, centre_noise: float = 0.0, scale_noise: float = 0.0,
+                 seed: int = 0) -> None:
+        self.min_visib_fract, self.centre_noise, self.scale_noise = float(min_visib_fract), float(centre_noise), float(scale_noise)
+        self.rng = np.random.default_rng(int(seed))
+
+    def __call__(self, frame: Frame, annotation: ObjectAnnotation | None) -> np.ndarray | None:
+        shift, scale = self.rng.normal(size=2), self.rng.normal()
+        if annotation is None or annotation.box is None:
+            return None
+        if annotation.visib_fract is not None and annotation.visib_fract < self.min_visib_fract:
+            return None
+        box = np.asarray(annotation.box, dtype=np.float64)
+        centre, size = 0.5 * (box[:2] + box[2:]), box[2:] - box[:2]
+        centre = centre + self.centre_noise * size * shift
+        size = size * max(1.0 + self.scale_noise * scale, 0.2)
+        return np.concatenate((centre - 0.5 * size, centre + 0.5 * size))
+
+
+@dataclass
+class FrameResult:
+    """One tracked frame: what went in (frame, the target's annotation if any, the box) and what came out."""
+
+    index: int
+    frame: Frame
+    annotation: ObjectAnnotation | None
+    box: np.ndarray | None
+    estimate: Estimate | None
+    record: FrameRecord
+    step_s: float
+    _summary: Callable[[], Tensor | None] = field(default=lambda: None, repr=False)
+    _cached: tuple = field(default=(), repr=False)
+
+    @property
+    def diagnostics(self) -> dict:
+        return {} if self.estimate is None else self.estimate.diagnostics
+
+    def summary(self) -> Tensor | None:
+        """The tracker's rotation summary after this frame (computed once, on first use; None without an
+        estimate)."""
+        if not self._cached:
+            self._cached = (self._summary() if self.estimate is not None else None,)
+        return self._cached[0]
+
+
+class Callback:
+    """Hooks of :func:`run_sequence`; override what you need."""
+
+    def on_frame(self, tracker: Tracker, result: FrameResult) -> None:
+        pass
+
+    def on_end(self, tracker: Tracker, results: list[FrameResult]) -> None:
+        pass
+
+
+def run_sequence(tracker: Tracker, frames: Sequence[Frame] | Iterable[Frame], boxes: BoxSource, obj_id: int,
+                 callbacks: Sequence[Callback] = (), max_frames: int | None = None,
+                 progress: Callable[[Iterable], Iterable] | None = None) -> list[FrameResult]:
+    """Track ``obj_id`` through ``frames``: each frame's box from ``boxes``, one ``tracker.step``, a
+    :class:`FrameResult` handed to every callback.
+
+    Args:
+        tracker: a :class:`Tracker`.
+        frames: indexable sequence (``len`` and ``[i]``) or any iterable of frames.
+        boxes: a :data:`BoxSource`.
+        obj_id: the target's id (its annotation, when the frame has one, goes to the box source and recorders).
+        callbacks: :class:`Callback` s, called in order.
+        max_frames: stop after this many frames.
+        progress: wraps the frame iterator (e.g. ``tqdm``).
+
+    Returns:
+        the :class:`FrameResult` of every frame.
+    """
+    if hasattr(frames, "__len__") and hasattr(frames, "__getitem__"):
+        n = len(frames) if max_frames is None else min(len(frames), int(max_frames))
+        source: Iterable[Frame] = (frames[i] for i in range(n))
+    else:
+        source = frames
+    it = enumerate(source)
+    if progress is not None:
+        it = progress(it)
+    results = []
+    for i, frame in it:
+        if max_frames is not None and i >= max_frames:
+            break
+        ann = frame.annotation(obj_id)
+        box = boxes(frame, ann)
+        t0 = time.perf_counter()
+        est = tracker.step(frame, box)
+        step_s = time.perf_counter() - t0
+        d = {} if est is None else est.diagnostics
+        rec = FrameRecord(frame.im_id, None, None, time_s=step_s, lost=bool(tracker.lost),
+                          reinit=bool(d.get("initialized", False)) and tracker.temporal)
+        if est is not None:
+            rec.R, rec.t = est.R.double().cpu().numpy(), est.t.double().cpu().numpy()
+            rec.score = float(d["max_similarity"])
+        result = FrameResult(i, frame, ann, box, est, rec, step_s, tracker.rotation_summary)
+        for cb in callbacks:
+            cb.on_frame(tracker, result)
+        results.append(result)
+    for cb in callbacks:
+        cb.on_end(tracker, results)
+    return results
+
+
+class DiagnosticsRecorder(Callback):
+    """Per-frame diagnostics rows (box, estimate, ESS, max similarity, entropy, distinct distributions, lost,
+    re-initialised, visible fraction, step and per-stage milliseconds) → :meth:`write` as CSV."""
+
+    COLUMNS = ("frame", "im_id", "has_box", "has_estimate", "ess", "max_similarity", "entropy", "unique", "lost",
+               "reinit", "visib_fract", "step_ms") + tuple(f"{s}_ms" for s in STAGES)
+
+    def __init__(self) -> None:
+        self.rows: list[dict] = []
+
+    def on_frame(self, tracker: Tracker, result: FrameResult) -> None:
+        d, ann, rec = result.diagnostics, result.annotation, result.record
+        self.rows.append({"frame": result.index, "im_id": result.frame.im_id, "has_box": result.box is not None,
+                          "has_estimate": result.estimate is not None, "ess": d.get("ess", ""),
+                          "max_similarity": d.get("max_similarity", ""), "entropy": d.get("entropy", ""),
+                          "unique": d.get("unique", ""), "lost": rec.lost, "reinit": rec.reinit,
+                          "visib_fract": "" if ann is None or ann.visib_fract is None else ann.visib_fract,
+                          "step_ms": round(1e3 * result.step_s, 3),
+                          **{f"{k}_ms": round(1e3 * v, 3) for k, v in d.get("timings", {}).items() if k in STAGES}})
+
+    def write(self, path: str | Path) -> Path:
+        path = Path(path)
+        with path.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(self.COLUMNS), restval="")
+            w.writeheader()
+            w.writerows(self.rows)
+        return path
+
+
+class EvaluationRecorder(Callback):
+    """The annotated frames for scoring: records (with per-frame rotation coverage when ``coverage``), their
+    ground-truth poses, visible fractions and, with ``keep_views``, (depth, intrinsics) for VSD."""
+
+    def __init__(self, grid, spec: CoverageSpec | None = None, coverage: bool = True, keep_views: bool = False) -> None:
+        self.grid, self.spec, self.coverage, self.keep_views = grid, spec or CoverageSpec(), bool(coverage), bool(keep_views)
+        self.records: list[FrameRecord] = []
+        self.gt: list[np.ndarray] = []
+        self.visib: list[float] = []
+        self.views: list = []
+
+    def on_frame(self, tracker: Tracker, result: FrameResult) -> None:
+        ann, rec = result.annotation, result.record
+        if ann is None:
+            return
+        if result.estimate is not None and self.coverage:
+            summary = result.summary()
+            if summary is not None:
+                rec.coverage, rec.baseline_coverage = frame_coverage(summary, self.grid, ann.pose[:3, :3], rec.t,
+                                                                     rec.R, self.spec)
+        self.records.append(rec)
+        self.gt.append(ann.pose)
+        self.visib.append(1.0 if ann.visib_fract is None else ann.visib_fract)
+        self.views.append((result.frame.depth, result.frame.intrinsics) if self.keep_views else None)
+
+
+class DistributionSnapshot(Callback):
+    """The rotation summary, ground-truth pose and estimated translation of frame ``index`` (for the
+    distribution plot); ``snapshot`` stays None when that frame has no summary or annotation."""
+
+    def __init__(self, index: int) -> None:
+        self.index, self.snapshot = int(index), None
+
+    def on_frame(self, tracker: Tracker, result: FrameResult) -> None:
+        if result.index != self.index or result.annotation is None:
+            return
+        summary = result.summary()
+        if summary is not None:
+            self.snapshot = (summary.detach().float().cpu(), result.annotation.pose, result.record.t)
+
+
+class OverlayRecorder(Callback):
+    """Overlay images of every ``every``-th frame: the annotated box, the tracker's RoIs, the model rendered
+    at the estimate and a status line (see :func:`rbpf.viz.tracking_overlay`).
+
+    Args:
+        obj: the tracked :class:`rbpf.objects.ObjectModel`.
+        renderer_fn: returns the shared :class:`rbpf.render.Renderer`.
+        every: frame stride.
+    """
+
+    def __init__(self, obj, renderer_fn: Callable, every: int = 1) -> None:
+        if int(every) < 1:
+            raise ValueError(f"overlay every must be >= 1, got {every}")
+        self.obj, self.renderer_fn, self.every = obj, renderer_fn, int(every)
+        self.images: list[np.ndarray] = []
+
+    def on_frame(self, tracker: Tracker, result: FrameResult) -> None:
+        from rbpf import viz
+
+        if result.index % self.every:
+            return
+        rec, frame, ann = result.record, result.frame, result.annotation
+        render = None
+        if rec.R is not None:
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = rec.R, rec.t
+            out = self.renderer_fn().render([(self.obj, T)], frame.intrinsics)
+            render = (out.color, out.depth)
+        text = f"#{result.index} sim {rec.score:.2f}" + (" LOST" if rec.lost else "") + (" reinit" if rec.reinit else "")
+        self.images.append(viz.tracking_overlay(frame.image, gt_box=None if ann is None else ann.box,
+                                                particle_boxes=tracker.particle_boxes(frame, result.box),
+                                                render=render, text=text))
