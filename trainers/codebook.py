@@ -56,7 +56,7 @@ def build_and_save(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEncod
 
 
 #: How the held-out set differs from training beyond its backgrounds: more crop jitter, a wider zoom range.
-HELDOUT_AUGMENT = {"shift_px": 8.0, "scale_range": (0.93, 1.07)}
+HELDOUT_AUGMENT = {"shift_px": 8.0, "scale_range": (0.95, 1.05)}
 
 
 def heldout_renderer(pr: PairRenderer, cfg: DictConfig) -> PairRenderer:

@@ -21,8 +21,9 @@ data:
   backgrounds:
     procedural_prob: 0.5  # half procedural families, half training photos
   augment:
-    shift_px: 8.0         # RoIs of tracking are off by the translation error: train for it
-    scale_range: [0.93, 1.07]
+    # crop jitter stays small (the base config's ±5 px at 128², zoom ±2.5 %): an encoder trained to be
+    # invariant to zoom cannot tell depths apart (measured with zoom ±7 %: best similarity 0.976 / 0.981 /
+    # 0.981 at 0.95 / 1 / 1.05 of the RoI scale, and the RGB filter's median depth error 6 cm)
     n_clutter: 2
     retexture_prob: 0.3
     background_prob: 0.9  # 10 % over black, the codebook's background
