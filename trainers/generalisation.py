@@ -1,0 +1,127 @@
+"""Benchmark: does the encoder recipe generalise? For each object, train its encoder (or reuse the saved one
+whose train key matches), report codebook lookup on clean, training-like and held-out views (backgrounds
+training never used), then track synthetic sequences rendered over held-out backgrounds with the
+single-frame baseline, RGB and RGB-D, and write one table.
+
+    python -m trainers.generalisation [--objects default banana foam_brick gelatin_box power_drill mustard fuze]
+        [--preset cpu] [--seeds 0] [--train KEY=VALUE ...] [--track KEY=VALUE ...] [--out outputs/bench]
+
+Writes ``<out>/generalisation.json`` and ``<out>/generalisation.md``. Minutes per object with the cpu
+preset (training dominates); not part of ``make test``. Objects of ``conf/object/`` whose mesh is missing
+(../shared absent) are reported as skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["main", "run_object", "table"]
+
+VARIANTS = ("single_frame", "rgb", "rgbd")
+
+
+def _score_key(symmetric: bool) -> str:
+    return "adds_auc" if symmetric else "add_auc"
+
+
+def run_object(name: str, preset: str, seeds: list[int], train_overrides: list[str], track_overrides: list[str],
+               out: Path) -> dict:
+    """Train (or reuse) and evaluate one object; returns its row of the table."""
+    from trainers.demo import compose_config
+    from trainers.track import track
+    from trainers.train import train
+
+    common = [f"object={name}", f"preset={preset}"]
+    cfg = compose_config("train", common + train_overrides)
+    t = time.perf_counter()
+    metrics = train(cfg, Path(cfg.paths.outputs) / "train" / str(cfg.object.name) / preset)
+    row = {"object": str(cfg.object.name), "train_s": time.perf_counter() - t, "reused": bool(metrics.get("reused"))}
+    lookup = metrics.get("lookup")
+    if lookup is None:  # reused: read what training wrote with the codebook
+        from rbpf.codebook import Codebook
+
+        meta = Codebook.load(cfg.codebook.path).meta
+        lookup = {**meta.get("lookup", {}), "spread": meta.get("spread", {}),
+                  "lost_threshold": meta.get("lost_calibration", {})}
+    for split in ("clean", "augmented", "heldout"):
+        row[f"lookup_{split}"] = lookup.get(split, {}).get("share_within")
+    row["spread_p01"] = lookup.get("spread", {}).get("cosine_p01")
+    row["lost_threshold"] = lookup.get("lost_threshold", {}).get("lost_threshold")
+    symmetric = cfg.object.symmetry is not None and cfg.object.symmetry.get("kind", "none") != "none"
+    row["symmetric"] = bool(symmetric)
+    key = _score_key(symmetric)
+    for variant in VARIANTS:
+        aucs, lost = [], []
+        for seed in seeds:
+            tcfg = compose_config("track", common + [f"filter={variant}", "data=synthetic", f"data.seed={seed}",
+                                                     "output.plots=false", "track.progress=false"] + track_overrides)
+            m = track(tcfg, out / "generalisation_runs" / row["object"] / variant / f"seed{seed}")
+            aucs.append(m[key])
+            lost.append(m.get("lost_visible_share"))
+        row[f"{variant}_auc"] = float(np.mean(aucs))
+        row[f"{variant}_lost"] = float(np.mean([x for x in lost if x is not None])) if any(x is not None for x in lost) else None
+    row["metric"] = "ADD-S" if symmetric else "ADD"
+    return row
+
+
+def _pct(x) -> str:
+    return "–" if x is None else f"{100 * x:.1f}"
+
+
+def _num(x, fmt="{:.1f}") -> str:
+    return "–" if x is None else fmt.format(x)
+
+
+def table(rows: list[dict]) -> str:
+    """The per-object table in markdown."""
+    head = ("| object | lookup clean % | lookup aug. % | lookup held-out % | code p01 cos | lost thr. | metric "
+            "| single-frame AUC | RGB AUC | RGB-D AUC | RGB lost % | RGB-D lost % |")
+    lines = [head, "|---|" + "---:|" * 11]
+    for r in rows:
+        if r.get("skipped"):
+            lines.append(f"| {r['object']} | skipped: {r['skipped']} |" + " |" * 10)
+            continue
+        lines.append(" | ".join([
+            f"| {r['object']}", _pct(r["lookup_clean"]), _pct(r["lookup_augmented"]), _pct(r["lookup_heldout"]),
+            _num(r["spread_p01"], "{:.2f}"), _num(r["lost_threshold"], "{:.2f}"), r["metric"],
+            _num(r["single_frame_auc"]), _num(r["rgb_auc"]), _num(r["rgbd_auc"]), _pct(r["rgb_lost"]),
+            _pct(r["rgbd_lost"])]) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m trainers.generalisation", description=__doc__.splitlines()[0])
+    parser.add_argument("--objects", nargs="+",
+                        default=["default", "banana", "foam_brick", "gelatin_box", "power_drill", "mustard", "fuze"])
+    parser.add_argument("--preset", default="cpu")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0], help="synthetic sequence seeds per object")
+    parser.add_argument("--train", nargs="*", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--track", nargs="*", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--out", default="outputs/bench")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for name in args.objects:
+        print(f"[generalisation] {name}", flush=True)
+        try:
+            rows.append(run_object(name, args.preset, args.seeds, args.train, args.track, out))
+        except FileNotFoundError as exc:
+            print(f"[generalisation] {name} skipped: {exc}", flush=True)
+            rows.append({"object": name, "skipped": str(exc).splitlines()[0]})
+        (out / "generalisation.json").write_text(json.dumps({"preset": args.preset, "seeds": args.seeds,
+                                                             "train": args.train, "track": args.track,
+                                                             "rows": rows}, indent=2))
+        (out / "generalisation.md").write_text(
+            f"# Generalisation (preset {args.preset}, sequence seeds {args.seeds})\n\n{table(rows)}\n")
+    print(table(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
