@@ -1,0 +1,97 @@
+"""Every config of conf/ composes, and what it sets maps onto the library's dataclasses: a YAML key without
+a field, or a base file whose default disagrees with the dataclass default, fails here (one source of truth:
+the dataclass; the base YAML repeats its defaults only so a reader sees them, and this test keeps them equal)."""
+
+from dataclasses import MISSING, fields
+from pathlib import Path
+
+import pytest
+from omegaconf import OmegaConf
+
+from conftest import compose
+from datamodules.render_ae import AugmentConfig
+from datamodules.synthetic import SequenceConfig
+from rbpf.filter import FilterConfig
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+INTERPOLATED = {"seed", "device"}  # set from the top-level config (${seed}, ${device})
+
+
+def _names(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+
+
+def _default(f):
+    return f.default if f.default is not MISSING else f.default_factory()
+
+
+def _norm(v):
+    if isinstance(v, (list, tuple)):
+        return tuple(_norm(x) for x in v)
+    return v
+
+
+def _check_defaults(node: dict, cls, where: str, skip=frozenset()) -> None:
+    known = {f.name: _default(f) for f in fields(cls) if f.init}
+    extra = sorted(set(node) - set(known) - {"_target_"} - set(skip))
+    assert not extra, f"{where}: keys without a {cls.__name__} field: {extra}"
+    wrong = {k: (node[k], known[k]) for k in node if k in known and k not in skip and _norm(node[k]) != _norm(known[k])}
+    assert not wrong, f"{where}: YAML default ≠ {cls.__name__} default (yaml, dataclass): {wrong}"
+
+
+def test_base_files_repeat_the_dataclass_defaults_exactly():
+    _check_defaults(OmegaConf.to_container(OmegaConf.load(CONF / "filter" / "rgb.yaml")), FilterConfig,
+                    "conf/filter/rgb.yaml", INTERPOLATED)
+    _check_defaults(OmegaConf.to_container(OmegaConf.load(CONF / "data" / "synthetic.yaml")), SequenceConfig,
+                    "conf/data/synthetic.yaml")
+    _check_defaults(OmegaConf.to_container(OmegaConf.load(CONF / "data" / "render_ae.yaml"))["augment"], AugmentConfig,
+                    "conf/data/render_ae.yaml augment")
+
+
+def test_the_yaml_check_catches_a_stray_key_and_a_wrong_default():
+    with pytest.raises(AssertionError, match="without a FilterConfig field"):
+        _check_defaults({"alpha": 0.5, "init_depth_spread": 0.25}, FilterConfig, "x")
+    with pytest.raises(AssertionError, match="alpha"):
+        _check_defaults({"alpha": 0.7}, FilterConfig, "x")
+
+
+PRESETS = ("smoke", "cpu", "paper")
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("filt", _names("filter"))
+def test_every_filter_and_preset_builds_a_filter_config(preset, filt):
+    from trainers.track import filter_settings
+
+    values, source = filter_settings(compose("track", [f"preset={preset}", f"filter={filt}"]))
+    assert set(values) <= {f.name for f in fields(FilterConfig)}
+    if values["variant"] != "single_frame":  # the baseline reads a few of the keys, the filter all of them
+        assert FilterConfig.from_dict(values).variant == filt
+    assert (source is not None) == (filt == "plusplus")
+
+
+@pytest.mark.parametrize("data", [d for d in _names("data") if d.startswith("synthetic")])
+def test_every_synthetic_data_config_builds_a_sequence_config(data):
+    from trainers.track import sequence_config
+
+    assert sequence_config(compose("track", [f"data={data}"])).n_frames >= 1
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("obj", _names("object"))
+def test_every_training_config_builds_its_augmentation_and_backgrounds(preset, obj):
+    import inspect
+
+    from datamodules.backgrounds import BackgroundSource
+
+    cfg = compose("train", [f"preset={preset}", f"object={obj}"])
+    AugmentConfig(**OmegaConf.to_container(cfg.data.augment, resolve=True))
+    bg = OmegaConf.to_container(cfg.data.backgrounds, resolve=True)
+    accepted = set(inspect.signature(BackgroundSource.__init__).parameters) | {"folder", "limit", "photos"}
+    assert set(bg) <= accepted, f"data.backgrounds keys without a BackgroundSource argument: {set(bg) - accepted}"
+
+
+@pytest.mark.parametrize("experiment", _names("experiment"))
+def test_every_experiment_composes(experiment):
+    cfg = compose("track", [f"experiment={experiment}"], hydra_config=True)
+    assert cfg.hydra.sweeper.params, f"experiment {experiment} sweeps nothing"
