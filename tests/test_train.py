@@ -91,7 +91,9 @@ def test_killed_run_resumes_from_last_checkpoint(tmp_path):
 
 
 @pytest.mark.slow
-def test_matching_train_key_reuses_encoder_and_codebook(tmp_path, capsys):
+def test_matching_train_key_reuses_encoder_and_codebook(tmp_path, caplog):
+    import logging
+
     from trainers.train import train
 
     common = ["codebook.grid_step_deg=45", "codebook.evaluate=false", "trainer.max_steps=4",
@@ -101,9 +103,10 @@ def test_matching_train_key_reuses_encoder_and_codebook(tmp_path, capsys):
     assert first["reused"] is False and first["global_step"] == 4
     encoder = tmp_path / "models" / "default" / "smoke" / "encoder.pt"
     stamp = encoder.stat().st_mtime_ns, (run_dir / "checkpoints" / "last.ckpt").stat().st_mtime_ns
-    capsys.readouterr()
-    again = train(_cfg(tmp_path, *common, "trainer.enable_progress_bar=true"), run_dir)  # logging flags don't count
-    assert again["reused"] is True and "reused" in capsys.readouterr().out
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="trainers.train"):
+        again = train(_cfg(tmp_path, *common, "trainer.enable_progress_bar=true"), run_dir)  # logging flags don't count
+    assert again["reused"] is True and "reused" in caplog.text
     assert again["global_step"] == 4 and again["train_key"] == first["train_key"]
     assert (encoder.stat().st_mtime_ns, (run_dir / "checkpoints" / "last.ckpt").stat().st_mtime_ns) == stamp
     # Another training number → a new key: trained from scratch (the old checkpoint is not resumed).

@@ -12,6 +12,7 @@ refused unless ``rebuild=true``.
 from __future__ import annotations
 
 import json
+import logging
 import time
 from pathlib import Path
 
@@ -29,6 +30,8 @@ from rbpf.codebook import (Codebook, CanonicalView, best_similarities, build_cod
                            load_or_build, lookup_accuracy, to_tensor_images)
 from rbpf.objects import load_object
 from rbpf.rotations import EulerGrid
+
+log = logging.getLogger(__name__)
 
 __all__ = ["main", "pair_renderer", "build_and_save", "heldout_renderer", "lookup_sets", "evaluate",
            "evaluate_and_save", "bench", "HELDOUT_AUGMENT"]
@@ -110,7 +113,7 @@ def evaluate(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEncoder, bo
     warning = collapse_warning(result["spread"], f"{obj.name}")
     result["collapsed"] = warning is not None
     if warning:
-        print(warning)
+        log.warning(warning)
     return result
 
 
@@ -212,7 +215,7 @@ def main(cfg: DictConfig) -> None:
     obj = load_object(OmegaConf.to_container(cfg.object, resolve=True))
     view = CanonicalView.for_object(obj, int(cfg.model.input_size), cfg.view.focal, float(cfg.view.fill))
     if cfg.action == "bench":
-        print(json.dumps(bench(cfg, obj, view), indent=2))
+        log.info("bench\n%s", json.dumps(bench(cfg, obj, view), indent=2))
         return
     if cfg.action not in ("build", "evaluate"):
         raise ValueError(f"action must be 'build', 'evaluate' or 'bench', got {cfg.action!r}")
@@ -224,9 +227,9 @@ def main(cfg: DictConfig) -> None:
         book, pr = build_and_save(cfg, obj, view, encoder, rebuild=bool(cfg.rebuild))
     except (FileNotFoundError, ValueError) as exc:  # includes CodebookMismatchError
         raise SystemExit(f"error: {exc}") from None
-    print(f"codebook {cfg.codebook.path}: {book.grid}, key {book.key[:12]}…")
+    log.info(f"codebook {cfg.codebook.path}: {book.grid}, key {book.key[:12]}…")
     if cfg.action == "evaluate":
-        print(json.dumps(evaluate_and_save(cfg, obj, view, encoder, book, pr), indent=2))
+        log.info("lookup\n%s", json.dumps(evaluate_and_save(cfg, obj, view, encoder, book, pr), indent=2))
 
 
 if __name__ == "__main__":

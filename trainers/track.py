@@ -293,12 +293,13 @@ def run_job(cfg: DictConfig, run_dir: str | Path, multirun: bool) -> int:
         if multirun:
             run_dir.mkdir(parents=True, exist_ok=True)
             (run_dir / "status.json").write_text(json.dumps({"status": "failed", "error": message}))
-            print(f"track: job failed ({message}); wrote {run_dir / 'status.json'}", file=sys.stderr)
+            log.error(f"job failed ({message}); wrote {run_dir / 'status.json'}")
             return 0
-        print(f"track: {message}", file=sys.stderr)
+        log.error(message)
+        print(f"track: {message}", file=sys.stderr)  # the one-line error a user reads
         return 1
     keys = ("add_auc", "adds_auc", "add_acc_10", "rot_err_deg", "trans_err_cm", "n_lost", "reinit_count", "fps")
-    print(json.dumps({k: metrics.get(k) for k in keys} | {"run_dir": str(run_dir)}, indent=2))
+    log.info("metrics\n%s", json.dumps({k: metrics.get(k) for k in keys} | {"run_dir": str(run_dir)}, indent=2))
     return 0
 
 

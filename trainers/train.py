@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -33,6 +34,8 @@ from rbpf.codebook import CanonicalView, Codebook, CodebookMismatchError, codebo
 from rbpf.objects import load_object
 from rbpf.rotations import EulerGrid
 from trainers.autoencoder import AAEModule
+
+log = logging.getLogger(__name__)
 
 __all__ = ["main", "train", "train_key", "reusable", "build_view", "resolve_topk", "build_datamodule",
            "build_module", "make_loggers"]
@@ -84,7 +87,7 @@ def build_module(cfg: DictConfig, obj) -> AAEModule:
     return AAEModule(model, resolve_topk(cfg, obj), float(o.lr), int(cfg.log.image_every), bool(m.channels_last),
                      o.schedule, int(o.warmup_steps), int(cfg.trainer.max_steps), float(o.min_lr_ratio),
                      train_key(cfg, obj, with_max_steps=False), float(cfg.loss.code_weight),
-                     float(cfg.loss.code_temperature))
+                     float(cfg.loss.code_temperature), cfg.loss.code_zoom)
 
 
 def make_loggers(cfg: DictConfig, run_dir: Path) -> list:
@@ -132,7 +135,7 @@ def _resumable(last: Path, resume_key: str) -> bool:
         return False
     if torch.load(last, map_location="cpu", weights_only=False).get("resume_key") == resume_key:
         return True
-    print(f"[train] {last} belongs to another configuration; training from scratch")
+    log.warning("%s belongs to another configuration; training from scratch", last)
     return False
 
 
@@ -147,7 +150,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     if cfg.reuse:
         reused = reusable(cfg, obj, view, key)
         if reused is not None:
-            print(f"[train] reused {reused['encoder']} and {reused.get('codebook', '(no codebook)')}: "
+            log.info(f"reused {reused['encoder']} and {reused.get('codebook', '(no codebook)')}: "
                   f"train key {key[:12]}… matches; pass reuse=false to retrain")
             return reused
     threads = torch.get_num_threads()
@@ -220,7 +223,7 @@ def _export(cfg: DictConfig, obj, view: CanonicalView, module: AAEModule, run_di
             out["spread"] = codebook_spread(book.codes)
             warning = collapse_warning(out["spread"], obj.name)
             if warning:
-                print(warning)
+                log.warning(warning)
             book.meta.update(spread=out["spread"], collapsed=warning is not None)
             book.save(cfg.codebook.path)
     return out
@@ -235,7 +238,7 @@ def main(cfg: DictConfig) -> None:
               if isinstance(v, dict) and "share_within" in v}
     extra = {"lookup": lookup, "lost_threshold": metrics.get("lookup", {}).get("lost_threshold", {}).get("lost_threshold"),
              "spread_p01": metrics.get("spread", {}).get("cosine_p01")}
-    print(json.dumps(summary | extra, indent=2))
+    log.info("summary\n%s", json.dumps(summary | extra, indent=2))
 
 
 if __name__ == "__main__":
