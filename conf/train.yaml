@@ -32,6 +32,7 @@ loss:
   topk_textureless: 1000
   code_weight: 0.0        # weight of the code-consistency term (rbpf.autoencoder.code_consistency_loss); 0 → the paper's loss
   code_temperature: 0.1
+  code_zoom: null         # [min, max]: one hard negative per input, its clean view zoomed by 1 ± U(min, max)
 
 optim:                    # Adam
   lr: 2.0e-4

@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-__all__ = ["AutoEncoder", "topk_l2_loss", "code_consistency_loss", "topk_for_size", "save_autoencoder", "load_autoencoder", "load_encoder"]
+__all__ = ["AutoEncoder", "topk_l2_loss", "code_consistency_loss", "zoom_images", "topk_for_size", "save_autoencoder", "load_autoencoder", "load_encoder"]
 
 
 class AutoEncoder(nn.Module):
@@ -107,7 +107,7 @@ def topk_l2_loss(recon: Tensor, target: Tensor, k: int) -> Tensor:
 
 
 def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, temperature: float = 0.1,
-                          same_view_cosine: float = 0.995) -> Tensor:
+                          same_view_cosine: float = 0.995, hard_negatives: Tensor | None = None) -> Tensor:
     """Symmetric InfoNCE between the codes of augmented inputs and the codes of their clean targets, with
     the other clean targets of the batch as negatives — the property the tracker relies on, trained
     directly: the cosine similarity of a crop's code to the code of its own clean view must beat its
@@ -125,11 +125,13 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
         anchors: raw codes of the clean targets (same order).
         targets: the clean target images (to find same-looking views).
         temperature: softmax temperature on cosine similarities.
+        hard_negatives: optional raw codes of one more negative per input (e.g. its own clean view zoomed,
+            see :func:`zoom_images`): the input's code must be closer to its clean view than to that one.
 
     Returns:
         scalar loss (float32); ``log B`` for codes that carry no information.
 
-    Shape: codes, anchors (B, D); targets (B, C, H, W) → ()
+    Shape: codes, anchors (B, D); targets (B, C, H, W); hard_negatives (B, D) → ()
     """
     if codes.shape != anchors.shape or codes.ndim != 2 or targets.shape[0] != codes.shape[0]:
         raise ValueError(f"code_consistency_loss needs codes and anchors (B, D) and B targets, got "
@@ -145,7 +147,21 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
         same.fill_diagonal_(False)
     logits = logits.masked_fill(same, float("-inf"))
     labels = torch.arange(len(q), device=q.device)
-    return 0.5 * (nn.functional.cross_entropy(logits, labels) + nn.functional.cross_entropy(logits.T, labels))
+    back = nn.functional.cross_entropy(logits.T, labels)
+    if hard_negatives is not None:
+        h = nn.functional.normalize(hard_negatives.float(), dim=-1)
+        logits = torch.cat((logits, (q * h).sum(-1, keepdim=True) / temperature), dim=1)
+    return 0.5 * (nn.functional.cross_entropy(logits, labels) + back)
+
+
+def zoom_images(images: Tensor, factors: Tensor) -> Tensor:
+    """Each image zoomed about its centre by its factor (> 1 enlarges), black outside: what a RoI at the
+    wrong depth shows (side ∝ z0/z). Shape: images (B, C, H, W), factors (B,) → (B, C, H, W)"""
+    theta = torch.zeros(len(images), 2, 3, dtype=torch.float32, device=images.device)
+    theta[:, 0, 0] = theta[:, 1, 1] = 1.0 / factors.float()
+    grid = nn.functional.affine_grid(theta, list(images.shape), align_corners=False)
+    return nn.functional.grid_sample(images.float(), grid, mode="bilinear", padding_mode="zeros",
+                                     align_corners=False).to(images.dtype)
 
 
 def topk_for_size(k_at_128: int, size: int) -> int:

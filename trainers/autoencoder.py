@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from rbpf.autoencoder import AutoEncoder, code_consistency_loss, topk_l2_loss
+from rbpf.autoencoder import AutoEncoder, code_consistency_loss, topk_l2_loss, zoom_images
 
 __all__ = ["AAEModule", "image_grid"]
 
@@ -48,12 +48,14 @@ class AAEModule(pl.LightningModule):
         code_weight: weight of :func:`rbpf.autoencoder.code_consistency_loss` (0 → the paper's loss only); when
             > 0 the clean targets are encoded in the same batch as the inputs (one BatchNorm statistic).
         code_temperature: its softmax temperature.
+        code_zoom: (min, max) relative zoom of a hard negative per input — its own clean view zoomed in or out
+            by 1 ± U(min, max) — so the code tells the depth of a RoI apart (None → no hard negative).
     """
 
     def __init__(self, model: dict, topk: int, lr: float = 2e-4, image_every: int = 500,
                  channels_last: bool = True, schedule: str = "constant", warmup_steps: int = 0,
                  total_steps: int | None = None, min_lr_ratio: float = 0.0, resume_key: str = "",
-                 code_weight: float = 0.0, code_temperature: float = 0.1) -> None:
+                 code_weight: float = 0.0, code_temperature: float = 0.1, code_zoom=None) -> None:
         super().__init__()
         if schedule not in ("constant", "cosine"):
             raise ValueError(f"optim.schedule must be 'constant' or 'cosine', got {schedule!r}")
@@ -68,6 +70,9 @@ class AAEModule(pl.LightningModule):
             raise ValueError(f"loss.code_weight must be >= 0 and loss.code_temperature > 0, got {code_weight} "
                              f"and {code_temperature}")
         self.code_weight, self.code_temperature = float(code_weight), float(code_temperature)
+        if code_zoom is not None and not (len(code_zoom) == 2 and 0 < code_zoom[0] <= code_zoom[1] < 1):
+            raise ValueError(f"loss.code_zoom must be null or [min, max] with 0 < min <= max < 1, got {code_zoom}")
+        self.code_zoom = None if code_zoom is None else (float(code_zoom[0]), float(code_zoom[1]))
         if channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         self.start_step: int | None = None
@@ -86,11 +91,19 @@ class AAEModule(pl.LightningModule):
         if not self.code_weight:
             recon, _ = self(inp)
             return recon, topk_l2_loss(recon, target, self.topk), None
-        codes = self.model.encode(self._fmt(torch.cat((inp, target))))
-        code, anchor = codes.split(len(inp))
+        parts = [inp, target]
+        if self.code_zoom is not None:
+            B = len(inp)
+            g = torch.Generator().manual_seed(int(self.global_step) * 7919 + int(self.trainer.global_rank if self._trainer else 0))
+            amount = self.code_zoom[0] + (self.code_zoom[1] - self.code_zoom[0]) * torch.rand(B, generator=g)
+            sign = torch.where(torch.rand(B, generator=g) < 0.5, -1.0, 1.0)
+            parts.append(zoom_images(target, (1.0 + sign * amount).to(target.device)))
+        codes = self.model.encode(self._fmt(torch.cat(parts)))
+        code, anchor, *hard = codes.split(len(inp))
         recon = self.model.decode(code)
         return (recon, topk_l2_loss(recon, target, self.topk),
-                code_consistency_loss(code, anchor, target, self.code_temperature))
+                code_consistency_loss(code, anchor, target, self.code_temperature,
+                                      hard_negatives=hard[0] if hard else None))
 
     def training_step(self, batch, batch_idx):
         inp, target = batch
