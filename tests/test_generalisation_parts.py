@@ -66,6 +66,24 @@ def test_code_consistency_loss_known_values():
     assert float(code_consistency_loss(same, same, dup, tau)) == pytest.approx(0.0, abs=1e-6)
 
 
+def test_zoomed_hard_negative_enters_the_forward_direction_only():
+    from rbpf.autoencoder import zoom_images
+
+    B, D, tau = 8, 16, 0.1
+    targets = torch.rand(B, 3, 8, 8, generator=torch.Generator().manual_seed(0))
+    anchors = torch.eye(B, D)
+    # a hard negative as close as the positive: the forward term becomes log(2 + (B-1) e^{-1/τ})
+    fwd = math.log(2 + (B - 1) * math.exp(-1 / tau))
+    bwd = math.log(1 + (B - 1) * math.exp(-1 / tau))
+    got = float(code_consistency_loss(anchors, anchors, targets, tau, hard_negatives=anchors))
+    assert got == pytest.approx(0.5 * (fwd + bwd), abs=1e-5)
+    # zoom: factor 1 is the identity, factor 2 doubles the extent of a centred square
+    x = torch.zeros(1, 1, 16, 16)
+    x[..., 6:10, 6:10] = 1.0
+    assert torch.allclose(zoom_images(x, torch.tensor([1.0])), x, atol=1e-6)
+    assert int((zoom_images(x, torch.tensor([2.0])) > 0.5).sum()) == 64
+
+
 def test_code_consistency_loss_has_gradients_and_checks_shapes():
     codes = torch.randn(6, 8, requires_grad=True)
     loss = code_consistency_loss(codes, torch.randn(6, 8), torch.rand(6, 3, 4, 4))
