@@ -12,6 +12,8 @@ model:
 loss:
   code_weight: 0.2        # without it the codebook collapses once backgrounds get hard (measured on the banana,
                           # 600 steps: 99 % of code pairs at cosine >= 0.992) and lookup fails off the training photos
+  code_zoom: [0.08, 0.2]  # zoomed clean view as a hard negative: the best similarity drops by 0.015 / 0.05 at ±5 /
+                          # ±10 % of the RoI scale instead of 0.004 / 0.018 (built-in object), so RGB sees depth
 data:
   batch_size: 64
   num_workers: 1
