@@ -33,6 +33,7 @@ loss:
   code_weight: 0.0        # weight of the code-consistency term (rbpf.autoencoder.code_consistency_loss); 0 → the paper's loss
   code_temperature: 0.1
   code_zoom: null         # [min, max]: one hard negative per input, its clean view zoomed by 1 ± U(min, max)
+  code_zoom_input: false  # and its augmented input zoomed in by 1 + U(min, max) as a hard negative of the clean view
 
 optim:                    # Adam
   lr: 2.0e-4

@@ -107,7 +107,8 @@ def topk_l2_loss(recon: Tensor, target: Tensor, k: int) -> Tensor:
 
 
 def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, temperature: float = 0.1,
-                          same_view_cosine: float = 0.995, hard_negatives: Tensor | None = None) -> Tensor:
+                          same_view_cosine: float = 0.995, hard_negatives: Tensor | None = None,
+                          hard_queries: Tensor | None = None) -> Tensor:
     """Symmetric InfoNCE between the codes of augmented inputs and the codes of their clean targets, with
     the other clean targets of the batch as negatives — the property the tracker relies on, trained
     directly: the cosine similarity of a crop's code to the code of its own clean view must beat its
@@ -127,6 +128,9 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
         temperature: softmax temperature on cosine similarities.
         hard_negatives: optional raw codes of one more negative per input (e.g. its own clean view zoomed,
             see :func:`zoom_images`): the input's code must be closer to its clean view than to that one.
+        hard_queries: optional raw codes of one more query per clean view (e.g. its augmented input zoomed in:
+            the crop a particle too far away sees, with less background): the clean view's code must be closer
+            to its input at the right scale than to that one.
 
     Returns:
         scalar loss (float32); ``log B`` for codes that carry no information.
@@ -147,7 +151,11 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
         same.fill_diagonal_(False)
     logits = logits.masked_fill(same, float("-inf"))
     labels = torch.arange(len(q), device=q.device)
-    back = nn.functional.cross_entropy(logits.T, labels)
+    back = logits.T
+    if hard_queries is not None:
+        hq = nn.functional.normalize(hard_queries.float(), dim=-1)
+        back = torch.cat((back, (k * hq).sum(-1, keepdim=True) / temperature), dim=1)
+    back = nn.functional.cross_entropy(back, labels)
     if hard_negatives is not None:
         h = nn.functional.normalize(hard_negatives.float(), dim=-1)
         logits = torch.cat((logits, (q * h).sum(-1, keepdim=True) / temperature), dim=1)

@@ -50,12 +50,15 @@ class AAEModule(pl.LightningModule):
         code_temperature: its softmax temperature.
         code_zoom: (min, max) relative zoom of a hard negative per input — its own clean view zoomed in or out
             by 1 ± U(min, max) — so the code tells the depth of a RoI apart (None → no hard negative).
+        code_zoom_input: also its augmented input zoomed in by 1 + U(min, max) as a hard negative query of its
+            clean view (a RoI too small for the object: less background, so without it the match prefers it).
     """
 
     def __init__(self, model: dict, topk: int, lr: float = 2e-4, image_every: int = 500,
                  channels_last: bool = True, schedule: str = "constant", warmup_steps: int = 0,
                  total_steps: int | None = None, min_lr_ratio: float = 0.0, resume_key: str = "",
-                 code_weight: float = 0.0, code_temperature: float = 0.1, code_zoom=None) -> None:
+                 code_weight: float = 0.0, code_temperature: float = 0.1, code_zoom=None,
+                 code_zoom_input: bool = False) -> None:
         super().__init__()
         if schedule not in ("constant", "cosine"):
             raise ValueError(f"optim.schedule must be 'constant' or 'cosine', got {schedule!r}")
@@ -73,6 +76,9 @@ class AAEModule(pl.LightningModule):
         if code_zoom is not None and not (len(code_zoom) == 2 and 0 < code_zoom[0] <= code_zoom[1] < 1):
             raise ValueError(f"loss.code_zoom must be null or [min, max] with 0 < min <= max < 1, got {code_zoom}")
         self.code_zoom = None if code_zoom is None else (float(code_zoom[0]), float(code_zoom[1]))
+        if code_zoom_input and self.code_zoom is None:
+            raise ValueError("loss.code_zoom_input needs loss.code_zoom")
+        self.code_zoom_input = bool(code_zoom_input)
         if channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         self.start_step: int | None = None
@@ -98,12 +104,15 @@ class AAEModule(pl.LightningModule):
             amount = self.code_zoom[0] + (self.code_zoom[1] - self.code_zoom[0]) * torch.rand(B, generator=g)
             sign = torch.where(torch.rand(B, generator=g) < 0.5, -1.0, 1.0)
             parts.append(zoom_images(target, (1.0 + sign * amount).to(target.device)))
+            if self.code_zoom_input:
+                parts.append(zoom_images(inp, (1.0 + amount).to(inp.device)))
         codes = self.model.encode(self._fmt(torch.cat(parts)))
         code, anchor, *hard = codes.split(len(inp))
         recon = self.model.decode(code)
         return (recon, topk_l2_loss(recon, target, self.topk),
                 code_consistency_loss(code, anchor, target, self.code_temperature,
-                                      hard_negatives=hard[0] if hard else None))
+                                      hard_negatives=hard[0] if hard else None,
+                                      hard_queries=hard[1] if len(hard) > 1 else None))
 
     def training_step(self, batch, batch_idx):
         inp, target = batch

@@ -87,7 +87,7 @@ def build_module(cfg: DictConfig, obj) -> AAEModule:
     return AAEModule(model, resolve_topk(cfg, obj), float(o.lr), int(cfg.log.image_every), bool(m.channels_last),
                      o.schedule, int(o.warmup_steps), int(cfg.trainer.max_steps), float(o.min_lr_ratio),
                      train_key(cfg, obj, with_max_steps=False), float(cfg.loss.code_weight),
-                     float(cfg.loss.code_temperature), cfg.loss.code_zoom)
+                     float(cfg.loss.code_temperature), cfg.loss.code_zoom, bool(cfg.loss.code_zoom_input))
 
 
 def make_loggers(cfg: DictConfig, run_dir: Path) -> list:

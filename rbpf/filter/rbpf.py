@@ -253,19 +253,29 @@ class PoseRBPF:
         return codes, boxes, self._tick("encode", t0)
 
     # -- filter steps -----------------------------------------------------------------------------------
-    def _init_depths(self, frame: Frame, box: Tensor, K: Tensor) -> tuple[float, float]:
-        """Depth range of the initial hypotheses (see ``FilterConfig.init_depth``)."""
+    def _init_depths(self, frame: Frame, box: Tensor, K: Tensor, h: int) -> tuple[Tensor, tuple[float, float]]:
+        """``h`` depths of the initial hypotheses (see ``FilterConfig.init_depth``), uniform in inverse depth
+        (i.e. in image scale) over the range the box allows for any rotation; for ``rgbd`` with depth, half of
+        them around the depth measured in the box instead (an occluder in front of the object makes that
+        measurement wrong, so the box range always keeps the other half). Returns the depths and the box range."""
         cfg = self.config
         if cfg.init_depth == "range":
-            return cfg.init_z_range
-        z_min, z_max = box_depth_range(box, K, self.codebook, cfg.box_fill, cfg.init_depth_margin)
-        if cfg.variant == "rgbd" and frame.depth is not None:
-            measured = self._box_depth(frame, box)
-            if measured is not None:  # the object's origin lies within a diameter behind its visible surface
-                near, far = measured[0] - 0.1 * self._diameter(), measured[1] + 0.6 * self._diameter()
-                if near < z_max and far > z_min:
-                    z_min, z_max = max(z_min, near), min(z_max, far)
-        return max(z_min, 1e-3), max(z_max, z_min + 1e-6)
+            ranges = [(cfg.init_z_range, h)]
+        else:
+            z_min, z_max = box_depth_range(box, K, self.codebook, cfg.box_fill, cfg.init_depth_margin)
+            ranges = [((max(z_min, 1e-3), max(z_max, z_min + 1e-6)), h)]
+            measured = self._box_depth(frame, box) if cfg.variant == "rgbd" and frame.depth is not None else None
+            if measured is not None and h >= 2:
+                near = max(measured[0] - 0.1 * self._diameter(), 1e-3)
+                far = measured[1] + 0.6 * self._diameter()
+                ranges = [(ranges[0][0], h - h // 2), ((near, far), h // 2)]
+        u = torch.rand(h, generator=self.generator).to(self.device)
+        parts, start = [], 0
+        for (lo, hi), count in ranges:
+            v = u[start:start + count]
+            parts.append(1.0 / (1.0 / hi + (1.0 / lo - 1.0 / hi) * v))
+            start += count
+        return torch.cat(parts), ranges[0][0]
 
     def _diameter(self) -> float:
         """The object's diameter in metres, from the canonical view (``z0 = focal · d / (fill · size)``)."""
@@ -292,7 +302,7 @@ class PoseRBPF:
     def initialize(self, frame: Frame, box) -> Estimate:
         """Initialise from a 2D box: back-project its (jittered) centre at depths uniform in inverse depth
         (i.e. in image scale) over the range the box allows (``init_depth``), score all hypotheses in one batch
-        (``P(Z | T) = Σ_R`` likelihood; × the depth likelihood for ``rgbd``), then re-place the best one with
+        (``P(Z | T) = Σ_R`` likelihood; × the depth likelihood for ``rgbd``, see :meth:`_init_depths`), then re-place the best one with
         the box of its best codebook view (:func:`~rbpf.filter.sources.matched_box_translation`) and keep
         whichever of the two scores higher; its translation and rotation likelihood start all particles.
         Returns the estimate of this frame.
@@ -306,9 +316,7 @@ class PoseRBPF:
         K = frame.intrinsics.tensor(torch.float32, self.device)
         centre, size = box_centre_and_size(box)
         h = cfg.init_hypotheses
-        z_min, z_max = self._init_depths(frame, box, K)
-        u = torch.rand(h, generator=self.generator).to(self.device)
-        z = 1.0 / (1.0 / z_max + (1.0 / z_min - 1.0 / z_max) * u)
+        z, (z_min, z_max) = self._init_depths(frame, box, K, h)
         centres = centre + self._randn(h, 2) * cfg.init_centre_jitter * size
         hypotheses = backproject(centres, z, K)
         image = image_tensor(frame.image, self.device)
