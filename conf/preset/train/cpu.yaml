@@ -14,6 +14,8 @@ loss:
                           # 600 steps: 99 % of code pairs at cosine >= 0.992) and lookup fails off the training photos
   code_zoom: [0.08, 0.2]  # zoomed clean view as a hard negative: the best similarity drops by 0.015 / 0.05 at ±5 /
                           # ±10 % of the RoI scale instead of 0.004 / 0.018 (built-in object), so RGB sees depth
+  code_zoom_input: true   # and the zoomed-in input (less background) as a hard query: RGB's depth no longer drifts
+                          # far (fixture sequence, 900 steps: median translation error 5.0 → 2.7 cm, ADD AUC 51.5 → 64.1)
 data:
   batch_size: 64
   num_workers: 1
