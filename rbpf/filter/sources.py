@@ -173,15 +173,8 @@ class BoxLookup:
 
 
 class SingleFrameSource:
-    """The auto-encoder's single-frame estimate at the box (:class:`BoxLookup`), converted to egocentric.
-
-    Args:
-        encoder: object with ``.encode(x)``.
-        codebook: :class:`rbpf.codebook.Codebook`.
-        fill: share of the RoI side covered by the object's diameter in the codebook views.
-        bf16: bf16 autocast for the encoder.
-        device: where to compute.
-    """
+    """The auto-encoder's single-frame estimate at the box (:class:`BoxLookup`, same arguments), converted to
+    egocentric."""
 
     def __init__(self, encoder, codebook, fill: float = 0.8, bf16: bool = True, device="cpu") -> None:
         self.lookup = BoxLookup(encoder, codebook, fill, bf16, device)
