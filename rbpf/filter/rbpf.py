@@ -23,6 +23,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -284,8 +285,6 @@ class PoseRBPF:
     @staticmethod
     def _box_depth(frame: Frame, box: Tensor) -> tuple[float, float] | None:
         """10th and 50th percentile of the valid (finite, > 0) depth in the central half of the box, or None."""
-        import numpy as np
-
         depth = np.asarray(frame.depth)
         x0, y0, x1, y1 = box.tolist()
         cx, cy, hw, hh = 0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.25 * (x1 - x0), 0.25 * (y1 - y0)
@@ -436,10 +435,9 @@ class PoseRBPF:
     def _estimate_bin(self) -> Tensor:
         """The allocentric grid bin of the current rotation estimate (``gt_box``'s view for its box)."""
         st = self._require()
-        R = self._previous_R if self._previous_R is not None else None
-        if R is None:
+        if self._previous_R is None:
             return rotation_summary(st.unique).argmax()
-        bin_, _ = self.grid.nearest(egocentric_to_allocentric(R.float(), st.mean.float())[None])
+        bin_, _ = self.grid.nearest(egocentric_to_allocentric(self._previous_R.float(), st.mean.float())[None])
         return bin_.reshape(()).to(self.device)
 
     def _depth(self, frame: Frame, boxes: Tensor, best_bin: Tensor, K: Tensor, t0: float,

@@ -19,6 +19,7 @@ from rbpf.frame import Frame
 from rbpf.rotations import allocentric_to_egocentric
 from rbpf.filter.estimate import Estimate, summary_entropy
 from rbpf.filter.observation import image_tensor, rotation_likelihood
+from rbpf.filter.rbpf import resolve_lost_threshold
 from rbpf.filter.sources import BoxLookup, box_roi
 
 __all__ = ["SingleFrameEstimator"]
@@ -44,8 +45,6 @@ class SingleFrameEstimator:
         self.encoder = encoder.to(self.device).eval()
         self.lookup = BoxLookup(self.encoder, codebook, box_fill, bf16, self.device)
         self.codebook, self.grid = codebook, codebook.grid
-        from rbpf.filter.rbpf import resolve_lost_threshold
-
         self.sigma, self.lost_threshold = float(similarity_sigma), resolve_lost_threshold(lost_threshold, codebook)
         self.fill, self.bf16 = float(box_fill), bool(bf16)
         self.rotations = self.grid.matrices(torch.float32, self.device)
