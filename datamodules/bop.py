@@ -283,8 +283,14 @@ class BopSequence:
             pose = np.eye(4)
             pose[:3, :3] = _field(rec, "cam_R_m2c", gt_path, where, 9).reshape(3, 3)
             pose[:3, 3] = _field(rec, "cam_t_m2c", gt_path, where, 3) / 1000.0
-            box = bop_box_to_xyxy(_field(info, f"bbox_{self.box}", info_path, where, 4))
+            raw_box = _field(info, f"bbox_{self.box}", info_path, where, 4)
+            box = bop_box_to_xyxy(raw_box)
             visib = float(_field(info, "visib_fract", info_path, where, 1)[0])
+            if not 0.0 <= visib <= 1.0:
+                raise DatasetFormatError(f"{info_path}: {where} visib_fract must be in [0, 1], got {visib}")
+            if box is None and visib > 0 and self.box == "visib":
+                raise DatasetFormatError(f"{info_path}: {where} bbox_visib {raw_box.tolist()} has a negative size "
+                                         f"but visib_fract is {visib}; expected [-1, -1, -1, -1] only when not visible")
             mask = None
             if self.load_masks:
                 mask_path = require_file(

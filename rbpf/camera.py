@@ -9,6 +9,7 @@ Convention:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,7 @@ __all__ = [
     "box_diagonal",
     "translation_from_box",
     "depth_range_from_box",
+    "check_box",
 ]
 
 
@@ -46,8 +48,11 @@ class Intrinsics:
 
     def __post_init__(self) -> None:
         for name in ("fx", "fy"):
-            if not float(getattr(self, name)) > 0:
-                raise ValueError(f"Intrinsics.{name} must be > 0, got {getattr(self, name)}")
+            if not 0 < float(getattr(self, name)) < math.inf:
+                raise ValueError(f"Intrinsics.{name} must be finite and > 0, got {getattr(self, name)}")
+        for name in ("cx", "cy"):
+            if not math.isfinite(float(getattr(self, name))):
+                raise ValueError(f"Intrinsics.{name} must be finite, got {getattr(self, name)}")
         for name in ("width", "height"):
             if int(getattr(self, name)) <= 0:
                 raise ValueError(f"Intrinsics.{name} must be a positive integer, got {getattr(self, name)}")
@@ -230,3 +235,23 @@ def depth_range_from_box(box: Tensor, K: Tensor, diagonal_range: tuple[float, fl
     d = float(box_diagonal(box))
     lo, hi = diagonal_range
     return z0 * (f / f0) * lo / d * (1.0 - margin), z0 * (f / f0) * hi / d * (1.0 + margin)
+
+
+def check_box(box, width: int, height: int, min_side: float = 1.0, where: str = "box") -> np.ndarray:
+    """A 2D box as float64 ``(x0, y0, x1, y1)``, or a one-line ValueError naming ``where``: it must hold four
+    finite numbers, be at least ``min_side`` pixels wide and high (a zero-area box puts the object at infinite
+    depth) and overlap the ``width`` × ``height`` image.
+
+    Shape: box (4,) → (4,)
+    """
+    if isinstance(box, Tensor):
+        box = box.detach().cpu().numpy()
+    b = np.asarray(box, dtype=np.float64).reshape(-1)
+    if b.size != 4 or not np.isfinite(b).all():
+        raise ValueError(f"{where} must be 4 finite numbers (x0, y0, x1, y1) in pixels, got {b.tolist()}")
+    if b[2] - b[0] < min_side or b[3] - b[1] < min_side:
+        raise ValueError(f"{where} must be at least {min_side:g} px wide and high with x1 > x0, y1 > y0, got "
+                         f"{[round(v, 2) for v in b.tolist()]}")
+    if b[2] <= -0.5 or b[3] <= -0.5 or b[0] >= width - 0.5 or b[1] >= height - 0.5:
+        raise ValueError(f"{where} {[round(v, 2) for v in b.tolist()]} lies outside the {width}x{height} image")
+    return b

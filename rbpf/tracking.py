@@ -62,10 +62,15 @@ class Tracker(Protocol):
 BoxSource = Callable[[Frame, ObjectAnnotation | None], np.ndarray | None]
 
 
+#: Boxes smaller than this (pixels, either side) count as undetected: a 1-px box would start the filter tens of
+#: metres away.
+MIN_BOX_SIDE_PX = 4.0
+
+
 class StandInBoxes:
     """Detector stand-in: the annotated 2D box, None when the object is missing or less visible than
     ``min_visib_fract``, else jittered (centre shift ``centre_noise`` · side, size × (1 + ``scale_noise`` ·
-    N(0, 1))). The generator is drawn from every frame, so the noise does not depend on visibility.
+    N(0, 1))); a box under ``min_side_px`` on either side also counts as undetected. The generator is drawn from every frame, so the noise does not depend on visibility.
 
     Args:
         min_visib_fract: visible fraction below which the object counts as undetected.
@@ -76,8 +81,13 @@ class StandInBoxes:
     """
 
     def __init__(self, min_visib_fract: float = 0.1, centre_noise: float = 0.0, scale_noise: float = 0.0,
-                 seed: int = 0) -> None:
+                 seed: int = 0, min_side_px: float = MIN_BOX_SIDE_PX) -> None:
+        if not 0.0 <= float(min_visib_fract) <= 1.0:
+            raise ValueError(f"boxes.min_visib_fract must be a visible fraction in [0, 1], got {min_visib_fract}")
+        if float(centre_noise) < 0 or float(scale_noise) < 0:
+            raise ValueError(f"boxes.centre_noise and boxes.scale_noise must be >= 0, got {centre_noise}, {scale_noise}")
         self.min_visib_fract, self.centre_noise, self.scale_noise = float(min_visib_fract), float(centre_noise), float(scale_noise)
+        self.min_side = float(min_side_px)
         self.rng = np.random.default_rng(int(seed))
 
     def __call__(self, frame: Frame, annotation: ObjectAnnotation | None) -> np.ndarray | None:
@@ -89,6 +99,8 @@ class StandInBoxes:
         box = np.asarray(annotation.box, dtype=np.float64)
         centre, size = 0.5 * (box[:2] + box[2:]), box[2:] - box[:2]
         centre = centre + self.centre_noise * size * shift
+        if size.min() < self.min_side:  # a box of a few pixels gives no depth or rotation to start from
+            return None
         size = size * max(1.0 + self.scale_noise * scale, 0.2)
         return np.concatenate((centre - 0.5 * size, centre + 0.5 * size))
 

@@ -167,7 +167,7 @@ def depth_likelihood(rendered: Tensor, observed: Tensor, margin: float, tau: flo
     visible = drawn & (observed > 0) & (rendered - observed < margin)
     n_drawn = drawn.flatten(1).sum(1)
     n_vis = visible.flatten(1).sum(1)
-    err = ((observed - rendered).abs() / tau).clamp_(max=1.0) * visible
+    err = torch.where(visible, ((observed - rendered).abs() / tau).clamp_(max=1.0), torch.zeros_like(observed))
     discrepancy = torch.where(n_vis > 0, err.flatten(1).sum(1) / n_vis.clamp_min(1), torch.ones_like(err[:, 0, 0]))
     visibility = n_vis / n_drawn.clamp_min(1)
     score = visibility * (1.0 - discrepancy)

@@ -18,6 +18,7 @@ Convention:
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from contextlib import contextmanager
@@ -27,7 +28,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from rbpf.camera import backproject, box_centre_and_size, roi_boxes
+from rbpf.camera import backproject, box_centre_and_size, check_box, roi_boxes
 from rbpf.codebook import encode_images
 from rbpf.frame import Frame
 from rbpf.rotations import allocentric_to_egocentric, egocentric_to_allocentric
@@ -38,6 +39,8 @@ from rbpf.filter.observation import (FusedEncoder, crop_rois, depth_likelihood, 
 from rbpf.filter.resample import effective_sample_size, stratified_resample, systematic_resample
 from rbpf.filter.sources import box_depth_range, matched_box_translation
 from rbpf.filter.state import ParticleState
+
+log = logging.getLogger(__name__)
 
 __all__ = ["FilterConfig", "PoseRBPF", "VARIANTS", "resolve_lost_threshold", "FALLBACK_LOST_THRESHOLD"]
 
@@ -119,6 +122,9 @@ class FilterConfig:
              "lost_threshold must be null (the codebook's calibrated value) or a cosine in [-1, 1]"),
             (self.similarity_sigma > 0 and self.depth_sigma > 0, "similarity_sigma and depth_sigma must be > 0"),
             (self.rotation_sigma_deg >= 0, "rotation_sigma_deg must be >= 0"),
+            (self.blur_truncate > 0, "blur_truncate must be > 0 (the blur's radius in σ)"),
+            (self.depth_margin > 0 and self.depth_tau > 0, "depth_margin and depth_tau must be > 0 (m)"),
+            (self.init_centre_jitter >= 0, "init_centre_jitter must be >= 0"),
             (0.0 <= self.plusplus_fraction <= 1.0, "plusplus_fraction must be in [0, 1]"),
             (0.0 <= self.ess_threshold <= 1.0, "ess_threshold must be in [0, 1]"),
             (self.init_hypotheses >= 1 and self.depth_size >= 1, "init_hypotheses and depth_size must be >= 1"),
@@ -144,6 +150,23 @@ class FilterConfig:
 
 #: Failure threshold of a codebook without a calibrated one (built before calibration was stored).
 FALLBACK_LOST_THRESHOLD = 0.5
+
+
+def _check_observed_depth(observed: Tensor, im_id: int) -> bool:
+    """Warn once per run when the depth in the particles' RoIs is missing or implausible (rgbd then silently
+    degrades to rgb: the depth likelihood is flat). Returns True once it has warned (no further checks)."""
+    valid = observed[observed > 0]
+    if valid.numel() < 0.01 * observed.numel():
+        log.warning("rgbd: image %d has no valid depth in the object's region (%.1f %% of RoI pixels): the depth "
+                    "likelihood is flat there and the filter tracks on RGB alone; check the depth images",
+                    im_id, 100.0 * valid.numel() / max(observed.numel(), 1))
+        return True
+    mean = float(valid.mean())
+    if not 0.05 <= mean <= 20.0:
+        log.warning("rgbd: mean depth in the object's region of image %d is %.3g m, outside 0.05-20 m: is the "
+                    "depth in millimetres (set its depth scale) or in the wrong unit?", im_id, mean)
+        return True
+    return False
 
 
 def resolve_lost_threshold(value: float | None, codebook) -> float:
@@ -230,6 +253,7 @@ class PoseRBPF:
         self._previous_R: Tensor | None = None
         self._diag: dict = {}
         self._timings: dict = {}
+        self._depth_checked = False  # warned once about missing / implausible depth (see _check_observed_depth)
 
     # -- helpers ----------------------------------------------------------------------------------------
     def _tick(self, stage: str, start: float) -> float:
@@ -311,7 +335,7 @@ class PoseRBPF:
         cfg = self.config
         self._timings = {}
         t0 = time.perf_counter()
-        box = self._box(box)
+        box = self._box(box, frame)
         K = frame.intrinsics.tensor(torch.float32, self.device)
         centre, size = box_centre_and_size(box)
         h = cfg.init_hypotheses
@@ -398,7 +422,7 @@ class PoseRBPF:
         if cfg.variant == "gt_box":
             if box is None:
                 raise ValueError("filter variant 'gt_box' needs the 2D box of every frame")
-            st.translations[:] = matched_box_translation(self._box(box), K, self.codebook, self._estimate_bin(),
+            st.translations[:] = matched_box_translation(self._box(box, frame), K, self.codebook, self._estimate_bin(),
                                                          cfg.box_fill)
         elif cfg.variant == "plusplus":
             self._inject(frame, box)
@@ -451,6 +475,8 @@ class PoseRBPF:
         rendered = self.depth_renderer(R, translations, intrinsics).to(self.device).float()
         t0 = self._tick("depth_render", t0)
         observed = crop_rois(image_tensor(frame.depth, self.device), boxes, cfg.depth_size, mode="nearest")[:, 0]
+        if not self._depth_checked:
+            self._depth_checked = _check_observed_depth(observed, frame.im_id)
         lik, _, _, _ = depth_likelihood(rendered, observed, cfg.depth_margin, cfg.depth_tau, cfg.depth_sigma)
         self._tick("depth_likelihood", t0)
         return lik
@@ -458,7 +484,7 @@ class PoseRBPF:
     def _inject(self, frame: Frame, box) -> None:
         """PoseRBPF++: redraw ``plusplus_fraction`` of the particles around the pose source's estimate."""
         cfg, st = self.config, self.state
-        pose = self.pose_source(frame, None if box is None else self._box(box))
+        pose = self.pose_source(frame, None if box is None else self._box(box, frame))
         k = int(round(cfg.plusplus_fraction * st.num_particles))
         if pose is None or k == 0:
             return
@@ -559,8 +585,6 @@ class PoseRBPF:
             raise RuntimeError("PoseRBPF is not initialised: call initialize(frame, box) or step(frame, box)")
         return self.state
 
-    def _box(self, box) -> Tensor:
-        box = torch.as_tensor(box, dtype=torch.float32, device=self.device).reshape(-1)
-        if box.numel() != 4 or not bool((box[2:] > box[:2]).all()):
-            raise ValueError(f"box must be (x0, y0, x1, y1) with x1 > x0 and y1 > y0, got {box.tolist()}")
-        return box
+    def _box(self, box, frame: Frame) -> Tensor:
+        K = frame.intrinsics
+        return torch.as_tensor(check_box(box, K.width, K.height), dtype=torch.float32, device=self.device)

@@ -15,6 +15,7 @@ import time
 import torch
 from torch import Tensor
 
+from rbpf.camera import check_box
 from rbpf.frame import Frame
 from rbpf.rotations import allocentric_to_egocentric
 from rbpf.filter.estimate import Estimate, summary_entropy
@@ -62,7 +63,8 @@ class SingleFrameEstimator:
             self.lost = True
             return None
         t0 = time.perf_counter()
-        box = torch.as_tensor(box, dtype=torch.float32, device=self.device).reshape(4)
+        size = frame.intrinsics.width, frame.intrinsics.height
+        box = torch.as_tensor(check_box(box, *size), dtype=torch.float32, device=self.device)
         K = frame.intrinsics.tensor(torch.float32, self.device)
         sims, best, t = self.lookup(image_tensor(frame.image, self.device), box, K)
         t1 = time.perf_counter()
