@@ -59,5 +59,8 @@ hydra:
   sweep:
     dir: ${paths.outputs}/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra.job.num}
+  callbacks:
+    failed_jobs:  # a multirun with a failed job exits non-zero once every job has run
+      _target_: trainers.jobs.FailedJobsExit
   job:
     chdir: false

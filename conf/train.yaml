@@ -60,5 +60,8 @@ hydra:
   sweep:
     dir: ${paths.outputs}/train/multirun
     subdir: ${object.name}/${preset_name}/${hydra.job.num}
+  callbacks:
+    failed_jobs:  # a multirun with a failed job exits non-zero once every job has run
+      _target_: trainers.jobs.FailedJobsExit
   job:
     chdir: false

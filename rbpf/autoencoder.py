@@ -13,6 +13,8 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+from rbpf.io import load_torch, save_torch
+
 __all__ = ["AutoEncoder", "topk_l2_loss", "code_consistency_loss", "zoom_images", "topk_for_size", "save_autoencoder", "load_autoencoder", "load_encoder"]
 
 
@@ -179,11 +181,8 @@ def topk_for_size(k_at_128: int, size: int) -> int:
 
 def save_autoencoder(model: AutoEncoder, path: str | Path, extra: dict | None = None) -> Path:
     """Save weights + hyper-parameters (and optional metadata) so :func:`load_autoencoder` can rebuild it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
-    torch.save({"hparams": model.hparams(), "state_dict": state, "extra": dict(extra or {})}, path)
-    return path
+    return save_torch({"hparams": model.hparams(), "state_dict": state, "extra": dict(extra or {})}, path)
 
 
 def load_autoencoder(checkpoint_path: str | Path, device="cpu") -> AutoEncoder:
@@ -191,9 +190,9 @@ def load_autoencoder(checkpoint_path: str | Path, device="cpu") -> AutoEncoder:
     checkpoint of ``trainers.autoencoder.AAEModule`` (weights under ``model.``); ``.extra`` holds the metadata
     saved with the weights (empty for a Lightning checkpoint)."""
     path = Path(checkpoint_path)
-    if not path.is_file():
-        raise FileNotFoundError(f"auto-encoder checkpoint not found: {path}")
-    blob = torch.load(path, map_location="cpu", weights_only=False)
+    blob = load_torch(path, "auto-encoder checkpoint")
+    if not isinstance(blob, dict):
+        raise ValueError(f"{path} is neither a save_autoencoder file nor an AAEModule Lightning checkpoint")
     if "hparams" in blob:
         hparams, state = blob["hparams"], blob["state_dict"]
     elif "hyper_parameters" in blob and "model" in blob["hyper_parameters"]:
@@ -204,7 +203,11 @@ def load_autoencoder(checkpoint_path: str | Path, device="cpu") -> AutoEncoder:
     else:
         raise ValueError(f"{path} is neither a save_autoencoder file nor an AAEModule Lightning checkpoint")
     model = AutoEncoder(**hparams)
-    model.load_state_dict(state)
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as err:
+        raise ValueError(f"{path}: weights do not fit the saved architecture {hparams} "
+                         f"({str(err).splitlines()[0]})") from None
     model.extra = dict(blob.get("extra", {}))  # the metadata saved with the weights (training step, keys, …)
     return model.to(device).eval()
 

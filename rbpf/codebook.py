@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from rbpf.camera import Intrinsics
+from rbpf.io import load_torch, save_torch
 from rbpf.rotations import EulerGrid, geodesic_angle
 
 __all__ = [
@@ -204,20 +205,15 @@ class Codebook:
 
     def save(self, path: str | Path) -> Path:
         """Write codes, grid, view, key and meta into one file (torch format)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"codes": self.codes.cpu(), "grid_step_deg": self.grid.step_deg, "view": asdict(self.view),
-                    "key": self.key, "meta": self.meta,
-                    "boxes": None if self.boxes is None else self.boxes.cpu()}, path)
-        return path
+        return save_torch({"codes": self.codes.cpu(), "grid_step_deg": self.grid.step_deg, "view": asdict(self.view),
+                           "key": self.key, "meta": self.meta,
+                           "boxes": None if self.boxes is None else self.boxes.cpu()}, path)
 
     @classmethod
     def load(cls, path: str | Path, expected_key: str | None = None) -> "Codebook":
         """Read a codebook; with ``expected_key`` refuse (``CodebookMismatchError``) one built otherwise."""
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"codebook file not found: {path}")
-        blob = torch.load(path, map_location="cpu", weights_only=False)
+        blob = load_torch(path, "codebook file")
         if not isinstance(blob, dict) or "key" not in blob or "codes" not in blob:
             raise ValueError(f"{path} is not a codebook file (no 'codes'/'key')")
         if expected_key is not None and blob["key"] != expected_key:

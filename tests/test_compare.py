@@ -7,13 +7,21 @@ from trainers.compare import collect_runs, main, markdown_table, plot_metric
 
 
 def _job(root: Path, i: int, overrides: list[str], metrics=None, failed: str | None = None) -> Path:
+    """A job folder as trainers.jobs.run_task leaves it: config, overrides, metrics, and its manifest."""
+    from omegaconf import OmegaConf
+
+    from trainers.jobs import config_hash, write_manifest
+
     job = root / str(i)
     (job / ".hydra").mkdir(parents=True)
     (job / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in overrides))
+    cfg = OmegaConf.create({"job": i, "overrides": overrides, "seed": "${job}"})
+    OmegaConf.save(cfg, job / ".hydra" / "config.yaml")
     if metrics is not None:
         (job / "metrics.json").write_text(json.dumps(metrics))
+        write_manifest(job, "complete", config_hash(cfg))
     if failed is not None:
-        (job / "status.json").write_text(json.dumps({"status": "failed", "error": failed}))
+        write_manifest(job, "failed", config_hash(cfg), error=failed)
     return job
 
 
@@ -47,3 +55,23 @@ def test_missing_sweep_folder_is_one_line_error(tmp_path):
         collect_runs(tmp_path / "nope")
     with pytest.raises(FileNotFoundError, match="no Hydra job folders"):
         collect_runs(tmp_path)
+
+
+def test_killed_rerun_stale_and_corrupt_runs_are_not_trusted(tmp_path):
+    from omegaconf import OmegaConf
+
+    from trainers.jobs import config_hash, write_manifest
+
+    ok = _job(tmp_path, 0, ["filter=rgb"], {"add_auc": 50.0})
+    killed = _job(tmp_path, 1, ["filter=rgb"], {"add_auc": 50.0})
+    write_manifest(killed, "running", "whatever")  # a rerun into the old folder, killed before it finished
+    stale = _job(tmp_path, 2, ["filter=rgb"], {"add_auc": 50.0})
+    OmegaConf.save(OmegaConf.create({"job": 2, "alpha": 0.9}), stale / ".hydra" / "config.yaml")
+    corrupt = _job(tmp_path, 3, ["filter=rgb"], {"add_auc": 50.0})
+    (corrupt / "metrics.json").write_text('{"add_auc": 5')  # truncated
+    legacy = _job(tmp_path, 4, ["filter=rgb"])
+    (legacy / "metrics.json").write_text(json.dumps({"add_auc": 1.0}))  # metrics but no manifest
+    runs = collect_runs(tmp_path)
+    assert [r.status for r in runs] == ["ok", "incomplete", "stale", "corrupt", "incomplete"]
+    assert config_hash(OmegaConf.load(ok / ".hydra" / "config.yaml")) == json.loads((ok / "run.json").read_text())["config_hash"]
+    assert main([str(tmp_path)]) == 0

@@ -173,13 +173,15 @@ def test_missing_models_fail_a_single_run_in_one_line_but_not_a_sweep(tmp_path):
     assert last.startswith("track: TrackError: missing ") and "python -m trainers.train object=default preset=cpu" in last
     sweep = _run_cli(["-m", f"paths.models={missing}", "filter=rgb,gt_box", f"hydra.sweep.dir={tmp_path / 'sweep'}"],
                      REPO)
-    assert sweep.returncode == 0, sweep.stderr[-2000:]
+    # the sweep runs every job, then exits non-zero because they failed
+    assert sweep.returncode == 1, sweep.stderr[-2000:]
+    assert "multirun: 2 of 2 jobs failed or did not finish" in sweep.stderr
     from trainers.compare import collect_runs
 
     runs = collect_runs(tmp_path / "sweep")
     assert [r.status for r in runs] == ["failed", "failed"]
     assert [r.overrides["filter"] for r in runs] == ["rgb", "gt_box"]
-    status = json.loads((tmp_path / "sweep" / "0" / "status.json").read_text())
+    status = json.loads((tmp_path / "sweep" / "0" / "run.json").read_text())
     assert status["status"] == "failed" and "\n" not in status["error"] and "encoder.pt" in status["error"]
 
 

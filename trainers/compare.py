@@ -4,9 +4,10 @@ Usage::
 
     python -m trainers.compare outputs/multirun/2026-12-13/10-00-00 [--metric add_auc] [--out DIR]
 
-Each run folder of a sweep holds ``.hydra/overrides.yaml`` and either ``metrics.json`` (a finished run) or
-``status.json`` with ``{"status": "failed", "error": ...}``; a run with neither is reported as incomplete.
-Failed and incomplete runs appear in the table with their status and are left out of the plots.
+Each run folder of a sweep holds ``.hydra/overrides.yaml``, ``.hydra/config.yaml`` and the job's manifest
+``run.json`` (:mod:`trainers.jobs`). Only a run whose manifest says ``complete`` for the config in its folder
+counts (``ok``); failed, incomplete (killed / running), stale and corrupt runs appear in the table with their
+status and are left out of the plots.
 """
 
 from __future__ import annotations
@@ -76,18 +77,32 @@ def collect_runs(sweep_dir: str | Path) -> list[Run]:
                       key=lambda p: (len(p.parts), int(p.name) if p.name.isdigit() else p.name))
     if not job_dirs:
         raise FileNotFoundError(f"compare: no Hydra job folders (with .hydra/overrides.yaml) under {root}")
-    runs = []
-    for job in job_dirs:
-        overrides = _read_overrides(job)
-        metrics_path, status_path = job / "metrics.json", job / "status.json"
-        status = json.loads(status_path.read_text()) if status_path.is_file() else {}
-        if status.get("status") == "failed":
-            runs.append(Run(job, overrides, "failed", error=str(status.get("error", ""))))
-        elif metrics_path.is_file():
-            runs.append(Run(job, overrides, "ok", _flatten(json.loads(metrics_path.read_text()))))
-        else:
-            runs.append(Run(job, overrides, "incomplete"))
-    return runs
+    return [_read_run(job) for job in job_dirs]
+
+
+def _read_run(job: Path) -> Run:
+    """A job folder's status from its manifest (see :mod:`trainers.jobs`): ``ok`` only for a ``complete``
+    manifest of the config the folder holds with readable metrics; else ``failed`` (with the error),
+    ``incomplete`` (running, killed, or written before manifests), ``stale`` (the manifest is of another config)
+    or ``corrupt`` (metrics unreadable)."""
+    from omegaconf import OmegaConf
+
+    from trainers.jobs import config_hash, read_manifest
+
+    overrides = _read_overrides(job)
+    manifest = read_manifest(job)
+    if manifest is None or manifest.get("status") not in ("complete", "failed"):
+        return Run(job, overrides, "incomplete", error="no finished run.json: killed or still running")
+    if manifest["status"] == "failed":
+        return Run(job, overrides, "failed", error=str(manifest.get("error", "")))
+    config = job / ".hydra" / "config.yaml"
+    if config.is_file() and config_hash(OmegaConf.load(config)) != manifest.get("config_hash"):
+        return Run(job, overrides, "stale", error="run.json belongs to another config of this folder")
+    try:
+        metrics = json.loads((job / "metrics.json").read_text())
+    except (OSError, ValueError) as err:
+        return Run(job, overrides, "corrupt", error=f"metrics.json unreadable ({type(err).__name__})")
+    return Run(job, overrides, "ok", _flatten(metrics))
 
 
 def _metric_names(runs: list[Run], metrics: list[str] | None) -> list[str]:

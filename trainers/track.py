@@ -14,8 +14,9 @@ box after a failure. Boxes come from the dataset's annotated 2D box (a detector 
 The run folder gets ``estimates.csv`` (BOP results: ``scene_id,im_id,obj_id,score,R,t,time``; R row-major,
 t in mm), ``metrics.json``, ``diagnostics.csv`` (per frame), ``distances.npz`` (per-frame ADD / ADD-S),
 ``auc_add.png`` / ``auc_adds.png`` / ``coverage.png`` / ``rotation_distribution.png`` and, with
-``output.save_overlay=true``, ``overlay.gif``. A failed job of a multirun writes ``status.json``
-(``{"status": "failed", "error": ...}``) and lets the sweep continue; a failed single run exits with 1.
+``output.save_overlay=true``, ``overlay.gif``; ``run.json`` (the manifest, :mod:`trainers.jobs`) says whether
+the run is complete. A failed job of a multirun records its one-line error there and lets the sweep continue
+(the sweep then exits with 1); a failed single run exits with 1.
 """
 
 from __future__ import annotations
@@ -41,10 +42,12 @@ from rbpf.codebook import Codebook, CodebookMismatchError, codebook_key, codeboo
 from rbpf.evaluation import CoverageSpec, evaluate_sequence, vsd_errors
 from rbpf.filter import FilterConfig, MeshDepthRenderer, NoisyGroundTruthSource, PoseRBPF, SingleFrameSource
 from rbpf.filter.single_frame import SingleFrameEstimator
+from rbpf.io import write_json
 from rbpf.objects import load_object
 from rbpf.rotations import egocentric_to_allocentric
 from rbpf.tracking import (DiagnosticsRecorder, DistributionSnapshot, EvaluationRecorder, OverlayRecorder,
                            StandInBoxes, run_sequence)
+from trainers.jobs import run_task
 
 log = logging.getLogger(__name__)
 
@@ -230,7 +233,7 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
             _plots(run_dir, variant, evaluation, snapshot.snapshot, codebook)
         if overlay is not None and overlay.images:
             viz.write_animation(overlay.images, run_dir / "overlay.gif", fps=float(cfg.output.overlay_fps))
-        (run_dir / "metrics.json").write_text(json.dumps(_json_safe(metrics), indent=2))
+        write_json(run_dir / "metrics.json", _json_safe(metrics))
         return metrics
     finally:
         if renderer is not None:
@@ -277,30 +280,13 @@ def _plots(run_dir: Path, variant: str, evaluation, snapshot, codebook) -> None:
 
 
 # -- Hydra ----------------------------------------------------------------------------------------------
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0] if text else ''}"
-
-
 def run_job(cfg: DictConfig, run_dir: str | Path, multirun: bool) -> int:
-    """:func:`track` with the failure policy: in a multirun a failure writes ``status.json`` and returns 0
-    (the sweep goes on); otherwise the one-line error goes to stderr and 1 is returned."""
-    run_dir = Path(run_dir)
-    try:
-        metrics = track(cfg, run_dir)
-    except Exception as exc:  # every failure of a job, reported in one line
-        message = _one_line(exc)
-        if multirun:
-            run_dir.mkdir(parents=True, exist_ok=True)
-            (run_dir / "status.json").write_text(json.dumps({"status": "failed", "error": message}))
-            log.error(f"job failed ({message}); wrote {run_dir / 'status.json'}")
-            return 0
-        log.error(message)
-        print(f"track: {message}", file=sys.stderr)  # the one-line error a user reads
-        return 1
-    keys = ("add_auc", "adds_auc", "add_acc_10", "rot_err_deg", "trans_err_cm", "n_lost", "reinit_count", "fps")
-    log.info("metrics\n%s", json.dumps({k: metrics.get(k) for k in keys} | {"run_dir": str(run_dir)}, indent=2))
-    return 0
+    """:func:`track` under the failure policy of :func:`trainers.jobs.run_task`; logs the headline metrics."""
+    code, metrics = run_task("track", track, cfg, run_dir, multirun)
+    if metrics is not None:
+        keys = ("add_auc", "adds_auc", "add_acc_10", "rot_err_deg", "trans_err_cm", "n_lost", "reinit_count", "fps")
+        log.info("metrics\n%s", json.dumps({k: metrics.get(k) for k in keys} | {"run_dir": str(run_dir)}, indent=2))
+    return code
 
 
 @hydra.main(config_path="../conf", config_name="track", version_base="1.3")

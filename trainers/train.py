@@ -15,25 +15,34 @@ codebook at ``codebook.path`` loads with its provenance key, trains nothing and 
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import logging
+import os
+import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
 import hydra
 import lightning.pytorch as pl
 import torch
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from datamodules.render_ae import RenderAEDataModule
 from rbpf.autoencoder import load_autoencoder, save_autoencoder, topk_for_size
 from rbpf.codebook import CanonicalView, Codebook, CodebookMismatchError, codebook_key, codebook_spread, collapse_warning
+from rbpf.io import write_json
 from rbpf.objects import load_object
 from rbpf.rotations import EulerGrid
 from trainers.autoencoder import AAEModule
+from trainers.jobs import Terminated, run_task
 
 log = logging.getLogger(__name__)
 
@@ -103,6 +112,31 @@ def make_loggers(cfg: DictConfig, run_dir: Path) -> list:
     raise ValueError(f"logger.kind must be 'csv' or 'tensorboard', got {kind!r}")
 
 
+@contextmanager
+def models_lock(models: Path) -> Iterator[None]:
+    """Hold an exclusive lock on the models folder while training into it: a second training into the same
+    ``paths.models`` fails at once with a one-line error instead of mixing its encoder with the other's
+    codebook. The lock (``flock`` on ``.train.lock``) dies with its process, so a killed run leaves none."""
+    models.mkdir(parents=True, exist_ok=True)
+    path = models / ".train.lock"
+    with path.open("a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            raise RuntimeError(f"{models} is being trained into by {holder}; wait for it or set another "
+                               "paths.models") from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"pid {os.getpid()}")
+        f.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def _val_loss(trainer: pl.Trainer, module, dm) -> float:
     return float(trainer.validate(module, datamodule=dm, verbose=False)[0]["val/loss"])
 
@@ -112,15 +146,21 @@ def reusable(cfg: DictConfig, obj, view: CanonicalView, key: str) -> dict | None
     (with ``codebook.build``) the codebook at ``codebook.path`` loads with its provenance key; else None."""
     models = Path(cfg.paths.models)
     path = models / "encoder.pt"
-    if not path.is_file() or torch.load(path, map_location="cpu", weights_only=False)["extra"].get("train_key") != key:
+    if not path.is_file():
         return None
-    encoder = load_autoencoder(path)
+    try:
+        encoder = load_autoencoder(path)
+    except ValueError as err:  # CorruptFileError included: retrain over it
+        log.warning("%s; training a new one", err)
+        return None
+    if encoder.extra.get("train_key") != key:
+        return None
     out = {"encoder": str(path)}
     if cfg.codebook.build:
         book_key = codebook_key(obj, view, EulerGrid(float(cfg.codebook.grid_step_deg)), encoder)
         try:
             Codebook.load(cfg.codebook.path, expected_key=book_key)
-        except (FileNotFoundError, CodebookMismatchError):
+        except (FileNotFoundError, ValueError):  # missing, another key (CodebookMismatchError), or unreadable
             return None
         out["codebook"] = str(cfg.codebook.path)
     saved = models / "metrics.json"
@@ -130,13 +170,45 @@ def reusable(cfg: DictConfig, obj, view: CanonicalView, key: str) -> dict | None
     return metrics | out | {"reused": True}
 
 
-def _resumable(last: Path, resume_key: str) -> bool:
-    if not last.is_file():
-        return False
-    if torch.load(last, map_location="cpu", weights_only=False).get("resume_key") == resume_key:
-        return True
-    log.warning("%s belongs to another configuration; training from scratch", last)
-    return False
+def _resume_checkpoint(ckpt_dir: Path, resume_key: str) -> Path | None:
+    """The newest readable checkpoint of this configuration in ``ckpt_dir`` (``last.ckpt`` first, then the
+    step checkpoints), or None. An unreadable one (a kill while it was written) is skipped with a warning, a
+    checkpoint of another configuration is ignored with a warning."""
+    candidates = [ckpt_dir / "last.ckpt"] + sorted((p for p in ckpt_dir.glob("*.ckpt") if p.name != "last.ckpt"),
+                                                   key=lambda p: p.stat().st_mtime, reverse=True)
+    for path in (p for p in candidates if p.is_file()):
+        try:
+            blob = torch.load(path, map_location="cpu", weights_only=False)
+        except Exception as err:  # truncated / corrupt: fall back to the previous checkpoint
+            log.warning("%s is unreadable (%s); trying the previous checkpoint", path, type(err).__name__)
+            continue
+        if blob.get("resume_key") == resume_key:
+            return path
+        log.warning("%s belongs to another configuration; not resuming from it", path)
+    return None
+
+
+class _CheckpointOnSigterm(pl.Callback):
+    """On SIGTERM Lightning stops at the next batch boundary with ``SIGTERMException`` (a ``SystemExit`` with
+    code 0, which a scheduler would count as success): save ``last.ckpt`` there, then fail with
+    :class:`trainers.jobs.Terminated` so the job exits non-zero and a rerun resumes."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def on_exception(self, trainer: pl.Trainer, pl_module, exception: BaseException) -> None:
+        if isinstance(exception, SIGTERMException):
+            trainer.save_checkpoint(self.path)
+
+
+def validate(cfg: DictConfig) -> None:
+    """Check the settings read after training (codebook grid, evaluation sizes) before any work starts, so a
+    bad value fails in a second, not after hours of training."""
+    EulerGrid(float(cfg.codebook.grid_step_deg))  # raises for a step that does not divide 360° and 180°
+    if int(cfg.codebook.get("eval_n", 1)) < 1:
+        raise ValueError(f"codebook.eval_n must be >= 1, got {cfg.codebook.eval_n}")
+    if int(cfg.trainer.max_steps) < 1:
+        raise ValueError(f"trainer.max_steps must be >= 1, got {cfg.trainer.max_steps}")
 
 
 def train(cfg: DictConfig, run_dir: str | Path) -> dict:
@@ -144,6 +216,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     build + evaluate the codebook. Returns the metrics dict (also written to ``<run_dir>/metrics.json`` and
     ``paths.models/metrics.json``); ``reused`` tells whether training was skipped."""
     run_dir = Path(run_dir)
+    validate(cfg)
     obj = load_object(OmegaConf.to_container(cfg.object, resolve=True))
     view = build_view(cfg, obj)
     key = train_key(cfg, obj)
@@ -157,7 +230,8 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     if cfg.threads is not None:
         torch.set_num_threads(int(cfg.threads))
     try:
-        return _fit_and_export(cfg, obj, view, key, run_dir)
+        with models_lock(Path(cfg.paths.models)):
+            return _fit_and_export(cfg, obj, view, key, run_dir)
     finally:
         torch.set_num_threads(threads)  # the caller (e.g. the demo's tracking) keeps its threads
 
@@ -172,16 +246,21 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
     ckpt_dir = run_dir / "checkpoints"
     checkpoint = pl.callbacks.ModelCheckpoint(dirpath=ckpt_dir, save_last=True, every_n_train_steps=ckpt_every,
                                               save_top_k=1, monitor=None)
-    trainer = pl.Trainer(**tk, max_epochs=-1, check_val_every_n_epoch=None, default_root_dir=run_dir,
-                         logger=make_loggers(cfg, run_dir), callbacks=[checkpoint])
     last = ckpt_dir / "last.ckpt"
-    ckpt_path = str(last) if cfg.resume and _resumable(last, module.resume_key) else None
+    trainer = pl.Trainer(**tk, max_epochs=-1, check_val_every_n_epoch=None, default_root_dir=run_dir,
+                         logger=make_loggers(cfg, run_dir), callbacks=[checkpoint, _CheckpointOnSigterm(last)])
+    resume = _resume_checkpoint(ckpt_dir, module.resume_key) if cfg.resume else None
+    ckpt_path = str(resume) if resume is not None else None
     metrics_path = run_dir / "metrics.json"
     previous = json.loads(metrics_path.read_text()) if ckpt_path and metrics_path.is_file() else {}
 
     initial = previous.get("heldout_loss_initial") if ckpt_path else _val_loss(trainer, module, dm)
     t = time.perf_counter()
-    trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path)
+    try:
+        trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path)
+    except SIGTERMException as exc:  # a SystemExit(None); _CheckpointOnSigterm saved last.ckpt
+        raise Terminated(f"received SIGTERM at step {trainer.global_step}; saved {last}; rerun the same command "
+                         "to resume") from exc
     fit_s = time.perf_counter() - t
     final = _val_loss(trainer, module, dm)
     metrics = {
@@ -195,8 +274,8 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
     }
     if trainer.is_global_zero:
         metrics.update(_export(cfg, obj, view, module, run_dir, key))
-        metrics_path.write_text(json.dumps(metrics, indent=2))
-        (Path(cfg.paths.models) / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        write_json(metrics_path, metrics)
+        write_json(Path(cfg.paths.models) / "metrics.json", metrics)
         OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
     return metrics
 
@@ -231,7 +310,12 @@ def _export(cfg: DictConfig, obj, view: CanonicalView, module: AAEModule, run_di
 
 @hydra.main(config_path="../conf", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    metrics = train(cfg, HydraConfig.get().runtime.output_dir)
+    hc = HydraConfig.get()
+    code, metrics = run_task("train", train, cfg, hc.runtime.output_dir, hc.mode == RunMode.MULTIRUN)
+    if metrics is None:
+        if code:
+            sys.exit(code)
+        return
     summary = {k: metrics.get(k) for k in ("reused", "global_step", "heldout_loss_initial", "heldout_loss_final",
                                             "encoder", "codebook")}
     lookup = {k: v.get("share_within") for k, v in metrics.get("lookup", {}).items()

@@ -1,0 +1,80 @@
+"""Files that are either complete or absent: atomic writes and loads that name the file they fail on.
+
+A reader never sees a half-written artefact: each writer writes a temporary file beside the target, flushes it
+to disk and renames it over the target (``os.replace`` is atomic on POSIX), so a kill leaves the old file or
+the new one, never a truncated one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import torch
+
+__all__ = ["atomic_path", "write_text", "write_json", "save_torch", "load_torch", "CorruptFileError"]
+
+
+class CorruptFileError(ValueError):
+    """A file exists but cannot be read (truncated, or not the expected format)."""
+
+
+@contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success it is renamed to ``path``, on failure removed.
+
+    Example: ``with atomic_path(p) as tmp: np.savez(tmp, ...)`` (writers that append a suffix are not
+    supported: give them an open file instead).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        with tmp.open("rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+    return Path(path)
+
+
+def write_json(path: str | Path, value, indent: int = 2) -> Path:
+    """Write ``value`` as JSON to ``path`` atomically."""
+    return write_text(path, json.dumps(value, indent=indent))
+
+
+def save_torch(obj, path: str | Path) -> Path:
+    """``torch.save`` to ``path`` atomically."""
+    with atomic_path(path) as tmp:
+        torch.save(obj, tmp)
+    return Path(path)
+
+
+def load_torch(path: str | Path, what: str):
+    """``torch.load`` (CPU) of ``path``, or a one-line :class:`CorruptFileError` naming it and ``what`` it held.
+
+    Raises:
+        FileNotFoundError: no file at ``path``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} not found: {path}")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # truncated zip, wrong format, unpickling error: all mean "unreadable"
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CorruptFileError(f"{path} is not a readable {what} (truncated or corrupt: {reason}); "
+                               "delete it and rebuild it") from None

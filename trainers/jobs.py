@@ -1,0 +1,114 @@
+"""The failure policy every entry point shares (cf. lightning-hydra-template's ``task_wrapper``).
+
+A job writes ``run.json`` (its manifest) twice: ``running`` with the hash of its config before any work, and
+``complete`` (or ``failed`` with the one-line error) after its last artefact. A reader (``trainers.compare``)
+trusts a run folder only when its manifest says ``complete`` for the config the folder holds, so a killed
+rerun into an old folder reads as incomplete, never as the old result. Errors reach the user as one line with
+their cause; in a multirun a failed job lets the sweep go on and :class:`FailedJobsExit` makes the sweep exit
+non-zero at its end.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from rbpf.io import write_json
+
+__all__ = ["one_line", "config_hash", "MANIFEST", "write_manifest", "read_manifest", "run_task", "FailedJobsExit",
+           "Terminated"]
+
+log = logging.getLogger(__name__)
+
+MANIFEST = "run.json"
+
+
+def one_line(exc: BaseException) -> str:
+    """``Type: message`` of the innermost cause of ``exc``, first line only. Hydra wraps every error raised
+    while building a ``_target_`` in ``InstantiationException("Error in call to target '…':\\n…")``: the cause
+    is what the user must read, so the target is kept as a prefix and the cause follows."""
+    chain = [exc]
+    while chain[-1].__cause__ is not None and len(chain) < 10:
+        chain.append(chain[-1].__cause__)
+    root = chain[-1]
+    text = str(root).strip().splitlines()
+    message = f"{type(root).__name__}: {text[0] if text else ''}".rstrip(": ")
+    outer = str(exc).strip().splitlines()
+    if root is not exc and outer and outer[0].startswith("Error in call to target"):
+        message = f"{outer[0].rstrip(':')}: {message}"
+    return message
+
+
+def config_hash(cfg: DictConfig) -> str:
+    """sha1 of the job's config as Hydra saves it (``.hydra/config.yaml``, interpolations unresolved)."""
+    return hashlib.sha1(OmegaConf.to_yaml(cfg).encode()).hexdigest()
+
+
+def write_manifest(run_dir: str | Path, status: str, cfg_hash: str, **extra) -> Path:
+    """Write ``run_dir/run.json`` = ``{"status", "config_hash", **extra}`` atomically."""
+    return write_json(Path(run_dir) / MANIFEST, {"status": status, "config_hash": cfg_hash, "pid": os.getpid(),
+                                                 **extra})
+
+
+def read_manifest(run_dir: str | Path) -> dict | None:
+    """The manifest of ``run_dir``, or None when absent or unreadable."""
+    try:
+        value = json.loads((Path(run_dir) / MANIFEST).read_text())
+    except (OSError, ValueError):
+        return None
+    return value if isinstance(value, dict) else None
+
+
+class Terminated(Exception):
+    """The job received SIGTERM (e.g. a scheduler's time limit)."""
+
+
+def run_task(name: str, fn: Callable[[DictConfig, Path], dict], cfg: DictConfig, run_dir: str | Path,
+             multirun: bool) -> tuple[int, dict | None]:
+    """Run ``fn(cfg, run_dir)`` under the failure policy. Returns ``(exit code, result)``: 0 on success; on
+    failure the manifest records the one-line error, which is logged and printed to stderr; a single run then
+    returns 1 (143 for SIGTERM), a multirun job 0 so the sweep goes on (:class:`FailedJobsExit` ends it
+    non-zero)."""
+    run_dir = Path(run_dir)
+    digest = config_hash(cfg)
+    write_manifest(run_dir, "running", digest)
+    try:
+        result = fn(cfg, run_dir)
+    except (Exception, KeyboardInterrupt) as exc:  # every failure of a job, reported in one line
+        message = one_line(exc)
+        write_manifest(run_dir, "failed", digest, error=message)
+        log.error("%s failed: %s (%s)", name, message, run_dir / MANIFEST)
+        print(f"{name}: {message}", file=sys.stderr)  # the one-line error a user reads
+        if multirun:
+            return 0, None
+        return (143 if isinstance(exc, Terminated) else 130 if isinstance(exc, KeyboardInterrupt) else 1), None
+    write_manifest(run_dir, "complete", digest)
+    return 0, result
+
+
+class FailedJobsExit:
+    """Hydra callback (``hydra.callbacks``): at the end of a multirun, exit non-zero when any job's manifest
+    says it failed or never finished, naming how many."""
+
+    def __init__(self) -> None:
+        self.started = 0.0
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        self.started = time.time() - 1.0  # manifests of earlier sweeps into the same folder do not count
+
+    def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
+        sweep = Path(config.hydra.sweep.dir)
+        manifests = [read_manifest(p.parent) for p in sweep.rglob(MANIFEST) if p.stat().st_mtime >= self.started]
+        bad = [m for m in manifests if m is None or m.get("status") != "complete"]
+        if bad:
+            print(f"multirun: {len(bad)} of {len(manifests)} jobs failed or did not finish (see their "
+                  f"{MANIFEST} under {sweep})", file=sys.stderr)
+            sys.exit(1)
