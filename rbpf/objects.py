@@ -20,7 +20,6 @@ from pathlib import Path
 import numpy as np
 import trimesh
 from PIL import Image
-from scipy.spatial.distance import pdist
 
 __all__ = [
     "MissingTextureError",
@@ -36,7 +35,9 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-_MAX_EXTENT_M = 3.0
+_MAX_EXTENT_M = 3.0  # above: refused (almost surely millimetres)
+_LARGE_EXTENT_M = 1.0  # above (up to _MAX_EXTENT_M): a warning
+_SMALL_EXTENT_M = 0.005  # below: a warning (a metre mesh scaled by 0.001?)
 _SPEC_KEYS = {"name", "path", "scale", "missing_texture", "uniform_color", "symmetry", "textured"}
 
 
@@ -77,26 +78,97 @@ class Symmetry:
         """Build from a config mapping ``{kind, axis, order (discrete), centre (optional)}`` or None.
 
         ``order: n`` gives the n rotations by ``2πk/n`` about ``axis`` through ``centre``.
+
+        Raises:
+            ValueError: a malformed spec; the one-line message names the key (``symmetry.<key>``).
         """
         if spec is None:
             return cls()
+        if not isinstance(spec, Mapping):
+            raise ValueError(f"symmetry must be null or a mapping {{kind, axis, order, centre}}, got {spec!r}")
+        unknown = set(spec) - {"kind", "axis", "order", "centre"}
+        if unknown:
+            raise ValueError(f"symmetry: unknown keys {sorted(unknown)}; expected a subset of "
+                             "['axis', 'centre', 'kind', 'order']")
         kind = spec.get("kind", "none")
         if kind == "none":
             return cls()
         if kind not in ("discrete", "continuous"):
             raise ValueError(f"symmetry.kind must be 'none', 'discrete' or 'continuous', got {kind!r}")
-        axis = np.asarray(list(spec.get("axis", (0.0, 0.0, 1.0))), dtype=np.float64)
-        if axis.shape != (3,) or not np.linalg.norm(axis) > 0:
+        axis = _vector3(spec.get("axis", (0.0, 0.0, 1.0)), "symmetry.axis", "a non-zero 3-vector")
+        if not np.linalg.norm(axis) > 0:
             raise ValueError(f"symmetry.axis must be a non-zero 3-vector, got {list(axis)}")
         axis = axis / np.linalg.norm(axis)
-        centre = np.asarray(list(spec.get("centre", (0.0, 0.0, 0.0))), dtype=np.float64)
+        centre = _vector3(spec.get("centre", (0.0, 0.0, 0.0)), "symmetry.centre", "3 numbers (metres)")
         if kind == "continuous":
             return cls("continuous", np.eye(4)[None], axis, centre)
-        order = int(spec.get("order", 2))
-        if order < 2:
-            raise ValueError(f"symmetry.order must be >= 2 for a discrete symmetry, got {order}")
+        order = spec.get("order", 2)
+        if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 2:
+            raise ValueError(f"symmetry.order must be an integer >= 2 for a discrete symmetry, got {order!r}")
         transforms = np.stack([_rotation_about(axis, 2 * np.pi * k / order, centre) for k in range(order)])
         return cls("discrete", transforms, None, centre)
+
+
+def _vector3(value, key: str, what: str) -> np.ndarray:
+    """``value`` as a finite float64 3-vector, or a one-line ValueError naming ``key``."""
+    try:
+        vector = np.asarray(list(value), dtype=np.float64)
+    except (TypeError, ValueError):
+        vector = None
+    if vector is None or vector.shape != (3,) or not np.isfinite(vector).all():
+        raise ValueError(f"{key} must be {what}, got {value!r}")
+    return vector
+
+
+def _check_options(missing_texture: str, uniform_color) -> tuple[float, float, float]:
+    """Validate ``missing_texture`` and ``uniform_color``; returns the colour as an RGB tuple."""
+    if missing_texture not in ("error", "uniform"):
+        raise ValueError(f"missing_texture must be 'error' or 'uniform', got {missing_texture!r}")
+    try:
+        rgb = np.asarray(list(uniform_color), dtype=np.float64)
+    except (TypeError, ValueError):
+        rgb = None
+    if rgb is None or rgb.shape != (3,) or not ((rgb >= 0) & (rgb <= 1)).all():
+        raise ValueError(f"uniform_color must be 3 numbers in [0, 1] (RGB), got {uniform_color!r}")
+    return tuple(float(c) for c in rgb)
+
+
+def _max_distance(points: np.ndarray, budget: int = 2**22) -> float:
+    """Largest distance between two of ``points``: pdist's maximum in bounded memory.
+
+    Blocks of rows are compared against the points from the block's first row on (each pair once), with
+    squared distances from one matrix product (``|a|² + |b|² − 2 a·b``, one block of at most ``budget``
+    floats and 2048 rows in memory); each block's best pair is then measured exactly from its difference.
+
+    Shape: points (N, 3) → float
+    """
+    points = np.asarray(points, dtype=np.float64)
+    centred = points - points.mean(0)  # better conditioned squared distances
+    sq = np.einsum("ij,ij->i", centred, centred)
+    rows = max(1, min(2048, budget // max(len(points), 1)))
+    best = 0.0
+    for s in range(0, len(points), rows):
+        d2 = centred[s:s + rows] @ (-2.0 * centred[s:].T)
+        d2 += sq[None, s:]  # + sq of the block's rows is added below, once per row
+        j = d2.argmax(1)
+        i = int((d2[np.arange(len(d2)), j] + sq[s:s + rows]).argmax())
+        best = max(best, float(np.linalg.norm(points[s + i] - points[s + j[i]])))
+    return best
+
+
+def _check_geometry(mesh: trimesh.Trimesh, where: str) -> None:
+    """One-line ValueErrors, naming ``where``, for non-finite vertices and flat (zero-thickness) meshes."""
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    bad = ~np.isfinite(vertices).all(1)
+    if bad.any():
+        raise ValueError(f"{where}: {int(bad.sum())} of {len(vertices)} vertices are not finite (NaN/inf); "
+                         "expected finite coordinates — repair or re-export the mesh")
+    centred = vertices - vertices.mean(0)
+    thinnest = np.linalg.svd(centred, full_matrices=False)[2][-1]  # the least-spread principal direction
+    thickness, extent = float(np.ptp(centred @ thinnest)), float(np.ptp(vertices, axis=0).max())
+    if thickness <= 1e-6 * extent:
+        raise ValueError(f"{where}: mesh is flat (zero thickness: all vertices lie in one plane); expected a "
+                         f"3D surface of the object with some depth (extent {extent:.3g} m)")
 
 
 def _texture_image(visual) -> Image.Image | None:
@@ -204,13 +276,14 @@ class ObjectModel:
         """
         if len(mesh.faces) == 0:
             raise ValueError(f"object {name!r}: mesh has no faces")
+        _check_geometry(mesh, f"object {name!r}")
         points, _ = trimesh.sample.sample_surface(mesh, n_points, seed=np.random.default_rng(seed))
         hull = mesh.convex_hull.vertices
         return cls(
             name=name,
             mesh=mesh,
             points=np.asarray(points, dtype=np.float32),
-            diameter=float(pdist(hull).max()),
+            diameter=_max_distance(hull),
             bbox=(mesh.bounds[0].copy(), mesh.bounds[1].copy()),
             textured=_has_colour(mesh) if textured is None else bool(textured),
             symmetry=symmetry if symmetry is not None else Symmetry(),
@@ -235,7 +308,7 @@ class ObjectModel:
         Args:
             path: mesh file.
             name: object name (default: the parent folder name for ``textured*.obj`` files, else the stem).
-            scale: factor applied to the vertices (0.001 for millimetre meshes).
+            scale: factor applied to the vertices (0.001 for millimetre meshes); must be > 0.
             missing_texture: ``'error'`` raises :class:`MissingTextureError` when an .obj's material names a
                 texture that does not exist; ``'uniform'`` warns and paints the mesh ``uniform_color``.
             uniform_color: RGB in [0, 1] for the uniform fallback and for meshes without any colour.
@@ -243,16 +316,22 @@ class ObjectModel:
             textured: overrides the detected textured flag.
             n_points, seed: metric surface points and the seed of their sampling.
 
+        Warnings (one line each): an extent above 1 m or below 5 mm after ``scale`` (a unit mistake?).
+
         Raises:
-            FileNotFoundError, MissingTextureError, ValueError (unsupported type, extent > 3 m).
+            FileNotFoundError, MissingTextureError, ValueError (unsupported type, ``scale`` <= 0, non-finite
+            vertices, a flat mesh, extent > 3 m, a bad ``missing_texture`` / ``uniform_color``).
         """
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"mesh file not found: {path}")
         if path.suffix.lower() not in (".obj", ".ply", ".glb", ".gltf"):
             raise ValueError(f"{path}: unsupported mesh type {path.suffix!r}; expected .obj, .ply or .glb")
-        if missing_texture not in ("error", "uniform"):
-            raise ValueError(f"missing_texture must be 'error' or 'uniform', got {missing_texture!r}")
+        uniform_color = _check_options(missing_texture, uniform_color)
+        scale = float(scale)
+        if not scale > 0:
+            raise ValueError(f"{path}: scale must be > 0, got {scale} (a negative scale mirrors the mesh, 0 "
+                             "collapses it; 0.001 converts millimetres to metres)")
         if name is None:
             name = path.parent.name if path.stem.startswith("textured") else path.stem
         missing = _missing_obj_textures(path) if path.suffix.lower() == ".obj" else []
@@ -261,19 +340,28 @@ class ObjectModel:
                 f"{path}: texture file {missing[0].name} is missing ({missing[0]}); "
                 "set `missing_texture: uniform` to render it in a uniform colour"
             )
+        raw = trimesh.load(path, force="mesh", process=False, skip_materials=True)
+        if isinstance(raw, trimesh.Trimesh):
+            _check_geometry(raw, str(path))  # processing would drop non-finite vertices and their faces silently
         mesh = trimesh.load(path, force="mesh")
         if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
             raise ValueError(f"{path}: no triangle mesh found")
-        mesh.apply_scale(float(scale))
+        mesh.apply_scale(scale)
         extent = float(mesh.extents.max())
         if extent > _MAX_EXTENT_M:
             raise ValueError(
                 f"{path}: mesh extent is {extent:.1f} m after scale {scale}; it is almost surely in "
                 "millimetres — set `scale: 0.001`"
             )
+        if extent > _LARGE_EXTENT_M:
+            log.warning("%s: mesh extent is %.2f m after scale %s, large for a tracked object; if the file is not "
+                        "in metres set `scale` (0.01 for centimetres, 0.001 for millimetres)", path, extent, scale)
+        elif extent < _SMALL_EXTENT_M:
+            log.warning("%s: mesh extent is %.2f mm after scale %s, small for a tracked object; if the file is "
+                        "already in metres set `scale: 1.0`", path, extent * 1000, scale)
         if missing:
             log.warning("%s: texture %s is missing; rendering a uniform colour %s", path, missing[0].name,
-                        tuple(uniform_color))
+                        uniform_color)
             _uniform_visual(mesh, uniform_color)
         elif not isinstance(mesh.visual, trimesh.visual.TextureVisuals) and mesh.visual.kind is None:
             _uniform_visual(mesh, uniform_color)  # no colour at all (e.g. a plain .ply)
@@ -407,6 +495,13 @@ def load_object(spec: Mapping) -> ObjectModel:
         raise ValueError(f"object config: unknown keys {sorted(unknown)}; expected a subset of {sorted(_SPEC_KEYS)}")
     if "name" not in spec:
         raise ValueError("object config: missing key 'name'")
+    missing_texture = spec.get("missing_texture", "error")
+    uniform_color = _check_options(missing_texture, spec.get("uniform_color", (0.7, 0.7, 0.7)))
+    try:
+        scale = float(spec.get("scale", 1.0))
+    except (TypeError, ValueError):
+        raise ValueError(f"object config: scale must be a number > 0 (0.001 for millimetres), "
+                         f"got {spec.get('scale')!r}") from None
     symmetry = Symmetry.from_spec(spec.get("symmetry"))
     textured = spec.get("textured")
     if spec.get("path") is None:
@@ -419,9 +514,9 @@ def load_object(spec: Mapping) -> ObjectModel:
     return ObjectModel.load(
         resolve_path(spec["path"]),
         name=str(spec["name"]),
-        scale=float(spec.get("scale", 1.0)),
-        missing_texture=str(spec.get("missing_texture", "error")),
-        uniform_color=tuple(spec.get("uniform_color", (0.7, 0.7, 0.7))),
+        scale=scale,
+        missing_texture=missing_texture,
+        uniform_color=uniform_color,
         symmetry=symmetry,
         textured=textured,
     )
