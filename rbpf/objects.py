@@ -1,10 +1,12 @@
 """Object models: meshes with texture or vertex colours, metric points, diameter and symmetry metadata.
 
 Convention:
-    Metres, object frame as stored in the mesh file (after ``scale``). Texture coordinates follow trimesh
-    (``(0, 0)`` at the bottom-left of the image). Symmetry transforms are 4×4 object-frame transforms
-    ``S`` with ``model(S · x) == model(x)``, the identity first (BOP convention); they are metadata for the
-    metrics and never change rendering.
+    Metres, object frame as stored in the mesh file (after ``scale``); with ``recentre`` the model frame is
+    that frame moved to the mesh's bounding-box centre ``c`` (``x_model = x_mesh − c``, ``c`` recorded as
+    :attr:`ObjectModel.origin_offset`; :func:`pose_to_model_frame` / :func:`pose_to_mesh_frame` convert
+    poses). Texture coordinates follow trimesh (``(0, 0)`` at the bottom-left of the image). Symmetry
+    transforms are 4×4 object-frame transforms ``S`` with ``model(S · x) == model(x)``, the identity first
+    (BOP convention); they are metadata for the metrics and never change rendering.
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ __all__ = [
     "default_object",
     "distractor_objects",
     "load_object",
+    "pose_to_mesh_frame",
+    "pose_to_model_frame",
     "resolve_path",
     "REPO_ROOT",
 ]
@@ -38,7 +42,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 _MAX_EXTENT_M = 3.0  # above: refused (almost surely millimetres)
 _LARGE_EXTENT_M = 1.0  # above (up to _MAX_EXTENT_M): a warning
 _SMALL_EXTENT_M = 0.005  # below: a warning (a metre mesh scaled by 0.001?)
-_SPEC_KEYS = {"name", "path", "scale", "missing_texture", "uniform_color", "symmetry", "textured"}
+_ORIGIN_WARN_SHARE = 0.1  # warn when the origin lies farther than this share of the diameter from the box centre
+_SPEC_KEYS = {"name", "path", "scale", "missing_texture", "uniform_color", "symmetry", "textured", "recentre"}
 
 
 class MissingTextureError(FileNotFoundError):
@@ -52,6 +57,43 @@ def _rotation_about(axis: np.ndarray, angle: float, centre: np.ndarray) -> np.nd
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = centre - R @ centre
+    return T
+
+
+def pose_to_model_frame(T_mesh: np.ndarray, offset) -> np.ndarray:
+    """Object-to-camera pose(s) of the mesh file's frame → the recentred model's frame.
+
+    With ``x_model = x_mesh − c``, a camera point ``R x_mesh + t = R x_model + (t + R c)``: the rotation
+    stays and the translation becomes ``t + R c``.
+
+    Args:
+        T_mesh: object-to-camera pose(s) of the mesh file's frame.
+        offset: ``c``, the model origin in the mesh file's frame (:attr:`ObjectModel.origin_offset`, metres).
+
+    Returns:
+        the pose(s) of the model frame (a new array).
+
+    Shape: T_mesh (4, 4) or (..., 4, 4); offset (3,) → like T_mesh, float64
+    """
+    T = np.array(T_mesh, dtype=np.float64)
+    T[..., :3, 3] += T[..., :3, :3] @ np.asarray(offset, dtype=np.float64)
+    return T
+
+
+def pose_to_mesh_frame(T_model: np.ndarray, offset) -> np.ndarray:
+    """Inverse of :func:`pose_to_model_frame`: the translation becomes ``t − R c``.
+
+    Args:
+        T_model: object-to-camera pose(s) of the model frame.
+        offset: ``c``, the model origin in the mesh file's frame (:attr:`ObjectModel.origin_offset`, metres).
+
+    Returns:
+        the pose(s) of the mesh file's frame (a new array).
+
+    Shape: T_model (4, 4) or (..., 4, 4); offset (3,) → like T_model, float64
+    """
+    T = np.array(T_model, dtype=np.float64)
+    T[..., :3, 3] -= T[..., :3, :3] @ np.asarray(offset, dtype=np.float64)
     return T
 
 
@@ -107,6 +149,15 @@ class Symmetry:
             raise ValueError(f"symmetry.order must be an integer >= 2 for a discrete symmetry, got {order!r}")
         transforms = np.stack([_rotation_about(axis, 2 * np.pi * k / order, centre) for k in range(order)])
         return cls("discrete", transforms, None, centre)
+
+    def shifted(self, offset: np.ndarray) -> "Symmetry":
+        """The same symmetry in the frame whose origin is ``offset`` (``x' = x − c``): ``S' = T(−c) S T(c)``."""
+        if self.kind == "none":
+            return self
+        c = np.asarray(offset, dtype=np.float64)
+        to_old, to_new = np.eye(4), np.eye(4)
+        to_old[:3, 3], to_new[:3, 3] = c, -c
+        return Symmetry(self.kind, to_new @ self.transforms @ to_old, self.axis, self.centre - c)
 
 
 def _vector3(value, key: str, what: str) -> np.ndarray:
@@ -197,7 +248,7 @@ def _uniform_visual(mesh: trimesh.Trimesh, color) -> None:
     mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(rgba, (len(mesh.vertices), 1)))
 
 
-def _digest(mesh: trimesh.Trimesh, scale: float) -> str:
+def _digest(mesh: trimesh.Trimesh, scale: float, origin_offset: np.ndarray | None = None) -> str:
     h = hashlib.sha1()
     h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
@@ -211,6 +262,8 @@ def _digest(mesh: trimesh.Trimesh, scale: float) -> str:
     elif visual.kind is not None:
         h.update(np.ascontiguousarray(visual.vertex_colors).tobytes())
     h.update(repr(float(scale)).encode())
+    if origin_offset is not None and np.any(origin_offset):  # recentred: keys differ even for equal vertices
+        h.update(b"origin_offset" + np.asarray(origin_offset, dtype=np.float64).tobytes())
     return h.hexdigest()
 
 
@@ -245,9 +298,12 @@ class ObjectModel:
         bbox: ``(min, max)`` corners of the axis-aligned bounding box (metres).
         textured: whether the appearance carries texture (selects the textured AE loss).
         symmetry: symmetry metadata.
-        digest: sha1 of vertices, faces, uv, texture/colours and scale; a provenance key for caches.
+        digest: sha1 of vertices, faces, uv, texture/colours, scale and origin offset; a provenance key for
+            caches.
+        origin_offset: where the model origin lies in the mesh file's frame (metres): the bounding-box
+            centre for a recentred mesh, zeros otherwise; model-frame points are ``x_mesh − origin_offset``.
 
-    Shape: points (P, 3) float32; bbox ((3,), (3,))
+    Shape: points (P, 3) float32; bbox ((3,), (3,)); origin_offset (3,) float64
     """
 
     name: str
@@ -258,6 +314,7 @@ class ObjectModel:
     textured: bool
     symmetry: Symmetry
     digest: str
+    origin_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @classmethod
     def from_mesh(
@@ -269,16 +326,19 @@ class ObjectModel:
         n_points: int = 2000,
         seed: int = 0,
         scale: float = 1.0,
+        origin_offset: np.ndarray | None = None,
     ) -> "ObjectModel":
         """Wrap a metre-unit mesh, computing points, diameter, bbox and digest.
 
-        ``textured`` defaults to whether the mesh carries a texture image or non-uniform colours.
+        ``textured`` defaults to whether the mesh carries a texture image or non-uniform colours;
+        ``origin_offset`` (zeros by default) records where the mesh's origin lies in its file's frame.
         """
         if len(mesh.faces) == 0:
             raise ValueError(f"object {name!r}: mesh has no faces")
         _check_geometry(mesh, f"object {name!r}")
         points, _ = trimesh.sample.sample_surface(mesh, n_points, seed=np.random.default_rng(seed))
         hull = mesh.convex_hull.vertices
+        offset = np.zeros(3) if origin_offset is None else np.asarray(origin_offset, dtype=np.float64).copy()
         return cls(
             name=name,
             mesh=mesh,
@@ -287,7 +347,8 @@ class ObjectModel:
             bbox=(mesh.bounds[0].copy(), mesh.bounds[1].copy()),
             textured=_has_colour(mesh) if textured is None else bool(textured),
             symmetry=symmetry if symmetry is not None else Symmetry(),
-            digest=_digest(mesh, scale),
+            digest=_digest(mesh, scale, offset),
+            origin_offset=offset,
         )
 
     @classmethod
@@ -302,6 +363,7 @@ class ObjectModel:
         textured: bool | None = None,
         n_points: int = 2000,
         seed: int = 0,
+        recentre: bool = False,
     ) -> "ObjectModel":
         """Load an .obj/.ply/.glb mesh (scene geometry merged) and scale it to metres.
 
@@ -312,11 +374,16 @@ class ObjectModel:
             missing_texture: ``'error'`` raises :class:`MissingTextureError` when an .obj's material names a
                 texture that does not exist; ``'uniform'`` warns and paints the mesh ``uniform_color``.
             uniform_color: RGB in [0, 1] for the uniform fallback and for meshes without any colour.
-            symmetry: symmetry metadata.
+            symmetry: symmetry metadata, in the mesh file's frame (moved with the mesh when ``recentre``).
             textured: overrides the detected textured flag.
             n_points, seed: metric surface points and the seed of their sampling.
+            recentre: translate the mesh so its bounding-box centre is the origin; the model records that
+                centre (in the file's frame) as ``origin_offset``, and points, bbox, diameter and digest are
+                those of the recentred mesh.
 
-        Warnings (one line each): an extent above 1 m or below 5 mm after ``scale`` (a unit mistake?).
+        Warnings (one line each): an extent above 1 m or below 5 mm after ``scale`` (a unit mistake?); without
+        ``recentre``, an origin farther than 0.1 × diameter from the bounding-box centre (every codebook view
+        would sit off-centre in its RoI).
 
         Raises:
             FileNotFoundError, MissingTextureError, ValueError (unsupported type, ``scale`` <= 0, non-finite
@@ -365,7 +432,17 @@ class ObjectModel:
             _uniform_visual(mesh, uniform_color)
         elif not isinstance(mesh.visual, trimesh.visual.TextureVisuals) and mesh.visual.kind is None:
             _uniform_visual(mesh, uniform_color)  # no colour at all (e.g. a plain .ply)
-        return cls.from_mesh(mesh, name, textured, symmetry, n_points, seed, scale)
+        centre = mesh.bounds.mean(0)
+        if recentre:
+            mesh.apply_translation(-centre)
+            symmetry = None if symmetry is None else symmetry.shifted(centre)
+        model = cls.from_mesh(mesh, name, textured, symmetry, n_points, seed, scale, centre if recentre else None)
+        if not recentre and np.linalg.norm(centre) > _ORIGIN_WARN_SHARE * model.diameter:
+            log.warning("%s: mesh origin lies %.1f cm from its bounding-box centre (%.0f%% of the %.1f cm "
+                        "diameter), so every codebook view sits off-centre in its RoI; set `object.recentre=true` "
+                        "to move the origin to the box centre", path, 100 * np.linalg.norm(centre),
+                        100 * np.linalg.norm(centre) / model.diameter, 100 * model.diameter)
+        return model
 
 
 def _atlas_uv(mesh: trimesh.Trimesh, part: np.ndarray, n_parts: int, margin: float = 0.08) -> np.ndarray:
@@ -488,7 +565,14 @@ def load_object(spec: Mapping) -> ObjectModel:
     Keys (all optional except ``name``): ``name``; ``path`` (mesh file, relative paths resolved against
     the working directory, then the repo root; null → :func:`default_object`); ``scale`` (to metres);
     ``missing_texture`` (``error``/``uniform``); ``uniform_color`` (RGB in [0, 1]); ``symmetry`` (see
-    :meth:`Symmetry.from_spec`); ``textured`` (null → detected from the mesh; selects the AE loss).
+    :meth:`Symmetry.from_spec`; centres in the mesh file's frame); ``textured`` (null → detected from the
+    mesh; selects the AE loss); ``recentre`` (bool, default false: move the mesh origin to its bounding-box
+    centre and record the shift as ``origin_offset``; the dataset readers and the BOP results writer of
+    ``trainers.track`` then convert poses between the file's frame and the model's).
+
+    Raises:
+        ValueError: an unknown or malformed key (the one-line message names it), or what
+        :meth:`ObjectModel.load` raises.
     """
     unknown = set(spec.keys()) - _SPEC_KEYS
     if unknown:
@@ -502,9 +586,15 @@ def load_object(spec: Mapping) -> ObjectModel:
     except (TypeError, ValueError):
         raise ValueError(f"object config: scale must be a number > 0 (0.001 for millimetres), "
                          f"got {spec.get('scale')!r}") from None
+    recentre = spec.get("recentre", False)
+    if not isinstance(recentre, bool):
+        raise ValueError(f"object config: recentre must be true or false, got {recentre!r}")
     symmetry = Symmetry.from_spec(spec.get("symmetry"))
     textured = spec.get("textured")
     if spec.get("path") is None:
+        if recentre:
+            raise ValueError("object config: recentre applies to a mesh file (path); the built-in object "
+                             "(path: null) keeps its origin at its surface centroid")
         model = default_object()
         model.name = str(spec["name"])
         model.symmetry = symmetry
@@ -519,4 +609,5 @@ def load_object(spec: Mapping) -> ObjectModel:
         uniform_color=uniform_color,
         symmetry=symmetry,
         textured=textured,
+        recentre=recentre,
     )

@@ -6,3 +6,4 @@ missing_texture: error
 uniform_color: [0.7, 0.7, 0.7]
 symmetry: null
 textured: null
+recentre: false      # true: move the mesh origin to its bounding-box centre (poses converted)

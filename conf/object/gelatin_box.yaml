@@ -6,3 +6,4 @@ missing_texture: uniform
 uniform_color: [0.85, 0.2, 0.25]
 symmetry: null
 textured: null
+recentre: false      # true: move the mesh origin to its bounding-box centre (poses converted)

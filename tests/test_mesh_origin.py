@@ -1,0 +1,144 @@
+"""Mesh origin (issue 10 §1): the warning on an off-centre origin, ``recentre``, the pose conversions between
+the mesh file's frame and the model's."""
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from rbpf.objects import ObjectModel, Symmetry, default_object, load_object, pose_to_mesh_frame, pose_to_model_frame
+
+ASSETS = Path(__file__).resolve().parents[1].parent / "shared" / "assets"
+DRILL = ASSETS / "ycb_models" / "035_power_drill" / "textured_simple_reoriented.obj"
+C = np.array([0.05, -0.01, 0.02])  # the box centre of the off-centre test mesh, in its file's frame
+
+
+def _poses(shape, seed=0):
+    rng = np.random.default_rng(seed)
+    T = np.tile(np.eye(4), (*shape, 1, 1))
+    T[..., :3, :3] = Rotation.random(int(np.prod(shape)), random_state=seed).as_matrix().reshape(*shape, 3, 3)
+    T[..., :3, 3] = rng.uniform(-0.2, 0.2, (*shape, 3)) + [0, 0, 0.8]
+    return T
+
+
+@pytest.fixture
+def off_centre(tmp_path):
+    """A 10 × 6 × 4 cm box whose file origin lies |C| ≈ 5.5 cm from its centre."""
+    path = tmp_path / "off_centre.ply"
+    box = trimesh.creation.box(extents=(0.1, 0.06, 0.04))
+    box.apply_translation(C)
+    box.export(path)
+    return path
+
+
+# -- c. pose conversions ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("shape", [(), (7,), (2, 3)])
+def test_pose_conversions_round_trip(shape):
+    T = _poses(shape)
+    T_model = pose_to_model_frame(T, C)
+    assert T_model.shape == T.shape and T_model.dtype == np.float64
+    np.testing.assert_array_equal(T_model[..., :3, :3], T[..., :3, :3])
+    np.testing.assert_allclose(pose_to_mesh_frame(T_model, C), T, atol=1e-15)
+    np.testing.assert_allclose(pose_to_model_frame(pose_to_mesh_frame(T, C), C), T, atol=1e-15)
+    before = T.copy()
+    pose_to_model_frame(T, C)
+    np.testing.assert_array_equal(T, before)  # a new array; the input is left alone
+
+
+def test_a_model_point_lands_on_the_same_camera_point_in_both_frames():
+    T_mesh = _poses((5,), seed=3)
+    x_model = np.random.default_rng(1).uniform(-0.05, 0.05, (100, 3))
+    x_mesh = x_model + C
+    cam_mesh = np.einsum("kij,nj->kni", T_mesh[:, :3, :3], x_mesh) + T_mesh[:, None, :3, 3]
+    T_model = pose_to_model_frame(T_mesh, C)
+    cam_model = np.einsum("kij,nj->kni", T_model[:, :3, :3], x_model) + T_model[:, None, :3, 3]
+    np.testing.assert_allclose(cam_model, cam_mesh, atol=1e-15)
+
+
+# -- a. warning, b. recentre -----------------------------------------------------------------------------
+def _origin_warnings(caplog):
+    return [r.getMessage() for r in caplog.records if "origin" in r.getMessage()]
+
+
+def test_off_centre_origin_warns_with_offset_and_fix(off_centre, caplog):
+    with caplog.at_level(logging.WARNING, logger="rbpf.objects"):
+        model = ObjectModel.load(off_centre)
+    (text,) = _origin_warnings(caplog)
+    assert "\n" not in text and str(off_centre) in text
+    assert f"{100 * np.linalg.norm(C):.1f} cm" in text and "object.recentre=true" in text
+    np.testing.assert_array_equal(model.origin_offset, np.zeros(3))
+    assert model.origin_offset.dtype == np.float64
+
+
+def test_centred_or_recentred_mesh_does_not_warn(off_centre, tmp_path, caplog):
+    centred = tmp_path / "centred.ply"
+    trimesh.creation.box(extents=(0.1, 0.06, 0.04)).export(centred)
+    with caplog.at_level(logging.WARNING, logger="rbpf.objects"):
+        ObjectModel.load(centred)
+        ObjectModel.load(off_centre, recentre=True)
+    assert not _origin_warnings(caplog)
+
+
+def test_recentre_moves_the_origin_to_the_box_centre(off_centre):
+    plain = ObjectModel.load(off_centre)
+    model = ObjectModel.load(off_centre, recentre=True)
+    np.testing.assert_allclose(model.origin_offset, C, rtol=0, atol=1e-8)
+    assert model.origin_offset.shape == (3,) and model.origin_offset.dtype == np.float64
+    np.testing.assert_allclose(model.mesh.bounds.mean(0), 0, atol=1e-12)
+    np.testing.assert_allclose(model.bbox[0], [-0.05, -0.03, -0.02], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(model.bbox[1], [0.05, 0.03, 0.02], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(model.points, plain.points - C, atol=1e-6)  # float32 points, same sampling
+    assert model.diameter == pytest.approx(plain.diameter, abs=1e-12)
+    assert model.digest != plain.digest  # it keys the codebook and sequence caches
+    assert ObjectModel.load(off_centre, recentre=True).digest == model.digest
+
+
+def test_recentre_moves_a_symmetry_with_the_mesh(off_centre):
+    spec = {"kind": "discrete", "axis": [0, 0, 1], "order": 2, "centre": C.tolist()}  # about the box's own axis
+    model = load_object({"name": "brick", "path": str(off_centre), "symmetry": spec, "recentre": True})
+    np.testing.assert_allclose(model.symmetry.centre, 0, atol=1e-8)  # float32 .ply vertices
+    S = model.symmetry.transforms[1]
+    moved = model.mesh.vertices @ S[:3, :3].T + S[:3, 3]
+    assert cKDTree(model.mesh.vertices).query(moved)[0].max() < 1e-8  # the box maps onto itself
+    assert Symmetry().shifted(C).kind == "none"
+
+
+def test_recentre_config_key(off_centre):
+    assert not load_object({"name": "b", "path": str(off_centre)}).origin_offset.any()  # default false
+    model = load_object({"name": "b", "path": str(off_centre), "recentre": True})
+    np.testing.assert_allclose(model.origin_offset, C, rtol=0, atol=1e-8)
+    with pytest.raises(ValueError, match="recentre must be true or false"):
+        load_object({"name": "b", "path": str(off_centre), "recentre": "yes"})
+    with pytest.raises(ValueError, match="recentre applies to a mesh file"):
+        load_object({"name": "default", "path": None, "recentre": True})
+
+
+def test_models_built_in_code_have_a_zero_offset():
+    model = default_object(n_points=50)
+    np.testing.assert_array_equal(model.origin_offset, np.zeros(3))
+    assert ObjectModel(model.name, model.mesh, model.points, model.diameter, model.bbox, model.textured,
+                       model.symmetry, model.digest).origin_offset.shape == (3,)  # old constructors still work
+
+
+# -- e. the real power drill -----------------------------------------------------------------------------
+@pytest.mark.skipif(not DRILL.is_file(), reason=f"shared test assets not found ({DRILL} is absent)")
+def test_power_drill_origin(caplog, capsys):
+    spec = {"name": "035_power_drill", "path": str(DRILL), "missing_texture": "uniform"}
+    with caplog.at_level(logging.WARNING, logger="rbpf.objects"):
+        plain = load_object(spec)
+    (text,) = _origin_warnings(caplog)
+    measured = np.linalg.norm(plain.mesh.bounds.mean(0))
+    assert f"{100 * measured:.1f} cm" in text and "object.recentre=true" in text
+    model = load_object({**spec, "recentre": True})
+    with capsys.disabled():
+        print(f"\npower drill: origin_offset {np.round(model.origin_offset, 4)} m, "
+              f"|offset| {100 * np.linalg.norm(model.origin_offset):.2f} cm, diameter {100 * model.diameter:.1f} cm")
+    assert 0.085 < np.linalg.norm(model.origin_offset) < 0.10  # ≈ 9.3 cm
+    assert np.linalg.norm(model.origin_offset) == pytest.approx(measured, abs=1e-12)
+    np.testing.assert_allclose(model.mesh.bounds.mean(0), 0, atol=1e-9)
+    np.testing.assert_allclose((model.bbox[0] + model.bbox[1]) / 2, 0, atol=1e-9)
+    assert model.digest != plain.digest and model.diameter == pytest.approx(plain.diameter, abs=1e-9)
