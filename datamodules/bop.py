@@ -19,12 +19,15 @@ Expected layout::
         mask_visib/<im_id:06d>_<gt_idx:06d>.png
 
 Convention:
-    Everything is converted to metres on reading (translations, depth, diameters, symmetry offsets); poses
-    are object-to-camera 4×4 matrices. Boxes become ``(x0, y0, x1, y1)`` edge to edge in the continuous pixel
-    coordinates of :mod:`rbpf.camera` (pixel i spans [i − 0.5, i + 0.5]). The BOP toolkit writes a mask box
-    as ``x = min column, w = max column − min column`` (pixel indices, no +1), so the edge-to-edge box is
-    ``(x − 0.5, y − 0.5, x + w + 0.5, y + h + 0.5)``; :func:`bop_box_to_xyxy` / :func:`mask_bop_box` are exact
-    inverses of each other. A box of ``[-1, -1, -1, -1]`` (object not visible) reads as None.
+    Everything is converted to metres on reading (translations, depth, diameters, symmetry offsets); poses are
+    object-to-camera 4×4 matrices, in the frame of the dataset's mesh unless an ``origin_offset`` is given (a
+    recentred :class:`~rbpf.objects.ObjectModel`: ground truth in the model's frame, and
+    :func:`write_estimates` writes back in the mesh's). Boxes become ``(x0, y0, x1, y1)`` edge to edge in the
+    continuous pixel coordinates of :mod:`rbpf.camera` (pixel i spans [i − 0.5, i + 0.5]). The BOP toolkit
+    writes a mask box as ``x = min column, w = max column − min column`` (pixel indices, no +1), so the
+    edge-to-edge box is ``(x − 0.5, y − 0.5, x + w + 0.5, y + h + 0.5)``; :func:`bop_box_to_xyxy` /
+    :func:`mask_bop_box` are exact inverses of each other. A box of ``[-1, -1, -1, -1]`` (object not visible)
+    reads as None.
 """
 
 from __future__ import annotations
@@ -40,10 +43,12 @@ import numpy as np
 
 from rbpf.camera import Intrinsics
 from rbpf.frame import Frame, ObjectAnnotation
+from rbpf.objects import pose_to_mesh_frame, pose_to_model_frame
 
 __all__ = ["write_estimates", "read_estimates", 
     "DatasetFormatError",
     "require_file",
+    "origin_offset_of",
     "load_json",
     "ModelInfo",
     "read_models_info",
@@ -75,6 +80,19 @@ def load_json(path: Path, what: str):
         return json.loads(Path(path).read_text())
     except json.JSONDecodeError as err:
         raise DatasetFormatError(f"{path} is not valid JSON ({err}); expected {what}") from None
+
+
+def origin_offset_of(value, obj_id: int | None, reader: str) -> np.ndarray:
+    """A reader's ``origin_offset`` argument as a (3,) float64 array (zeros for None), checked.
+
+    The offset belongs to one object, so a nonzero one needs ``obj_id``.
+    """
+    offset = np.zeros(3) if value is None else np.asarray(value, dtype=np.float64).reshape(-1)
+    if offset.shape != (3,) or not np.isfinite(offset).all():
+        raise ValueError(f"{reader} origin_offset must be 3 finite numbers (metres) or null, got {value!r}")
+    if offset.any() and obj_id is None:
+        raise ValueError(f"{reader} origin_offset needs obj_id: the offset belongs to the one tracked object")
+    return offset
 
 
 def _field(record: dict, key: str, path: Path, where: str, size: int | None = None) -> np.ndarray:
@@ -181,6 +199,9 @@ class BopSequence:
         load_masks: read ``mask_visib/`` into ``ObjectAnnotation.mask``.
         box: which BOP box becomes ``ObjectAnnotation.box``: ``"obj"`` (full silhouette, may leave the image)
             or ``"visib"`` (visible part).
+        origin_offset: ``ObjectModel.origin_offset`` of a recentred model of ``obj_id`` (metres, the model
+            origin in the dataset mesh's frame): its ground-truth poses are converted to the model frame with
+            :func:`rbpf.objects.pose_to_model_frame`. None (or zeros): poses as stored.
 
     Convention: see the module docstring (metres; edge-to-edge boxes).
     """
@@ -194,11 +215,13 @@ class BopSequence:
         load_depth: bool = True,
         load_masks: bool = False,
         box: str = "obj",
+        origin_offset=None,
     ) -> None:
         if box not in ("obj", "visib"):
             raise ValueError(f"BopSequence box must be 'obj' or 'visib', got {box!r}")
         self.root, self.split, self.scene_id = Path(root), str(split), int(scene_id)
         self.obj_id = None if obj_id is None else int(obj_id)
+        self.origin_offset = origin_offset_of(origin_offset, self.obj_id, "BopSequence")
         self.load_depth, self.load_masks, self.box = bool(load_depth), bool(load_masks), box
         self.scene_dir = self.root / self.split / f"{self.scene_id:06d}"
         if not self.scene_dir.is_dir():
@@ -291,7 +314,7 @@ class BopSequence:
                     self.scene_dir / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png", f"the visible mask of {where}"
                 )
                 mask = iio.imread(mask_path) > 0
-            objects.append(ObjectAnnotation(obj_id, pose, box, visib, mask))
+            objects.append(ObjectAnnotation(obj_id, pose_to_model_frame(pose, self.origin_offset), box, visib, mask))
         intrinsics = self.intrinsics(index, width, height)
         return Frame(image, intrinsics, depth, objects, scene_id=self.scene_id, im_id=im_id)
 
@@ -333,18 +356,28 @@ class BopDataset:
 
 
 # -- BOP results files ------------------------------------------------------------------------------
-def write_estimates(path: str | Path, records, scene_id: int, obj_id: int) -> Path:
+def write_estimates(path: str | Path, records, scene_id: int, obj_id: int, origin_offset=None) -> Path:
     """BOP results CSV: ``scene_id,im_id,obj_id,score,R,t,time``, R row-major 9 values and t (mm) 3 values,
-    space-separated; frames without an estimate are left out (as BOP expects)."""
+    space-separated; frames without an estimate are left out (as BOP expects).
+
+    Args:
+        origin_offset: ``ObjectModel.origin_offset`` of a recentred model (metres): the estimates (model
+            frame) are written in the mesh file's frame, ``t − R c`` (:func:`rbpf.objects.pose_to_mesh_frame`),
+            to compare with the dataset's own ground truth. None: written as given.
+    """
     path = Path(path)
+    offset = np.zeros(3) if origin_offset is None else np.asarray(origin_offset, dtype=np.float64)
     with path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["scene_id", "im_id", "obj_id", "score", "R", "t", "time"])
         for r in records:
             if r.R is None:
                 continue
-            R = " ".join(f"{v:.8f}" for v in np.asarray(r.R, dtype=np.float64).reshape(-1))
-            t = " ".join(f"{v:.4f}" for v in np.asarray(r.t, dtype=np.float64).reshape(-1) * 1000.0)
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = np.asarray(r.R, dtype=np.float64), np.asarray(r.t, dtype=np.float64).reshape(-1)
+            T = pose_to_mesh_frame(T, offset)
+            R = " ".join(f"{v:.8f}" for v in T[:3, :3].reshape(-1))
+            t = " ".join(f"{v:.4f}" for v in T[:3, 3] * 1000.0)
             w.writerow([scene_id, r.im_id, obj_id, f"{r.score:.6f}", R, t, f"{r.time_s:.6f}"])
     return path
 

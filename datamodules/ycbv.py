@@ -17,7 +17,8 @@ Expected layout::
     <root>/models/<class_name>/points.xyz                    model points, object frame, metres
 
 Convention:
-    Poses are object-to-camera ``[R | t]`` in metres, as stored. ``ObjectAnnotation.obj_id`` is the 1-based
+    Poses are object-to-camera ``[R | t]`` in metres, as stored (or, with ``origin_offset``, converted to the
+    frame of a recentred :class:`~rbpf.objects.ObjectModel`). ``ObjectAnnotation.obj_id`` is the 1-based
     class index; its mask is ``label == obj_id``. The -box.txt corners are used as given as edge-to-edge
     ``(x0, y0, x1, y1)`` continuous pixel coordinates. ``visib_fract`` is unknown (None) in this layout.
 """
@@ -30,9 +31,10 @@ import imageio.v3 as iio
 import numpy as np
 import scipy.io
 
-from datamodules.bop import DatasetFormatError, require_file
+from datamodules.bop import DatasetFormatError, origin_offset_of, require_file
 from rbpf.camera import Intrinsics
 from rbpf.frame import Frame, ObjectAnnotation
+from rbpf.objects import pose_to_model_frame
 
 __all__ = ["read_classes", "read_points_xyz", "read_meta", "YcbvSequence"]
 
@@ -120,6 +122,8 @@ class YcbvSequence:
         obj_id: keep only annotations of this 1-based class index (all when None).
         load_depth: read ``-depth.png``.
         load_masks: read ``-label.png`` into per-object masks.
+        origin_offset: ``ObjectModel.origin_offset`` of a recentred model of ``obj_id`` (metres): its poses
+            are converted to the model frame (:func:`rbpf.objects.pose_to_model_frame`). None: as stored.
 
     Convention: see the module docstring.
     """
@@ -132,6 +136,7 @@ class YcbvSequence:
         obj_id: int | None = None,
         load_depth: bool = True,
         load_masks: bool = True,
+        origin_offset=None,
     ) -> None:
         self.root = Path(root)
         self.seq_dir = self.root / "data" / str(seq)
@@ -144,6 +149,7 @@ class YcbvSequence:
         self.obj_id = None if obj_id is None else int(obj_id)
         if self.obj_id is not None and not 1 <= self.obj_id <= len(self.classes):
             raise ValueError(f"obj_id {self.obj_id} is not a class index 1..{len(self.classes)} of {classes_file}")
+        self.origin_offset = origin_offset_of(origin_offset, self.obj_id, "YcbvSequence")
         self.load_depth, self.load_masks = bool(load_depth), bool(load_masks)
         self.frame_ids = sorted(p.name[: -len("-color.png")] for p in self.seq_dir.glob("*-color.png"))
         if not self.frame_ids:
@@ -183,6 +189,7 @@ class YcbvSequence:
             if self.obj_id is not None and cls != self.obj_id:
                 continue
             mask = None if label is None else label == cls
+            pose = pose_to_model_frame(pose, self.origin_offset)
             objects.append(ObjectAnnotation(int(cls), pose, boxes.get(self.class_name(cls)), None, mask))
         return Frame(
             np.ascontiguousarray(image),

@@ -1,5 +1,5 @@
 """Mesh origin (issue 10 §1): the warning on an off-centre origin, ``recentre``, the pose conversions between
-the mesh file's frame and the model's."""
+the mesh file's frame and the model's, and the dataset seam (ground truth in, BOP estimates out)."""
 
 import logging
 from pathlib import Path
@@ -10,7 +10,11 @@ import trimesh
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from conftest import compose
+from datamodules.bop import BopSequence, read_estimates, write_estimates
+from rbpf.evaluation import FrameRecord
 from rbpf.objects import ObjectModel, Symmetry, default_object, load_object, pose_to_mesh_frame, pose_to_model_frame
+from test_bop import write_scene
 
 ASSETS = Path(__file__).resolve().parents[1].parent / "shared" / "assets"
 DRILL = ASSETS / "ycb_models" / "035_power_drill" / "textured_simple_reoriented.obj"
@@ -122,6 +126,70 @@ def test_models_built_in_code_have_a_zero_offset():
     np.testing.assert_array_equal(model.origin_offset, np.zeros(3))
     assert ObjectModel(model.name, model.mesh, model.points, model.diameter, model.bbox, model.textured,
                        model.symmetry, model.digest).origin_offset.shape == (3,)  # old constructors still work
+
+
+# -- d. ground truth in, estimates out -------------------------------------------------------------------
+def _raw_gt(seq_offset_free: BopSequence):
+    return [f.annotation(1).pose for f in seq_offset_free]
+
+
+def test_bop_reader_gives_ground_truth_in_the_model_frame(tmp_path):
+    write_scene(tmp_path)
+    raw = _raw_gt(BopSequence(tmp_path, "test", 3, obj_id=1))
+    seq = BopSequence(tmp_path, "test", 3, obj_id=1, origin_offset=C)
+    for frame, T in zip(seq, raw):
+        np.testing.assert_allclose(frame.annotation(1).pose, pose_to_model_frame(T, C), atol=1e-15)
+        assert frame.annotation(1).box is not None  # boxes and masks do not depend on the frame
+    with pytest.raises(ValueError, match="origin_offset needs obj_id"):
+        BopSequence(tmp_path, "test", 3, origin_offset=C)
+    with pytest.raises(ValueError, match="origin_offset must be 3 finite numbers"):
+        BopSequence(tmp_path, "test", 3, obj_id=1, origin_offset=[0.1, 0.2])
+
+
+def test_estimates_equal_to_the_converted_gt_are_written_as_the_mesh_frame_gt(tmp_path):
+    write_scene(tmp_path)
+    raw = _raw_gt(BopSequence(tmp_path, "test", 3, obj_id=1))
+    seq = BopSequence(tmp_path, "test", 3, obj_id=1, origin_offset=C)
+    # A perfect tracker: its (model-frame) estimate is the converted ground truth.
+    records = [FrameRecord(f.im_id, f.annotation(1).pose[:3, :3], f.annotation(1).pose[:3, 3], score=0.9)
+               for f in seq]
+    path = write_estimates(tmp_path / "estimates.csv", records, seq.scene_id, 1, seq.origin_offset)
+    rows = read_estimates(path)
+    assert [r["im_id"] for r in rows] == seq.im_ids
+    for row, T in zip(rows, raw):
+        np.testing.assert_allclose(row["R"], T[:3, :3], atol=1e-8)
+        np.testing.assert_allclose(row["t"], T[:3, 3], atol=1e-7)  # the CSV keeps 1e-4 mm
+    unconverted = read_estimates(write_estimates(tmp_path / "raw.csv", records, seq.scene_id, 1))
+    assert np.abs(unconverted[0]["t"] - raw[0][:3, 3]).max() > 0.01  # without the offset it would be off
+
+
+def test_track_hands_the_object_offset_to_a_dataset_reader(tmp_path, off_centre):
+    from trainers.track import open_sequence
+
+    write_scene(tmp_path)
+    cfg = compose("track", ["data=ycbv", f"data.root={tmp_path}", "data.scene_id=3", "data.obj_id=1"])
+    raw = _raw_gt(BopSequence(tmp_path, "test", 3, obj_id=1))
+    obj = load_object({"name": "b", "path": str(off_centre), "recentre": True})
+    seq, obj_id, scene_id = open_sequence(cfg, obj)
+    assert (obj_id, scene_id) == (1, 3)
+    np.testing.assert_allclose(seq.origin_offset, obj.origin_offset)
+    np.testing.assert_allclose(seq[1].annotation(1).pose, pose_to_model_frame(raw[1], obj.origin_offset), atol=1e-15)
+    plain, _, _ = open_sequence(cfg, load_object({"name": "b", "path": str(off_centre)}))
+    assert not plain.origin_offset.any()
+    np.testing.assert_array_equal(plain[1].annotation(1).pose, raw[1])
+
+
+def test_ycbv_reader_converts_with_an_offset():
+    sample = ASSETS / "ycb_video_sample"
+    if not sample.is_dir():
+        pytest.skip(f"real YCB-Video sample not found at {sample}")
+    from datamodules.ycbv import YcbvSequence
+
+    raw = YcbvSequence(sample, "0000", obj_id=21)[0].annotation(21).pose
+    pose = YcbvSequence(sample, "0000", obj_id=21, origin_offset=C)[0].annotation(21).pose
+    np.testing.assert_allclose(pose, pose_to_model_frame(raw, C), atol=1e-15)
+    with pytest.raises(ValueError, match="origin_offset needs obj_id"):
+        YcbvSequence(sample, "0000", origin_offset=C)
 
 
 # -- e. the real power drill -----------------------------------------------------------------------------

@@ -96,6 +96,11 @@ def sequence_config(cfg: DictConfig) -> SequenceConfig:
 def open_sequence(cfg: DictConfig, obj, renderer=None):
     """The sequence of ``cfg.data`` and the object id to track in it.
 
+    Ground truth comes in the frame of ``obj`` (the frame of its codebook and of the metrics): a dataset
+    reader gets ``obj.origin_offset`` when the object is recentred (``object.recentre``) and converts the
+    dataset's poses; a synthetic scene is rendered from ``obj`` itself, so its poses are in that frame
+    already. The sequence's ``origin_offset`` is what :func:`track` converts the estimates back with.
+
     Returns: ``(sequence, obj_id, scene_id)``; ``sequence[i]`` is a :class:`rbpf.frame.Frame`.
     """
     data = OmegaConf.to_container(cfg.data, resolve=True)
@@ -107,6 +112,8 @@ def open_sequence(cfg: DictConfig, obj, renderer=None):
         return seq, obj_id, seq.scene_id
     obj_id = int(cfg.track.obj_id if cfg.track.obj_id is not None else data["obj_id"])
     kwargs = {"obj_id": obj_id}
+    if obj.origin_offset.any():
+        kwargs["origin_offset"] = [float(v) for v in obj.origin_offset]
     if target.endswith("BopSequence"):
         kwargs["box"] = cfg.boxes.kind
     seq = hydra.utils.instantiate(cfg.data, **kwargs)
@@ -221,7 +228,8 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
             "sequence": str(getattr(seq, "scene_dir", cfg.data.get("_target_"))),
             "coverage": evaluation.coverage,
         })
-        write_estimates(run_dir / "estimates.csv", records, scene_id, obj_id)
+        # Estimates are in the model frame; written in the frame of the sequence's own ground truth.
+        write_estimates(run_dir / "estimates.csv", records, scene_id, obj_id, getattr(seq, "origin_offset", None))
         diagnostics.write(run_dir / "diagnostics.csv")
         np.savez(run_dir / "distances.npz", add=evaluation.add, adds=evaluation.adds,
                  im_id=np.array([r.im_id for r in records]), lost=np.array([r.lost for r in records]),

@@ -8,3 +8,4 @@ obj_id: 2
 load_depth: true
 load_masks: false
 box: obj
+origin_offset: null  # set by trainers.track from a recentred object (object.recentre=true)

@@ -7,3 +7,4 @@ classes_file: null  # null → <root>/classes.txt or <root>/image_sets/classes.t
 obj_id: 1
 load_depth: true
 load_masks: true
+origin_offset: null  # set by trainers.track from a recentred object (object.recentre=true)

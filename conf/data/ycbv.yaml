@@ -8,3 +8,4 @@ obj_id: 1           # 002_master_chef_can
 load_depth: true
 load_masks: false
 box: obj            # obj: full silhouette box; visib: visible-part box
+origin_offset: null  # set by trainers.track from a recentred object (object.recentre=true)
