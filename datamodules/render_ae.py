@@ -549,8 +549,13 @@ class RenderAEDataModule(pl.LightningDataModule):
     def _rank(self) -> int:
         return int(self.trainer.global_rank) if self.trainer is not None else 0
 
+    #: Global step a resumed training starts from (set by the trainer): the training stream then draws new
+    #: samples instead of replaying those of steps 0, 1, … (the stream cannot be fast-forwarded exactly).
+    resume_step: int = 0
+
     def train_stream(self) -> AEPairStream:
-        return AEPairStream(self.obj, self.view, self.augment, self.backgrounds, self.batch_size, self.seed,
+        seed = self.seed if not self.resume_step else self.seed + 1_000_003 * int(self.resume_step)
+        return AEPairStream(self.obj, self.view, self.augment, self.backgrounds, self.batch_size, seed,
                             self._rank(), pool_size=self.pool_size, pool_refresh=self.pool_refresh)
 
     def val_stream(self) -> AEPairStream:

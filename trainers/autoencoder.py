@@ -82,6 +82,7 @@ class AAEModule(pl.LightningModule):
         if channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         self.start_step: int | None = None
+        self.heldout_loss_initial: float | None = None  # the untrained held-out loss, kept in checkpoints
 
     def _fmt(self, x: Tensor) -> Tensor:
         return x.contiguous(memory_format=torch.channels_last) if self.channels_last else x
@@ -162,6 +163,10 @@ class AAEModule(pl.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["resume_key"] = self.resume_key
+        checkpoint["heldout_loss_initial"] = self.heldout_loss_initial
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        self.heldout_loss_initial = checkpoint.get("heldout_loss_initial")
 
     def configure_optimizers(self):
         opt = torch.optim.Adam(self.model.parameters(), lr=self.lr)

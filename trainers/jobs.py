@@ -19,6 +19,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from rbpf.io import write_json
@@ -32,19 +33,18 @@ MANIFEST = "run.json"
 
 
 def one_line(exc: BaseException) -> str:
-    """``Type: message`` of the innermost cause of ``exc``, first line only. Hydra wraps every error raised
-    while building a ``_target_`` in ``InstantiationException("Error in call to target '…':\\n…")``: the cause
-    is what the user must read, so the target is kept as a prefix and the cause follows."""
-    chain = [exc]
-    while chain[-1].__cause__ is not None and len(chain) < 10:
-        chain.append(chain[-1].__cause__)
-    root = chain[-1]
+    """``Type: message`` of ``exc``, first line only. Hydra wraps every error raised while building a
+    ``_target_`` in ``InstantiationException("Error in call to target '…':\n…")``, whose first line hides the
+    cause: for those the cause is shown after the target."""
+    from hydra.errors import InstantiationException
+
+    prefix, root = "", exc
+    while isinstance(root, InstantiationException) and root.__cause__ is not None:
+        first = str(root).strip().splitlines()
+        prefix += f"{first[0].rstrip(':')}: " if first else ""
+        root = root.__cause__
     text = str(root).strip().splitlines()
-    message = f"{type(root).__name__}: {text[0] if text else ''}".rstrip(": ")
-    outer = str(exc).strip().splitlines()
-    if root is not exc and outer and outer[0].startswith("Error in call to target"):
-        message = f"{outer[0].rstrip(':')}: {message}"
-    return message
+    return prefix + f"{type(root).__name__}: {text[0] if text else ''}".rstrip(": ")
 
 
 def config_hash(cfg: DictConfig) -> str:
@@ -94,7 +94,7 @@ def run_task(name: str, fn: Callable[[DictConfig, Path], dict], cfg: DictConfig,
     return 0, result
 
 
-class FailedJobsExit:
+class FailedJobsExit(Callback):
     """Hydra callback (``hydra.callbacks``): at the end of a multirun, exit non-zero when any job's manifest
     says it failed or never finished, naming how many."""
 

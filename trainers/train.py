@@ -170,9 +170,9 @@ def reusable(cfg: DictConfig, obj, view: CanonicalView, key: str) -> dict | None
     return metrics | out | {"reused": True}
 
 
-def _resume_checkpoint(ckpt_dir: Path, resume_key: str) -> Path | None:
+def _resume_checkpoint(ckpt_dir: Path, resume_key: str) -> tuple[Path, int] | None:
     """The newest readable checkpoint of this configuration in ``ckpt_dir`` (``last.ckpt`` first, then the
-    step checkpoints), or None. An unreadable one (a kill while it was written) is skipped with a warning, a
+    step checkpoints) and its global step, or None. An unreadable one (a kill while it was written) is skipped with a warning, a
     checkpoint of another configuration is ignored with a warning."""
     candidates = [ckpt_dir / "last.ckpt"] + sorted((p for p in ckpt_dir.glob("*.ckpt") if p.name != "last.ckpt"),
                                                    key=lambda p: p.stat().st_mtime, reverse=True)
@@ -183,7 +183,7 @@ def _resume_checkpoint(ckpt_dir: Path, resume_key: str) -> Path | None:
             log.warning("%s is unreadable (%s); trying the previous checkpoint", path, type(err).__name__)
             continue
         if blob.get("resume_key") == resume_key:
-            return path
+            return path, int(blob.get("global_step", 0))
         log.warning("%s belongs to another configuration; not resuming from it", path)
     return None
 
@@ -250,11 +250,11 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
     trainer = pl.Trainer(**tk, max_epochs=-1, check_val_every_n_epoch=None, default_root_dir=run_dir,
                          logger=make_loggers(cfg, run_dir), callbacks=[checkpoint, _CheckpointOnSigterm(last)])
     resume = _resume_checkpoint(ckpt_dir, module.resume_key) if cfg.resume else None
-    ckpt_path = str(resume) if resume is not None else None
+    ckpt_path = str(resume[0]) if resume is not None else None
+    dm.resume_step = resume[1] if resume is not None else 0
     metrics_path = run_dir / "metrics.json"
-    previous = json.loads(metrics_path.read_text()) if ckpt_path and metrics_path.is_file() else {}
-
-    initial = previous.get("heldout_loss_initial") if ckpt_path else _val_loss(trainer, module, dm)
+    if ckpt_path is None:
+        module.heldout_loss_initial = _val_loss(trainer, module, dm)
     t = time.perf_counter()
     try:
         trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path)
@@ -263,6 +263,7 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
                          "to resume") from exc
     fit_s = time.perf_counter() - t
     final = _val_loss(trainer, module, dm)
+    initial = module.heldout_loss_initial  # restored from the checkpoint on resume
     metrics = {
         "object": obj.name, "preset": cfg.preset_name, "run_dir": str(run_dir), "resumed_from": ckpt_path,
         "start_step": module.start_step, "global_step": int(trainer.global_step), "fit_s": fit_s,
