@@ -43,6 +43,7 @@ import numpy as np
 
 from rbpf.camera import Intrinsics
 from rbpf.frame import Frame, ObjectAnnotation
+from rbpf.io import atomic_path
 from rbpf.objects import pose_to_mesh_frame, pose_to_model_frame
 
 __all__ = ["write_estimates", "read_estimates", 
@@ -311,8 +312,8 @@ class BopSequence:
             visib = float(_field(info, "visib_fract", info_path, where, 1)[0])
             if not 0.0 <= visib <= 1.0:
                 raise DatasetFormatError(f"{info_path}: {where} visib_fract must be in [0, 1], got {visib}")
-            if box is None and visib > 0 and self.box == "visib":
-                raise DatasetFormatError(f"{info_path}: {where} bbox_visib {raw_box.tolist()} has a negative size "
+            if box is None and visib > 0:
+                raise DatasetFormatError(f"{info_path}: {where} bbox_{self.box} {raw_box.tolist()} has a negative size "
                                          f"but visib_fract is {visib}; expected [-1, -1, -1, -1] only when not visible")
             mask = None
             if self.load_masks:
@@ -373,7 +374,7 @@ def write_estimates(path: str | Path, records, scene_id: int, obj_id: int, origi
     """
     path = Path(path)
     offset = np.zeros(3) if origin_offset is None else np.asarray(origin_offset, dtype=np.float64)
-    with path.open("w", newline="") as f:
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["scene_id", "im_id", "obj_id", "score", "R", "t", "time"])
         for r in records:

@@ -20,11 +20,13 @@ Processes and threads:
 from __future__ import annotations
 
 import argparse
+import atexit
 import ctypes.util
 import json
 import os
 import sys
 import time
+import weakref
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -207,6 +209,17 @@ def _check_pose(pose) -> np.ndarray:
     return pose
 
 
+#: Every open renderer, closed at interpreter exit while the GL modules still exist (a ``__del__`` during
+#: finalisation would print an EGL traceback).
+_LIVE: "weakref.WeakSet[Renderer]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_all() -> None:
+    for renderer in list(_LIVE):
+        renderer.close()
+
+
 class Renderer:
     """Reusable offscreen renderer: one GL context, one persistent scene, pyrender meshes cached by digest.
 
@@ -234,6 +247,7 @@ class Renderer:
         self._lights: dict[str, list] = {"point": [], "directional": []}
         self._max_meshes = int(max_meshes)
         self._flags = pyrender.RenderFlags
+        _LIVE.add(self)
 
     def __reduce__(self):
         raise TypeError("a Renderer owns a GL context and cannot be pickled; create one per process")
@@ -257,7 +271,8 @@ class Renderer:
         gl._renderer = gl._platform = None  # makes OffscreenRenderer.__del__ a no-op
 
     def __del__(self) -> None:
-        self.close()
+        if not sys.is_finalizing():  # at exit the atexit hook has closed every renderer already
+            self.close()
 
     def __enter__(self) -> "Renderer":
         return self

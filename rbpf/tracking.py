@@ -29,6 +29,7 @@ from torch import Tensor
 from rbpf.evaluation import CoverageSpec, FrameRecord, frame_coverage
 from rbpf.filter.estimate import Estimate
 from rbpf.frame import Frame, ObjectAnnotation
+from rbpf.io import atomic_path
 
 __all__ = ["STAGES", "Tracker", "BoxSource", "StandInBoxes", "FrameResult", "Callback", "run_sequence",
            "DiagnosticsRecorder", "EvaluationRecorder", "DistributionSnapshot", "OverlayRecorder"]
@@ -213,7 +214,7 @@ class DiagnosticsRecorder(Callback):
 
     def write(self, path: str | Path) -> Path:
         path = Path(path)
-        with path.open("w", newline="") as f:
+        with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(self.COLUMNS), restval="")
             w.writeheader()
             w.writerows(self.rows)

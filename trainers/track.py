@@ -212,7 +212,7 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
         boxes = StandInBoxes(bx.min_visib_fract, bx.centre_noise, bx.scale_noise, bx.seed)
         progress = lambda it: tqdm(it, total=n, desc=f"track {obj.name} {variant}", unit="frame",
                                    disable=not cfg.track.progress)
-        run_sequence(tracker, seq, boxes, obj_id, callbacks, max_frames=n, progress=progress)
+        results = run_sequence(tracker, seq, boxes, obj_id, callbacks, max_frames=n, progress=progress)
         records = evaluation_cb.records
         if not records:
             raise TrackError(f"object {obj_id} is not annotated in any of the {n} tracked frames")
@@ -232,7 +232,9 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
             "coverage": evaluation.coverage,
         })
         # Estimates are in the model frame; written in the frame of the sequence's own ground truth.
-        write_estimates(run_dir / "estimates.csv", records, scene_id, obj_id, getattr(seq, "origin_offset", None))
+        # every tracked frame with an estimate gets a row, annotated or not (metrics use the annotated ones)
+        write_estimates(run_dir / "estimates.csv", [r.record for r in results], scene_id, obj_id,
+                        getattr(seq, "origin_offset", None))
         diagnostics.write(run_dir / "diagnostics.csv")
         np.savez(run_dir / "distances.npz", add=evaluation.add, adds=evaluation.adds,
                  im_id=np.array([r.im_id for r in records]), lost=np.array([r.lost for r in records]),

@@ -1,0 +1,370 @@
+"""Bad inputs and faults (issue 13): each case asserts a one-line error naming the field or file, or the
+documented recovery; none may give a traceback from deep inside, a silent wrong result or a NaN pose.
+Meshes have their own suite (test_bad_input_meshes.py); kills are in test_kills.py."""
+
+import json
+import logging
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from rbpf.autoencoder import AutoEncoder, load_autoencoder, save_autoencoder
+from rbpf.camera import Intrinsics, check_box
+from rbpf.codebook import CanonicalView, Codebook
+from rbpf.filter import FilterConfig, PoseRBPF
+from rbpf.filter.single_frame import SingleFrameEstimator
+from rbpf.frame import Frame, ObjectAnnotation
+from rbpf.io import CorruptFileError
+from rbpf.rotations import EulerGrid
+from rbpf.tracking import StandInBoxes
+
+REPO = Path(__file__).resolve().parents[1]
+K = Intrinsics(300.0, 300.0, 79.5, 59.5, 160, 120)
+BOX = [50.0, 30.0, 110.0, 90.0]
+IMAGE = np.full((120, 160, 3), 90, np.uint8)
+
+
+def _one_line(excinfo) -> str:
+    text = str(excinfo.value)
+    assert "\n" not in text, f"multi-line error: {text!r}"
+    return text
+
+
+def _parts():
+    torch.manual_seed(0)
+    ae = AutoEncoder(32, (4, 8, 8, 8), 16).eval()
+    grid = EulerGrid(30.0)
+    codes = torch.nn.functional.normalize(torch.randn(grid.size, 16, generator=torch.Generator().manual_seed(1)), dim=1)
+    return ae, Codebook(codes, grid, CanonicalView(32, 72.0, 0.4), "test", {"lost_threshold": 0.5})
+
+
+# -- images, intrinsics, depth ---------------------------------------------------------------------------
+@pytest.mark.parametrize("image, match", [
+    (IMAGE.astype(np.float32), "uint8 RGB in 0..255, got float32"),
+    (IMAGE.astype(np.float64) / 255.0, "uint8 RGB in 0..255, got float64"),
+    (IMAGE.astype(np.uint16) * 257, "uint8 RGB in 0..255, got uint16"),
+    (IMAGE[..., 0], r"\(H, W, 3\) RGB"),
+    (np.concatenate([IMAGE, IMAGE[..., :1]], 2), r"\(H, W, 3\) RGB"),
+    (IMAGE[:60, :80], "80x60 but intrinsics are for 160x120"),
+])
+def test_wrong_images_are_refused(image, match):
+    with pytest.raises(ValueError, match=match) as e:
+        Frame(image, K)
+    _one_line(e)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(fx=float("inf")), "Intrinsics.fx must be finite and > 0"),
+    (dict(fx=0.0), "Intrinsics.fx must be finite and > 0"),
+    (dict(fy=-300.0), "Intrinsics.fy must be finite and > 0"),
+    (dict(cx=float("nan")), "Intrinsics.cx must be finite"),
+    (dict(width=0), "Intrinsics.width must be a positive integer"),
+])
+def test_wrong_intrinsics_are_refused(kwargs, match):
+    values = dict(fx=300.0, fy=300.0, cx=79.5, cy=59.5, width=160, height=120) | kwargs
+    with pytest.raises(ValueError, match=match) as e:
+        Intrinsics(**values)
+    _one_line(e)
+
+
+@pytest.mark.parametrize("cx, cy", [(400.0, 59.5), (79.5, -30.0), (1e6, 1e6)])
+def test_principal_point_outside_the_image_is_refused(cx, cy):
+    with pytest.raises(ValueError, match="principal point .* outside the 160x120 image") as e:
+        Frame(IMAGE, Intrinsics(300.0, 300.0, cx, cy, 160, 120))
+    _one_line(e)
+
+
+def test_intrinsics_of_an_image_twice_the_size_warn_once(caplog):
+    # cam_K of a 320x240 camera (principal point at 159.5, 119.5) with its image halved: the point lands in
+    # the image's corner
+    K2 = Intrinsics(600.0, 600.0, 159.5, 119.5, 160, 120)
+    with caplog.at_level(logging.WARNING, logger="rbpf.frame"):
+        Frame(IMAGE, K2)
+        Frame(IMAGE, K2)
+    assert sum("far from the centre of the 160x120 image" in r.message for r in caplog.records) == 1
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, -0.3, 0.0])
+def test_invalid_depth_readings_become_missing(bad):
+    depth = np.full((120, 160), 0.5, np.float32)
+    depth[10:20, 10:20] = bad
+    frame = Frame(IMAGE, K, depth)
+    assert np.isfinite(frame.depth).all() and (frame.depth >= 0).all()
+    assert (frame.depth[10:20, 10:20] == 0).all() and (frame.depth[30:, 30:] == 0.5).all()
+
+
+@pytest.mark.parametrize("depth, match", [
+    (np.full((120, 160), 500, np.uint16), "float metres, got uint16"),
+    (np.full((60, 80), 0.5, np.float32), r"Frame.depth must be \(120, 160\)"),
+])
+def test_wrong_depth_is_refused(depth, match):
+    with pytest.raises(ValueError, match=match) as e:
+        Frame(IMAGE, K, depth)
+    _one_line(e)
+
+
+def _rgbd(depth_value, n_frames=3):
+    """An rgbd filter over frames of constant depth, with a stand-in depth renderer (a flat object at t_z)."""
+    ae, cb = _parts()
+    def render(R, t, intrinsics):  # noqa: ARG001 - the object as a fronto-parallel plate at its depth
+        return t[:, 2, None, None].expand(len(intrinsics), 16, 16).clone()
+    cfg = FilterConfig(variant="rgbd", num_particles=6, init_hypotheses=6, depth_size=16, lost_threshold=-1.0)
+    f = PoseRBPF(cfg, ae, cb, depth_renderer=render)
+    out = []
+    for i in range(n_frames):
+        depth = np.full((120, 160), depth_value, np.float32)
+        depth[0, 0] = np.nan  # one NaN pixel: crashed rgbd with "resampling weights must be finite"
+        out.append(f.step(Frame(IMAGE, K, depth, im_id=i), BOX if i == 0 else None))
+    return out
+
+
+def test_one_nan_depth_pixel_keeps_rgbd_finite():
+    for est in _rgbd(0.5):
+        assert torch.isfinite(est.t).all() and torch.isfinite(est.R).all()
+        assert np.isfinite(est.diagnostics["ess"])
+
+
+@pytest.mark.parametrize("value, message", [(0.0, "no valid depth in the object's region"),
+                                             (500.0, "is the depth in millimetres")])
+def test_missing_or_millimetre_depth_warns_once_per_run(caplog, value, message):
+    with caplog.at_level(logging.WARNING, logger="rbpf.filter.rbpf"):
+        ests = _rgbd(value)
+    assert all(torch.isfinite(e.t).all() for e in ests)
+    assert sum(message in r.message for r in caplog.records) == 1
+
+
+# -- boxes -----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("box, match", [
+    ([50, 30, 50, 30], "at least 1 px wide and high"),
+    ([60, 30, 50, 90], "at least 1 px wide and high"),
+    ([50, 30, 110, np.nan], "4 finite numbers"),
+    ([50, 30, 110], "4 finite numbers"),
+    ([500, 400, 600, 500], "outside the 160x120 image"),
+    ([-90, -90, -10, -10], "outside the 160x120 image"),
+])
+def test_bad_boxes_are_refused_by_check_box_and_both_trackers(box, match):
+    with pytest.raises(ValueError, match=match) as e:
+        check_box(box, 160, 120)
+    _one_line(e)
+    ae, cb = _parts()
+    frame = Frame(IMAGE, K)
+    with pytest.raises(ValueError, match=match):
+        PoseRBPF(FilterConfig(num_particles=4, init_hypotheses=4), ae, cb).step(frame, box)
+    with pytest.raises(ValueError, match=match):  # a zero-area box gave t = ±inf here
+        SingleFrameEstimator(ae, cb).step(frame, box)
+
+
+def test_a_one_pixel_annotated_box_counts_as_undetected():
+    pose = np.eye(4)
+    pose[2, 3] = 0.5
+    frame = Frame(IMAGE, K)
+    tiny = ObjectAnnotation(1, pose, np.array([70.0, 50.0, 71.0, 51.0]), 1.0)  # BOP w = h = 0: t_z was 83 m
+    assert StandInBoxes()(frame, tiny) is None
+    ok = ObjectAnnotation(1, pose, np.array([70.0, 50.0, 90.0, 70.0]), 1.0)
+    assert StandInBoxes()(frame, ok) is not None
+
+
+@pytest.mark.parametrize("kwargs, match", [(dict(min_visib_fract=1.5), "min_visib_fract must be"),
+                                           (dict(min_visib_fract=-0.1), "min_visib_fract must be"),
+                                           (dict(centre_noise=-0.1), "must be >= 0")])
+def test_bad_box_source_settings_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match) as e:
+        StandInBoxes(**kwargs)
+    _one_line(e)
+
+
+# -- filter settings -------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(lost_threshold=1.5), "lost_threshold must be null"),
+    (dict(lost_threshold=-2.0), "lost_threshold must be null"),
+    (dict(blur_truncate=-1.0), "blur_truncate must be > 0"),
+    (dict(blur_truncate=0.0), "blur_truncate must be > 0"),
+    (dict(depth_margin=0.0), "depth_margin and depth_tau must be > 0"),
+    (dict(depth_tau=-0.05), "depth_margin and depth_tau must be > 0"),
+    (dict(init_centre_jitter=-0.1), "init_centre_jitter must be >= 0"),
+    (dict(num_particles=0), "num_particles must be >= 1"),
+    (dict(similarity_sigma=0.0), "similarity_sigma and depth_sigma must be > 0"),
+    (dict(box_fill=1.5), r"box_fill must be in \(0, 1\]"),
+    (dict(plusplus_fraction=2.0), r"plusplus_fraction must be in \[0, 1\]"),
+    (dict(variant="rgbx"), "variant must be one of"),
+])
+def test_bad_filter_settings_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match) as e:
+        FilterConfig(**kwargs)
+    assert _one_line(e).startswith("filter config: ")
+
+
+def test_unknown_filter_key_is_refused_by_name():
+    with pytest.raises(ValueError, match="num_particle") as e:
+        FilterConfig.from_dict({"num_particle": 3})
+    _one_line(e)
+
+
+# -- datasets (through Hydra's instantiate, as trainers.track builds them) ---------------------------------
+def _bop_error(tmp_path, breakage) -> str:
+    from hydra.utils import instantiate
+
+    from test_bop import write_scene
+    from trainers.jobs import one_line
+
+    scene = write_scene(tmp_path)
+    breakage(scene)
+    with pytest.raises(Exception) as e:
+        seq = instantiate({"_target_": "datamodules.bop.BopSequence", "root": str(tmp_path), "split": "test",
+                           "scene_id": 3, "obj_id": 1})
+        seq[0]
+    line = one_line(e.value)
+    assert "\n" not in line
+    return line
+
+
+def _rewrite(path: Path, edit) -> None:
+    table = json.loads(path.read_text())
+    edit(table)
+    path.write_text(json.dumps(table))
+
+
+@pytest.mark.parametrize("breakage, expected", [
+    (lambda s: (s / "scene_gt.json").unlink(), "scene_gt.json"),
+    (lambda s: (s / "scene_gt.json").write_text('{"0": [{"obj_id": 1'), "is not valid JSON"),
+    (lambda s: (s / "scene_camera.json").unlink(), "scene_camera.json"),
+    (lambda s: (s / "rgb" / "000000.png").unlink(), "000000"),
+    (lambda s: _rewrite(s / "scene_gt_info.json", lambda t: t["0"][0].update(bbox_obj=[12, 20, -5, 15])),
+     "negative size but visib_fract is 0.8"),
+    (lambda s: _rewrite(s / "scene_gt_info.json", lambda t: t["0"][0].update(visib_fract=1.5)),
+     "visib_fract must be in [0, 1]"),
+    (lambda s: _rewrite(s / "scene_gt.json", lambda t: t["0"][0].pop("cam_t_m2c")), "no field 'cam_t_m2c'"),
+    (lambda s: _rewrite(s / "scene_camera.json", lambda t: t["0"].update(cam_K=[5000.0, 0, 4000, 0, 5000, 3000, 0, 0, 1])),
+     "principal point"),
+])
+def test_bop_errors_show_their_cause_in_one_line(tmp_path, breakage, expected):
+    line = _bop_error(tmp_path, breakage)
+    assert expected in line, line
+    if line.startswith("Error in call to target"):
+        assert "datamodules.bop.BopSequence" in line
+
+
+def test_missing_dataset_root_names_it(tmp_path):
+    from hydra.utils import instantiate
+
+    from trainers.jobs import one_line
+
+    with pytest.raises(Exception) as e:
+        instantiate({"_target_": "datamodules.bop.BopSequence", "root": str(tmp_path / "nope"), "split": "test",
+                     "scene_id": 1})
+    line = one_line(e.value)
+    assert "Error in call to target 'datamodules.bop.BopSequence'" in line and str(tmp_path / "nope") in line
+
+
+# -- models ----------------------------------------------------------------------------------------------
+def test_truncated_encoder_and_codebook_are_named(tmp_path):
+    ae, cb = _parts()
+    enc, book = save_autoencoder(ae, tmp_path / "encoder.pt"), cb.save(tmp_path / "codebook.pt")
+    for path in (enc, book):
+        data = path.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CorruptFileError, match="encoder.pt is not a readable auto-encoder checkpoint") as e:
+        load_autoencoder(enc)
+    _one_line(e)
+    with pytest.raises(CorruptFileError, match="codebook.pt is not a readable codebook file") as e:
+        Codebook.load(book)
+    _one_line(e)
+
+
+def test_a_file_of_another_kind_is_named(tmp_path):
+    path = tmp_path / "codebook.pt"
+    torch.save({"weights": 1}, path)
+    with pytest.raises(ValueError, match="is not a codebook file"):
+        Codebook.load(path)
+    with pytest.raises(ValueError, match="neither a save_autoencoder file nor"):
+        load_autoencoder(path)
+    (tmp_path / "text.pt").write_text("hello")
+    with pytest.raises(CorruptFileError, match="text.pt"):
+        load_autoencoder(tmp_path / "text.pt")
+
+
+def test_weights_of_another_architecture_are_named(tmp_path):
+    ae, _ = _parts()
+    path = save_autoencoder(ae, tmp_path / "encoder.pt")
+    blob = torch.load(path, weights_only=False)
+    blob["hparams"]["code_dim"] = 32
+    torch.save(blob, path)
+    with pytest.raises(ValueError, match="weights do not fit the saved architecture") as e:
+        load_autoencoder(path)
+    _one_line(e)
+
+
+def test_atomic_writes_leave_the_old_file_when_the_writer_fails(tmp_path):
+    from rbpf.io import atomic_path, write_json
+
+    path = write_json(tmp_path / "metrics.json", {"add_auc": 1.0})
+    with pytest.raises(RuntimeError):
+        with atomic_path(path) as tmp:
+            tmp.write_text('{"add_au')
+            raise RuntimeError("killed mid-write")
+    assert json.loads(path.read_text()) == {"add_auc": 1.0} and list(tmp_path.iterdir()) == [path]
+
+
+# -- training --------------------------------------------------------------------------------------------
+def _train_cfg(tmp_path, *overrides):
+    from conftest import compose
+
+    return compose("train", ["preset=smoke", f"paths.outputs={tmp_path}", *overrides])
+
+
+@pytest.mark.parametrize("override, match", [("codebook.grid_step_deg=7", "7"),
+                                              ("codebook.eval_n=0", "codebook.eval_n must be >= 1"),
+                                              ("trainer.max_steps=0", "trainer.max_steps must be >= 1")])
+def test_bad_training_settings_fail_before_any_work(tmp_path, override, match):
+    from trainers.train import train
+
+    with pytest.raises(ValueError, match=match) as e:
+        train(_train_cfg(tmp_path, override), tmp_path / "run")
+    _one_line(e)
+    assert not (tmp_path / "run").exists() and not (tmp_path / "models").exists()  # nothing was trained
+
+
+def test_a_second_training_into_the_same_models_folder_is_refused(tmp_path):
+    from trainers.train import models_lock
+
+    with models_lock(tmp_path / "models"):
+        with pytest.raises(RuntimeError, match="is being trained into by pid") as e:
+            with models_lock(tmp_path / "models"):
+                pass
+        _one_line(e)
+    with models_lock(tmp_path / "models"):  # released: usable again
+        pass
+
+
+def test_a_truncated_last_checkpoint_falls_back_to_the_previous_one(tmp_path, caplog):
+    from trainers.train import _resume_checkpoint
+
+    ckpt = tmp_path / "checkpoints"
+    ckpt.mkdir()
+    torch.save({"resume_key": "k", "global_step": 3}, ckpt / "step=3.ckpt")
+    (ckpt / "last.ckpt").write_bytes(b"PK\x03\x04 truncated")
+    with caplog.at_level(logging.WARNING, logger="trainers.train"):
+        assert _resume_checkpoint(ckpt, "k") == (ckpt / "step=3.ckpt", 3)
+    assert any("last.ckpt is unreadable" in r.message for r in caplog.records)
+    assert _resume_checkpoint(ckpt, "other") is None  # another configuration: start fresh
+
+
+def test_train_errors_are_one_line_on_the_command_line(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "trainers.train", "preset=smoke", f"paths.outputs={tmp_path}",
+                           "codebook.grid_step_deg=7"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("train: ValueError: ") and "7" in last
+
+
+def test_renderer_left_open_at_exit_prints_nothing():
+    code = "from rbpf.render import Renderer\nr = Renderer(32, 32)\nclass A: pass\na = A(); a.r = r; a.me = a\n"
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
+    if "cannot create an offscreen OpenGL context" in proc.stderr:
+        pytest.skip("no offscreen OpenGL here")
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
