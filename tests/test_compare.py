@@ -3,7 +3,7 @@ from pathlib import Path
 
 import pytest
 
-from trainers.compare import collect_runs, main, markdown_table, plot_metric
+from trainers.compare import collect_runs, main, markdown_table, plot_metric, summary_table
 
 
 def _job(root: Path, i: int, overrides: list[str], metrics=None, failed: str | None = None) -> Path:
@@ -75,3 +75,20 @@ def test_killed_rerun_stale_and_corrupt_runs_are_not_trusted(tmp_path):
     assert [r.status for r in runs] == ["ok", "incomplete", "stale", "corrupt", "incomplete"]
     assert config_hash(OmegaConf.load(ok / ".hydra" / "config.yaml")) == json.loads((ok / "run.json").read_text())["config_hash"]
     assert main([str(tmp_path)]) == 0
+
+
+def test_constant_overrides_go_above_and_replicates_give_mean_and_std(tmp_path):
+    for i, (n, seed, auc) in enumerate([(50, 0, 50.0), (50, 1, 54.0), (50, 2, 58.0), (100, 0, 60.0), (100, 1, 70.0)]):
+        _job(tmp_path, i, ["filter=rgb", f"paths.models=/m", f"filter.num_particles={n}", f"seed={seed}"],
+             {"add_auc": auc})
+    _job(tmp_path, 5, ["filter=rgb", "paths.models=/m", "filter.num_particles=100", "seed=2"], failed="boom")
+    runs = collect_runs(tmp_path)
+    table = markdown_table(runs, ["add_auc"]).splitlines()
+    assert table[0] == "constant: filter=rgb, paths.models=/m"
+    assert table[2] == "| filter.num_particles | seed | add_auc | status |"
+    summary = summary_table(runs, ["add_auc"]).splitlines()
+    assert summary[2] == "mean ± std over seed"
+    assert summary[4] == "| filter.num_particles | add_auc | n |"
+    assert summary[6] == "| 50 | 54 ± 4 | 3/3 |"  # mean 54, sample std 4 (hand-computed)
+    assert summary[7] == "| 100 | 65 ± 7.071 | 2/3 |"  # the failed replicate is counted, not averaged
+    assert summary_table(runs[:1], ["add_auc"]) is None

@@ -43,7 +43,7 @@ def test_base_files_repeat_the_dataclass_defaults_exactly():
     _check_defaults(OmegaConf.to_container(OmegaConf.load(CONF / "filter" / "rgb.yaml")), FilterConfig,
                     "conf/filter/rgb.yaml", INTERPOLATED)
     _check_defaults(OmegaConf.to_container(OmegaConf.load(CONF / "data" / "synthetic.yaml")), SequenceConfig,
-                    "conf/data/synthetic.yaml")
+                    "conf/data/synthetic.yaml", INTERPOLATED)
     _check_defaults(OmegaConf.to_container(OmegaConf.load(CONF / "data" / "render_ae.yaml"))["augment"], AugmentConfig,
                     "conf/data/render_ae.yaml augment")
 
@@ -95,3 +95,10 @@ def test_every_training_config_builds_its_augmentation_and_backgrounds(preset, o
 def test_every_experiment_composes(experiment):
     cfg = compose("track", [f"experiment={experiment}"], hydra_config=True)
     assert cfg.hydra.sweeper.params, f"experiment {experiment} sweeps nothing"
+
+
+def test_the_synthetic_sequence_follows_the_run_seed():
+    from trainers.track import sequence_config
+
+    a, b = (sequence_config(compose("track", [f"seed={s}"])) for s in (0, 1))
+    assert (a.seed, b.seed) == (0, 1)  # `-m seed=0,1,2` tracks three sequences, not one three times

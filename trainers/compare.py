@@ -21,7 +21,8 @@ from pathlib import Path
 
 import yaml
 
-__all__ = ["Run", "collect_runs", "markdown_table", "write_csv", "plot_metric", "main"]
+__all__ = ["Run", "collect_runs", "split_overrides", "markdown_table", "summary_table", "write_csv", "plot_metric",
+           "main", "REPLICATE_KEYS"]
 
 
 @dataclass
@@ -120,16 +121,65 @@ def _fmt(value: float | None) -> str:
     return f"{value:.4g}"
 
 
-def markdown_table(runs: list[Run], metrics: list[str] | None = None) -> str:
-    """A markdown table: one row per run (its overrides), one column per metric, plus the status."""
-    names = _metric_names(runs, metrics)
+#: Overrides whose values are replicates (seeds, sequences), averaged over by :func:`summary_table`.
+REPLICATE_KEYS = ("seed", "data.seed", "data.scene_id", "boxes.seed")
+
+
+def split_overrides(runs: list[Run]) -> tuple[list[str], dict[str, str]]:
+    """The swept override keys (more than one value over the runs, or missing from some) and the constant ones
+    (``{key: value}``, the same in every run)."""
     keys = list(dict.fromkeys(k for r in runs for k in r.overrides))
+    swept = [k for k in keys if len({r.overrides.get(k) for r in runs}) > 1]
+    return swept, {k: runs[0].overrides[k] for k in keys if k not in swept}
+
+
+def _constants_line(constant: dict[str, str]) -> list[str]:
+    return [f"constant: {', '.join(f'{k}={v}' for k, v in constant.items())}", ""] if constant else []
+
+
+def markdown_table(runs: list[Run], metrics: list[str] | None = None) -> str:
+    """A markdown table: one row per run, a column per swept override and per metric, plus the status; the
+    overrides every run shares are listed once above it."""
+    names = _metric_names(runs, metrics)
+    keys, constant = split_overrides(runs)
     header = keys + names + ["status"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines = _constants_line(constant) + ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     for run in runs:
         cells = [run.overrides.get(k, "") for k in keys] + [_fmt(run.metrics.get(m)) for m in names]
         status = run.status if run.status != "failed" else f"failed: {run.error.splitlines()[0] if run.error else ''}"
         lines.append("| " + " | ".join(cells + [status]) + " |")
+    return "\n".join(lines)
+
+
+def summary_table(runs: list[Run], metrics: list[str] | None = None, over=REPLICATE_KEYS) -> str | None:
+    """Mean ± std (sample std, n − 1) of each metric over the replicates (the swept keys in ``over``: seeds,
+    sequences) of every setting of the other swept keys, from the ``ok`` runs; ``n`` counts them. None when
+    nothing is replicated."""
+    swept, constant = split_overrides(runs)
+    replicates = [k for k in swept if k in over]
+    if not replicates:
+        return None
+    names, keys = _metric_names(runs, metrics), [k for k in swept if k not in over]
+    groups: dict[tuple, list[Run]] = {}
+    for run in runs:
+        groups.setdefault(tuple(run.overrides.get(k, "") for k in keys), []).append(run)
+    header = keys + names + ["n"]
+    lines = _constants_line(constant) + [f"mean ± std over {', '.join(replicates)}", "",
+                                         "| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    for setting, members in groups.items():
+        ok = [r for r in members if r.status == "ok"]
+        cells = list(setting)
+        for name in names:
+            values = [r.metrics[name] for r in ok if name in r.metrics and math.isfinite(r.metrics[name])]
+            if not values:
+                cells.append("–")
+            elif len(values) == 1:
+                cells.append(_fmt(values[0]))
+            else:
+                mean = sum(values) / len(values)
+                std = math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1))
+                cells.append(f"{_fmt(mean)} ± {_fmt(std)}")
+        lines.append("| " + " | ".join(cells + [f"{len(ok)}/{len(members)}"]) + " |")
     return "\n".join(lines)
 
 
@@ -213,6 +263,9 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out or args.sweep_dir)
     out.mkdir(parents=True, exist_ok=True)
     table = markdown_table(runs, args.metrics)
+    summary = summary_table(runs, args.metrics)
+    if summary is not None:
+        table = f"{summary}\n\nper run\n\n{table}"
     (out / "compare.md").write_text(table + "\n")
     write_csv(runs, out / "compare.csv", args.metrics)
     plots = plot_metric(runs, args.metric, out)

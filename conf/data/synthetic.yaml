@@ -29,4 +29,4 @@ camera_translation: 0.03
 camera_rotation_deg: 3.0
 n_lights: 2
 backgrounds: heldout    # heldout: only backgrounds AE training never sees | photos: every bundled photo
-seed: 0
+seed: ${seed}          # the run's seed: `-m seed=0,1,2` tracks three different sequences

@@ -5,3 +5,4 @@ hydra:
   sweeper:
     params:
       filter.alpha: 0,0.25,0.5,0.75,1
+      seed: 0,1,2        # three sequences (and filter seeds) per setting: compare reports mean ± std

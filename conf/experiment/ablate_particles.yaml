@@ -5,3 +5,4 @@ hydra:
   sweeper:
     params:
       filter.num_particles: 50,100,200,400
+      seed: 0,1,2        # three sequences (and filter seeds) per setting: compare reports mean ± std

@@ -5,3 +5,4 @@ hydra:
   sweeper:
     params:
       filter.rotation_sigma_deg: 2.5,5,10,20
+      seed: 0,1,2        # three sequences (and filter seeds) per setting: compare reports mean ± std

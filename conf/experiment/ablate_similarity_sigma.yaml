@@ -5,3 +5,4 @@ hydra:
   sweeper:
     params:
       filter.similarity_sigma: 0.03,0.05,0.075,0.1
+      seed: 0,1,2        # three sequences (and filter seeds) per setting: compare reports mean ± std

@@ -5,3 +5,4 @@ hydra:
   sweeper:
     params:
       filter: single_frame,rgb,rgbd,plusplus
+      seed: 0,1,2        # three sequences (and filter seeds) per setting: compare reports mean ± std
