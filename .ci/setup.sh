@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One-time set-up for `make test` / `make demo` on a fresh Debian machine: Debian GL libraries for headless
-# rendering, a .venv with rbpf installed editable (+ dev extras), and the OSMesa fallback when EGL fails.
+# rendering, a .venv with rbpf installed editable (+ dev and tensorboard extras), and the OSMesa fallback when EGL fails.
 # Idempotent: prints what it installs and skips what is already there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -36,9 +36,9 @@ if [ ! -x "$VENV/bin/python" ]; then
   echo "setup: creating $VENV with $($PYTHON --version 2>&1)"
   "$PYTHON" -m venv "$VENV"
 fi
-echo "setup: installing rbpf (editable, dev extras) into $VENV"
+echo "setup: installing rbpf (editable, dev + tensorboard extras) into $VENV"
 "$VENV/bin/python" -m pip install -q --upgrade pip
-"$VENV/bin/python" -m pip install -q -e ".[dev]"
+"$VENV/bin/python" -m pip install -q -e ".[dev,tensorboard]"  # tensorboard: the logger test runs, not skips
 
 # Which offscreen GL platform works? (EGL first; OSMesa as the fallback.)
 probe() {

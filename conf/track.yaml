@@ -11,11 +11,14 @@ defaults:
   - filter: rgb
   - preset: cpu
   - preset/track: ${preset}
+  - logger: csv            # | tensorboard | wandb | mlflow: per-frame diagnostics and metrics of each run
   - experiment: null
+  - hparams_search: null   # e.g. optuna_sigmas (hydra-optuna-sweeper, the optional extra rbpf[optuna])
 
 preset_name: ???          # set by the preset
 seed: 0
 device: cpu
+optimized_metric: add_auc # what `main` returns to a Hydra sweeper (e.g. Optuna); any key of metrics.json
 
 paths:
   outputs: outputs

@@ -44,6 +44,20 @@ optim:                    # Adam
 log:
   image_every: 500        # steps between image grids (input | target | reconstruction)
 
+ckpt_path: null           # start from this Lightning checkpoint (null → resume from the run's own last.ckpt when
+                          # `resume` and its configuration matches, else from scratch)
+
+callbacks:                # Lightning callbacks, each built from its _target_ (dirpath is the run's checkpoints/)
+  model_checkpoint:
+    _target_: lightning.pytorch.callbacks.ModelCheckpoint
+    save_last: true
+    every_n_train_steps: ${trainer.ckpt_every_n_steps}
+    save_top_k: 1
+    monitor: null
+  lr_monitor:
+    _target_: lightning.pytorch.callbacks.LearningRateMonitor
+    logging_interval: step
+
 codebook:
   build: true             # build the codebook at the end of training
   grid_step_deg: 10

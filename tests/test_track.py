@@ -201,3 +201,55 @@ def test_codebook_of_another_encoder_is_refused(trained_models, tmp_path):
 
     with pytest.raises(ValueError, match="not built with"):
         load_models(cfg, default_object())
+
+
+@pytest.mark.slow
+def test_tracking_multirun_logs_to_tensorboard_and_csv(tmp_path, track_overrides):
+    pytest.importorskip("tensorboard", reason="the optional extra rbpf[tensorboard] is not installed")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    sweep = tmp_path / "sweep"
+    proc = _run_cli(["-m", *track_overrides, "logger=tensorboard", "filter=rgb,single_frame", "track.max_frames=6",
+                     "output.plots=false", "evaluation.coverage=false", f"hydra.sweep.dir={sweep}"], REPO)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for job in ("0", "1"):
+        logs = sweep / job / "logs"
+        events = list(logs.glob("version_*/events.out.tfevents.*"))
+        assert events, f"no TensorBoard events in {logs}"
+        acc = EventAccumulator(str(events[0].parent))
+        acc.Reload()
+        tags = set(acc.Tags()["scalars"])
+        assert {"frame/max_similarity", "frame/step_ms", "add_auc"} <= tags
+        assert len(acc.Scalars("frame/step_ms")) == 6  # one point per tracked frame
+        rows = (next(logs.glob("version_*/metrics.csv"))).read_text().splitlines()
+        assert "add_auc" in rows[0] and len(rows) >= 7
+    from trainers.compare import collect_runs
+
+    assert [r.status for r in collect_runs(sweep)] == ["ok", "ok"]
+
+
+def test_a_logger_without_its_package_names_the_extra(monkeypatch):
+    import builtins
+
+    from trainers.jobs import make_loggers
+
+    real_import = builtins.__import__
+
+    def no_wandb(name, *args, **kwargs):
+        if name.startswith("wandb"):
+            raise ModuleNotFoundError("No module named 'wandb'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_wandb)
+    cfg = compose("track", ["logger=wandb"])
+    assert set(cfg.logger) == {"csv", "wandb"}
+    with pytest.raises(ModuleNotFoundError, match=r"logger.wandb needs the optional extra: pip install 'rbpf\[wandb\]'"):
+        make_loggers(cfg, "/tmp/unused")
+
+
+def test_the_optuna_search_composes_and_the_objective_is_returned():
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="the optional extra rbpf[optuna] is not installed")
+    cfg = compose("track", ["hparams_search=optuna_sigmas"], hydra_config=True)
+    params = cfg.hydra.sweeper.params
+    assert set(params) == {"filter.similarity_sigma", "filter.rotation_sigma_deg"}
+    assert cfg.hydra.sweeper.n_trials == 6 and cfg.optimized_metric == "add_auc"

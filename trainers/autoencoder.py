@@ -123,7 +123,6 @@ class AAEModule(pl.LightningModule):
         if code_loss is not None:
             self.log("train/recon_loss", rec_loss)
             self.log("train/code_loss", code_loss)
-        self.log("train/lr", self.lr * self.lr_factor(int(self.global_step)))
         if self.image_every and self.global_step % self.image_every == 0:
             self._log_grid(image_grid(inp, target, recon), "train")
         return loss

@@ -24,7 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from rbpf.io import write_json
 
-__all__ = ["one_line", "config_hash", "MANIFEST", "write_manifest", "read_manifest", "run_task", "FailedJobsExit",
+__all__ = ["make_loggers", "one_line", "config_hash", "MANIFEST", "write_manifest", "read_manifest", "run_task", "FailedJobsExit",
            "Terminated"]
 
 log = logging.getLogger(__name__)
@@ -112,3 +112,34 @@ class FailedJobsExit(Callback):
             print(f"multirun: {len(bad)} of {len(manifests)} jobs failed or did not finish (see their "
                   f"{MANIFEST} under {sweep})", file=sys.stderr)
             sys.exit(1)
+
+
+#: The optional extra (pyproject) each logger needs.
+_LOGGER_EXTRAS = {"TensorBoardLogger": "tensorboard", "WandbLogger": "wandb", "MLFlowLogger": "mlflow"}
+
+
+def make_loggers(cfg: DictConfig, run_dir: str | Path) -> list:
+    """The Lightning loggers of the ``logger`` group (one ``_target_`` per entry), writing under ``run_dir``.
+
+    Raises:
+        ModuleNotFoundError: in one line, naming the optional extra to install, when a logger's package is
+            missing.
+    """
+    from hydra.utils import instantiate
+
+    loggers = []
+    for name, node in (cfg.get("logger") or {}).items():
+        target = str(node.get("_target_", ""))
+        kwargs = {"save_dir": str(run_dir)}
+        if target.endswith("MLFlowLogger"):
+            kwargs = {}  # MLflow stores runs under its tracking_uri
+        try:
+            loggers.append(instantiate(node, **kwargs))
+        except Exception as err:  # Hydra wraps the ModuleNotFoundError of a missing package
+            cause = err.__cause__ or err
+            extra = _LOGGER_EXTRAS.get(target.rsplit(".", 1)[-1])
+            if extra and isinstance(cause, (ModuleNotFoundError, ImportError)) or "not installed" in str(cause):
+                raise ModuleNotFoundError(f"logger.{name} needs the optional extra: pip install 'rbpf[{extra}]' "
+                                          f"(or choose logger=csv)") from None
+            raise
+    return loggers

@@ -47,7 +47,7 @@ from rbpf.objects import load_object
 from rbpf.rotations import egocentric_to_allocentric
 from rbpf.tracking import (DiagnosticsRecorder, DistributionSnapshot, EvaluationRecorder, OverlayRecorder,
                            StandInBoxes, run_sequence)
-from trainers.jobs import run_task
+from trainers.jobs import make_loggers, run_task
 
 log = logging.getLogger(__name__)
 
@@ -130,6 +130,17 @@ def filter_settings(cfg: DictConfig) -> tuple[dict, dict | None]:
     return values, source
 
 
+def validate(cfg: DictConfig) -> None:
+    """Check the filter and box settings before any model is loaded or frame read (one-line errors)."""
+    values, _ = filter_settings(cfg)
+    if values.get("variant") != "single_frame":
+        FilterConfig.from_dict(values)
+    bx = cfg.boxes
+    StandInBoxes(bx.min_visib_fract, bx.centre_noise, bx.scale_noise, bx.seed)
+    if cfg.track.max_frames is not None and int(cfg.track.max_frames) < 1:
+        raise TrackError(f"track.max_frames must be null or >= 1, got {cfg.track.max_frames}")
+
+
 def build_tracker(cfg: DictConfig, encoder, codebook, obj, obj_id: int, renderer_fn):
     """The tracker of ``cfg.filter.variant``: :class:`PoseRBPF` or :class:`SingleFrameEstimator`.
 
@@ -179,6 +190,7 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    validate(cfg)
     torch.manual_seed(int(cfg.seed))
     obj = load_object(OmegaConf.to_container(cfg.object, resolve=True))
     variant = str(cfg.filter.variant)
@@ -243,11 +255,46 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
             _plots(run_dir, variant, evaluation, snapshot.snapshot, codebook)
         if overlay is not None and overlay.images:
             viz.write_animation(overlay.images, run_dir / "overlay.gif", fps=float(cfg.output.overlay_fps))
+        log_to_loggers(make_loggers(cfg, run_dir), cfg, metrics, diagnostics.rows)
         write_json(run_dir / "metrics.json", _json_safe(metrics))
         return metrics
     finally:
         if renderer is not None:
             renderer.close()
+
+
+#: Per-frame diagnostics logged as series (step = frame index).
+_FRAME_SERIES = ("ess", "max_similarity", "entropy", "unique", "lost", "step_ms")
+
+
+def log_to_loggers(loggers: list, cfg: DictConfig, metrics: dict, rows: list[dict]) -> None:
+    """The run's config (as hyper-parameters), its per-frame diagnostics (``frame/<name>``, step = frame) and
+    its scalar metrics (step = number of frames) to the Lightning loggers of the ``logger`` group, so tracking
+    sweeps land in the experiment tracker training uses."""
+    if not loggers:
+        return
+    params = {k: v for k, v in _flatten(OmegaConf.to_container(cfg, resolve=True)).items()
+              if not k.startswith(("paths/", "hydra/"))}
+    scalars = {k: float(v) for k, v in _flatten(metrics).items()
+               if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and "coverage" not in k}
+    for logger in loggers:
+        logger.log_hyperparams(params)
+        for row in rows:
+            values = {f"frame/{k}": float(row[k]) for k in _FRAME_SERIES if row.get(k, "") != ""}
+            if values:
+                logger.log_metrics(values, step=int(row["frame"]))
+        logger.log_metrics(scalars, step=len(rows))
+        logger.finalize("success")
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}/"))
+        elif not isinstance(v, (list, tuple)):
+            out[f"{prefix}{k}"] = v
+    return out
 
 
 def _evaluate(cfg, records, gt, visib, views, obj, renderer_fn, spec):
@@ -290,21 +337,29 @@ def _plots(run_dir: Path, variant: str, evaluation, snapshot, codebook) -> None:
 
 
 # -- Hydra ----------------------------------------------------------------------------------------------
-def run_job(cfg: DictConfig, run_dir: str | Path, multirun: bool) -> int:
-    """:func:`track` under the failure policy of :func:`trainers.jobs.run_task`; logs the headline metrics."""
+def run_job(cfg: DictConfig, run_dir: str | Path, multirun: bool) -> tuple[int, dict | None]:
+    """:func:`track` under the failure policy of :func:`trainers.jobs.run_task`; logs the headline metrics.
+    Returns the exit code and the metrics (None when the job failed)."""
     code, metrics = run_task("track", track, cfg, run_dir, multirun)
     if metrics is not None:
         keys = ("add_auc", "adds_auc", "add_acc_10", "rot_err_deg", "trans_err_cm", "n_lost", "reinit_count", "fps")
         log.info("metrics\n%s", json.dumps({k: metrics.get(k) for k in keys} | {"run_dir": str(run_dir)}, indent=2))
-    return code
+    return code, metrics
 
 
 @hydra.main(config_path="../conf", config_name="track", version_base="1.3")
-def main(cfg: DictConfig) -> None:
+def main(cfg: DictConfig) -> float | None:
+    """Returns ``metrics[optimized_metric]`` (NaN for a failed job), the objective of a Hydra sweeper such
+    as Optuna (``hydra/sweeper=optuna``, see conf/experiment/optuna_sigmas.yaml)."""
     hc = HydraConfig.get()
-    code = run_job(cfg, hc.runtime.output_dir, hc.mode == RunMode.MULTIRUN)
+    code, metrics = run_job(cfg, hc.runtime.output_dir, hc.mode == RunMode.MULTIRUN)
     if code:
         sys.exit(code)
+    name = cfg.get("optimized_metric")
+    if name is None:
+        return None
+    value = None if metrics is None else metrics.get(str(name))
+    return float(value) if isinstance(value, (int, float)) and value is not None else float("nan")
 
 
 if __name__ == "__main__":

@@ -38,16 +38,16 @@ from omegaconf import DictConfig, OmegaConf
 from datamodules.render_ae import RenderAEDataModule
 from rbpf.autoencoder import load_autoencoder, save_autoencoder, topk_for_size
 from rbpf.codebook import CanonicalView, Codebook, CodebookMismatchError, codebook_key, codebook_spread, collapse_warning
-from rbpf.io import write_json
+from rbpf.io import load_torch, write_json
 from rbpf.objects import load_object
 from rbpf.rotations import EulerGrid
 from trainers.autoencoder import AAEModule
-from trainers.jobs import Terminated, run_task
+from trainers.jobs import Terminated, make_loggers, run_task
 
 log = logging.getLogger(__name__)
 
 __all__ = ["main", "train", "train_key", "reusable", "build_view", "resolve_topk", "build_datamodule",
-           "build_module", "make_loggers"]
+           "build_module", "build_callbacks", "validate", "models_lock"]
 
 #: Trainer keys that change nothing about the trained weights (left out of the train key).
 _NON_TRAINING_KEYS = ("enable_progress_bar", "log_every_n_steps", "ckpt_every_n_steps", "val_check_interval")
@@ -97,19 +97,6 @@ def build_module(cfg: DictConfig, obj) -> AAEModule:
                      o.schedule, int(o.warmup_steps), int(cfg.trainer.max_steps), float(o.min_lr_ratio),
                      train_key(cfg, obj, with_max_steps=False), float(cfg.loss.code_weight),
                      float(cfg.loss.code_temperature), cfg.loss.code_zoom, bool(cfg.loss.code_zoom_input))
-
-
-def make_loggers(cfg: DictConfig, run_dir: Path) -> list:
-    kind = cfg.logger.kind
-    if kind == "csv":
-        return [pl.loggers.CSVLogger(run_dir, name="logs")]
-    if kind == "tensorboard":
-        try:
-            return [pl.loggers.TensorBoardLogger(run_dir, name="logs"), pl.loggers.CSVLogger(run_dir, name="logs")]
-        except ModuleNotFoundError as exc:
-            raise ModuleNotFoundError(f"logger=tensorboard needs the tensorboard package ({exc}); "
-                                      "pip install tensorboard, or use logger=csv") from None
-    raise ValueError(f"logger.kind must be 'csv' or 'tensorboard', got {kind!r}")
 
 
 @contextmanager
@@ -168,6 +155,17 @@ def reusable(cfg: DictConfig, obj, view: CanonicalView, key: str) -> dict | None
     if metrics.get("train_key") != key:
         metrics = {"object": obj.name, "preset": cfg.preset_name, "train_key": key}
     return metrics | out | {"reused": True}
+
+
+def build_callbacks(cfg: DictConfig, ckpt_dir: Path) -> list:
+    """The Lightning callbacks of ``callbacks`` (one ``_target_`` each); checkpoints go to ``ckpt_dir``."""
+    from hydra.utils import instantiate
+
+    out = []
+    for node in (cfg.get("callbacks") or {}).values():
+        extra = {"dirpath": str(ckpt_dir)} if str(node.get("_target_", "")).endswith("ModelCheckpoint") else {}
+        out.append(instantiate(node, **extra))
+    return out
 
 
 def _resume_checkpoint(ckpt_dir: Path, resume_key: str) -> tuple[Path, int] | None:
@@ -242,14 +240,16 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
     module, dm = build_module(cfg, obj), build_datamodule(cfg, obj, view)
 
     tk = OmegaConf.to_container(cfg.trainer, resolve=True)
-    ckpt_every = int(tk.pop("ckpt_every_n_steps"))
+    tk.pop("ckpt_every_n_steps")  # read by callbacks.model_checkpoint
     ckpt_dir = run_dir / "checkpoints"
-    checkpoint = pl.callbacks.ModelCheckpoint(dirpath=ckpt_dir, save_last=True, every_n_train_steps=ckpt_every,
-                                              save_top_k=1, monitor=None)
     last = ckpt_dir / "last.ckpt"
     trainer = pl.Trainer(**tk, max_epochs=-1, check_val_every_n_epoch=None, default_root_dir=run_dir,
-                         logger=make_loggers(cfg, run_dir), callbacks=[checkpoint, _CheckpointOnSigterm(last)])
-    resume = _resume_checkpoint(ckpt_dir, module.resume_key) if cfg.resume else None
+                         logger=make_loggers(cfg, run_dir),
+                         callbacks=build_callbacks(cfg, ckpt_dir) + [_CheckpointOnSigterm(last)])
+    if cfg.get("ckpt_path"):
+        resume = (Path(cfg.ckpt_path), int(load_torch(cfg.ckpt_path, "ckpt_path checkpoint").get("global_step", 0)))
+    else:
+        resume = _resume_checkpoint(ckpt_dir, module.resume_key) if cfg.resume else None
     ckpt_path = str(resume[0]) if resume is not None else None
     dm.resume_step = resume[1] if resume is not None else 0
     metrics_path = run_dir / "metrics.json"
