@@ -37,8 +37,7 @@ from omegaconf import DictConfig, OmegaConf
 from datamodules.bop import BopSequence, read_estimates, write_estimates
 from datamodules.synthetic import SequenceConfig, synthetic_scene
 from rbpf import viz
-from rbpf.autoencoder import load_autoencoder
-from rbpf.codebook import Codebook, CodebookMismatchError, codebook_key, codebook_spread, collapse_warning
+from rbpf.api import load_models as _load_models
 from rbpf.evaluation import CoverageSpec, evaluate_sequence, vsd_errors
 from rbpf.filter import FilterConfig, MeshDepthRenderer, NoisyGroundTruthSource, PoseRBPF, SingleFrameSource
 from rbpf.filter.single_frame import SingleFrameEstimator
@@ -63,32 +62,18 @@ class TrackError(RuntimeError):
 
 # -- inputs ---------------------------------------------------------------------------------------------
 def load_models(cfg: DictConfig, obj, device="cpu"):
-    """The encoder and codebook of ``paths.models``; the codebook must have been built with this encoder for
-    this mesh (its provenance key).
+    """:func:`rbpf.api.load_models` of ``paths.models``; a missing file names the training command.
 
     Raises:
-        TrackError: a file is missing (the message names the training command) or the codebook mismatches.
+        TrackError: a file is missing. CodebookMismatchError: the codebook belongs to another encoder / mesh.
     """
     models = Path(cfg.paths.models)
-    enc_path, book_path = models / "encoder.pt", models / "codebook.pt"
-    for path in (enc_path, book_path):
+    for path in (models / "encoder.pt", models / "codebook.pt"):
         if not path.is_file():
             raise TrackError(f"missing {path}: train the encoder and its codebook first with "
                              f"`python -m trainers.train object={cfg.object.name} preset={cfg.preset_name}`"
                              f" (or set paths.models)")
-    encoder = load_autoencoder(enc_path, device)
-    book = Codebook.load(book_path)
-    if book.view.size != encoder.hparams()["input_size"]:
-        raise TrackError(f"{book_path}: codebook view is {book.view.size}² but the encoder takes "
-                         f"{encoder.hparams()['input_size']}²")
-    if book.key != codebook_key(obj, book.view, book.grid, encoder):
-        raise CodebookMismatchError(f"{book_path} was not built with {enc_path} for object {obj.name!r} "
-                                    f"(provenance key differs); rebuild it with python -m trainers.codebook")
-    spread = book.meta.get("spread") or codebook_spread(book.codes)
-    warning = collapse_warning(spread, f"{obj.name} ({book_path})")
-    if warning:
-        log.warning(warning)
-    return encoder, book
+    return _load_models(models, obj, device)
 
 
 def sequence_config(cfg: DictConfig) -> SequenceConfig:

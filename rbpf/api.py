@@ -1,0 +1,202 @@
+"""The streaming Python API: load a trained object once, then feed it camera frames one by one.
+
+    from rbpf import Tracker
+
+    tracker = Tracker.load("outputs/models/default/cpu", variant="rgbd")
+    result = tracker.step(image, K, depth=depth, box=(x0, y0, x1, y1))   # the first frame needs a box
+    while ...:
+        result = tracker.step(image, K, depth=depth)                     # box only to (re-)start
+        if result.ok: use(result.R, result.t)
+
+No Hydra, no files written. Poses are object-to-camera in the OpenCV camera frame, metres, in the mesh file's
+own frame (a re-centred object's poses are converted back, see :func:`rbpf.objects.pose_to_mesh_frame`).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from rbpf.autoencoder import AutoEncoder, load_autoencoder
+from rbpf.camera import Intrinsics
+from rbpf.codebook import Codebook, CodebookMismatchError, codebook_key, codebook_spread, collapse_warning
+from rbpf.filter import FilterConfig, MeshDepthRenderer, PoseRBPF
+from rbpf.filter.single_frame import SingleFrameEstimator
+from rbpf.frame import Frame
+from rbpf.objects import ObjectModel, default_object, load_object, pose_to_mesh_frame
+
+__all__ = ["Tracker", "TrackResult", "load_models"]
+
+log = logging.getLogger(__name__)
+
+
+def load_models(models_dir: str | Path, obj: ObjectModel, device="cpu") -> tuple[AutoEncoder, Codebook]:
+    """The encoder and codebook of ``models_dir`` (``encoder.pt``, ``codebook.pt``), checked against each other
+    and ``obj``: the codebook must have been built with this encoder for this mesh (its provenance key). Warns
+    when the codebook is collapsed.
+
+    Raises:
+        FileNotFoundError: a file is missing. CodebookMismatchError / ValueError: they do not belong together.
+    """
+    models = Path(models_dir)
+    enc_path, book_path = models / "encoder.pt", models / "codebook.pt"
+    for path in (enc_path, book_path):
+        if not path.is_file():
+            raise FileNotFoundError(f"missing {path}: train the encoder and its codebook first "
+                                    "(python -m trainers.train object=<name> preset=<preset>)")
+    encoder = load_autoencoder(enc_path, device)
+    book = Codebook.load(book_path)
+    if book.view.size != encoder.hparams()["input_size"]:
+        raise ValueError(f"{book_path}: codebook view is {book.view.size}² but the encoder takes "
+                         f"{encoder.hparams()['input_size']}²")
+    if book.key != codebook_key(obj, book.view, book.grid, encoder):
+        raise CodebookMismatchError(f"{book_path} was not built with {enc_path} for object {obj.name!r} "
+                                    f"(provenance key differs); rebuild it with python -m trainers.codebook")
+    warning = collapse_warning(book.meta.get("spread") or codebook_spread(book.codes), f"{obj.name} ({book_path})")
+    if warning:
+        log.warning(warning)
+    return encoder, book
+
+
+@dataclass
+class TrackResult:
+    """One frame's output of :meth:`Tracker.step`.
+
+    Args:
+        R, t: object-to-camera rotation and translation (metres), in the mesh file's frame; None when there is
+            nothing to report (no box yet, or the ``single_frame`` / ``gt_box`` variant without a box).
+        lost: the tracker flags a failure (it re-starts from the next box it is given).
+        score: best cosine similarity of the frame's RoIs to the codebook (None without an estimate).
+        diagnostics: ``ess``, ``entropy``, ``unique``, ``initialized``, per-stage ``timings`` (seconds).
+
+    Shape: R (3, 3) float64, t (3,) float64
+    """
+
+    R: np.ndarray | None
+    t: np.ndarray | None
+    lost: bool
+    score: float | None
+    diagnostics: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """A pose is reported and the tracker does not flag it as lost."""
+        return self.R is not None and not self.lost
+
+    @property
+    def pose(self) -> np.ndarray | None:
+        """The 4×4 object-to-camera transform, or None."""
+        if self.R is None:
+            return None
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = self.R, self.t
+        return T
+
+
+class Tracker:
+    """A PoseRBPF variant (or the single-frame baseline) with its encoder and codebook, fed frame by frame.
+
+    Args:
+        tracker: a :class:`rbpf.filter.PoseRBPF` or :class:`rbpf.filter.single_frame.SingleFrameEstimator`.
+        obj: the tracked object (its ``origin_offset`` converts poses back to the mesh's frame).
+    """
+
+    def __init__(self, tracker, obj: ObjectModel, renderer=None) -> None:
+        self.tracker, self.object, self._renderer = tracker, obj, renderer
+
+    @classmethod
+    def load(cls, models_dir: str | Path, variant: str = "rgb", obj: ObjectModel | dict | str | None = None,
+             device: str = "cpu", **settings) -> "Tracker":
+        """Build a tracker from a trained models folder.
+
+        Args:
+            models_dir: folder with ``encoder.pt`` and ``codebook.pt`` (``paths.models`` of ``trainers.train``).
+            variant: ``rgb``, ``rgbd``, ``gt_box`` (a box every frame) or ``single_frame``. (``plusplus`` needs
+                an external pose source: build :class:`rbpf.filter.PoseRBPF` directly.)
+            obj: the object: an :class:`ObjectModel`, an object config mapping (``conf/object/*.yaml``), a mesh
+                path, or None for the built-in default object.
+            device: ``cpu`` or ``cuda``.
+            settings: :class:`rbpf.filter.FilterConfig` fields (e.g. ``num_particles=100``); the defaults are
+                the dataclass's.
+
+        Raises:
+            ValueError: an unknown setting, a bad value, or models of another object.
+        """
+        if variant == "plusplus":
+            raise ValueError("variant 'plusplus' needs a pose source: build rbpf.filter.PoseRBPF(config, encoder, "
+                             "codebook, pose_source=...) directly")
+        model = cls._object(obj)
+        encoder, book = load_models(models_dir, model, device)
+        if variant == "single_frame":
+            allowed = {"similarity_sigma", "lost_threshold", "box_fill", "bf16_encoder"}
+            unknown = sorted(set(settings) - allowed)
+            if unknown:
+                raise ValueError(f"single_frame settings: unknown keys {unknown}; expected a subset of {sorted(allowed)}")
+            defaults = FilterConfig()
+            s = {k: settings.get(k, getattr(defaults, k)) for k in allowed}
+            tracker = SingleFrameEstimator(encoder, book, s["similarity_sigma"], s["lost_threshold"], s["box_fill"],
+                                           s["bf16_encoder"], device)
+            return cls(tracker, model)
+        config = FilterConfig.from_dict({**settings, "variant": variant, "device": device})
+        renderer = depth_renderer = None
+        if variant == "rgbd":
+            from rbpf.render import Renderer
+
+            renderer = Renderer(config.depth_size, config.depth_size)
+            depth_renderer = MeshDepthRenderer(renderer, model)
+        return cls(PoseRBPF(config, encoder, book, depth_renderer=depth_renderer), model, renderer)
+
+    @staticmethod
+    def _object(obj) -> ObjectModel:
+        if obj is None:
+            return default_object()
+        if isinstance(obj, ObjectModel):
+            return obj
+        if isinstance(obj, (str, Path)):
+            return load_object({"name": Path(obj).stem, "path": str(obj)})
+        return load_object(dict(obj))
+
+    def step(self, image: np.ndarray, K, depth: np.ndarray | None = None, box=None) -> TrackResult:
+        """Track one frame.
+
+        Args:
+            image: ``(H, W, 3)`` uint8 RGB.
+            K: 3×3 intrinsic matrix (array-like) or :class:`rbpf.camera.Intrinsics`.
+            depth: ``(H, W)`` float metres (0 / NaN = missing), for ``rgbd``.
+            box: ``(x0, y0, x1, y1)`` pixels of the object: needed on the first frame and to re-start after a
+                failure; ``gt_box`` and ``single_frame`` need it every frame.
+        """
+        image = np.asarray(image)
+        if not isinstance(K, Intrinsics):
+            K = Intrinsics.from_matrix(K, image.shape[1], image.shape[0])
+        est = self.tracker.step(Frame(image, K, depth), box)
+        if est is None:
+            return TrackResult(None, None, bool(self.tracker.lost), None)
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = est.R.double().cpu().numpy(), est.t.double().cpu().numpy()
+        if np.any(self.object.origin_offset):
+            T = pose_to_mesh_frame(T, self.object.origin_offset)
+        d = dict(est.diagnostics)
+        return TrackResult(T[:3, :3], T[:3, 3], bool(est.lost), float(d.pop("max_similarity")), d)
+
+    def reset(self) -> None:
+        """Forget the state: the next frame needs a box again."""
+        if isinstance(self.tracker, PoseRBPF):
+            self.tracker.state = None
+        self.tracker.lost = False
+
+    def close(self) -> None:
+        """Release the depth renderer (rgbd)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __enter__(self) -> "Tracker":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,74 @@
+"""The streaming Python API (rbpf.Tracker): 20 frames of the test sequence tracked from a script that never
+imports Hydra, poses compared with the ground truth; the result type and the bad-input errors."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+SCRIPT = """
+import json, sys
+import numpy as np
+from rbpf import Tracker
+from datamodules.bop import BopSequence
+
+scene, models, variant = sys.argv[1:4]
+seq = BopSequence.from_scene_dir(scene, obj_id=1)
+out = {"t_err": [], "lost": [], "rows": 0}
+with Tracker.load(models, variant=variant, num_particles=50, init_hypotheses=100) as tracker:
+    for i in range(20):
+        frame = seq[i]
+        gt = frame.annotation(1)
+        result = tracker.step(frame.image, frame.intrinsics.K, depth=frame.depth, box=gt.box if i == 0 else None)
+        out["rows"] += result.R is not None
+        out["lost"].append(result.lost)
+        out["t_err"].append(float(np.linalg.norm(result.t - gt.pose[:3, 3])))
+        assert np.allclose(result.R @ result.R.T, np.eye(3), atol=1e-5) and result.pose.shape == (4, 4)
+out["hydra_imported"] = sorted(m for m in sys.modules if m.split(".")[0] in ("hydra", "omegaconf"))
+print(json.dumps(out))
+"""
+
+
+def _scene(sequence_cache: Path) -> Path:
+    return next(sequence_cache.rglob("sequence_config.json")).parent
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["rgb", "rgbd"])
+def test_python_api_tracks_twenty_frames_without_hydra(trained_models, sequence_cache, variant):
+    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(_scene(sequence_cache)), str(trained_models), variant],
+                          cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["hydra_imported"] == []
+    assert out["rows"] == 20
+    # measured (fixture encoder, 50 particles): median translation error 1.4 cm rgb, 0.9 cm rgbd; floor 4 cm
+    assert np.median(out["t_err"]) < 0.04, out["t_err"]
+
+
+def test_result_and_bad_inputs(trained_models):
+    from rbpf import Tracker, TrackResult
+
+    res = TrackResult(np.eye(3), np.array([0.0, 0.0, 0.5]), False, 0.9)
+    assert res.ok and res.pose[2, 3] == 0.5 and not TrackResult(None, None, False, None).ok
+    with pytest.raises(ValueError, match="unknown keys"):
+        Tracker.load(trained_models, num_particle=10)
+    with pytest.raises(ValueError, match="needs a pose source"):
+        Tracker.load(trained_models, variant="plusplus")
+    with pytest.raises(FileNotFoundError, match="encoder.pt"):
+        Tracker.load(trained_models.parent / "nothing_here")
+    tracker = Tracker.load(trained_models, num_particles=8, init_hypotheses=8)
+    image = np.zeros((120, 160, 3), np.uint8)
+    K = [[200.0, 0, 79.5], [0, 200.0, 59.5], [0, 0, 1]]
+    first = tracker.step(image, K)  # no box yet: nothing to report
+    assert first.R is None and first.score is None
+    with pytest.raises(ValueError, match="uint8"):
+        tracker.step(image.astype(np.float32), K, box=(40, 30, 100, 90))
+    assert tracker.step(image, K, box=(40, 30, 100, 90)).R is not None
+    tracker.reset()
+    assert tracker.step(image, K).R is None
