@@ -1,5 +1,5 @@
 # Tracking: python -m trainers.track filter=<rgb|rgbd|plusplus|gt_box|single_frame> object=<name>
-#           preset=<smoke|cpu|paper> data=<synthetic|synthetic_easy|synthetic_hard|ycbv|tless|ycb_video>
+#           preset=<smoke|cpu|paper> data=<synthetic|synthetic_easy|synthetic_hard|ycbv|tless|ycb_video|video>
 # Sweeps:   python -m trainers.track -m experiment=<ablate_particles|ablate_variants|...> [hydra/launcher=joblib]
 # Reads the encoder + codebook of paths.models (train them with python -m trainers.train object=... preset=...),
 # tracks one sequence and writes estimates.csv (BOP results format), metrics.json, diagnostics.csv,
@@ -34,6 +34,9 @@ track:
 # optionally jittered; the filter never sees ground truth otherwise. A frame whose visible fraction is below
 # min_visib_fract (e.g. fully occluded) has no box, like a detector miss.
 boxes:
+  source: annotations     # annotations (the stand-in below) | first (boxes.first) | csv | bop (boxes.file)
+  first: null             # [x0, y0, x1, y1] pixels: the first frame's box (a video without any annotation)
+  file: null              # detections: CSV im_id,x0,y0,x1,y1[,score] or BOP detections JSON
   kind: obj               # obj: the whole silhouette, as an amodal detector gives (its size is the depth
                           # prior of re-initialisation, so a half-hidden object does not look twice as far)
                           # | visib: box of the visible mask (BOP readers; YCB-Video's -box.txt is its one box)
@@ -51,8 +54,9 @@ evaluation:
   distribution_frame: null   # frame index of the rotation-distribution plot (null → middle frame)
 
 output:
-  save_overlay: false     # overlay.gif: GT box red, particle RoIs green, model rendered at the estimate
-  overlay_every: 1        # every n-th frame into the GIF
+  save_overlay: false     # overlay.mp4: GT box red, particle RoIs green, model rendered at the estimate
+  overlay_format: mp4     # mp4: streamed frame by frame (any length) | gif: held in memory (short sequences)
+  overlay_every: 1        # every n-th frame into the overlay
   overlay_fps: 10.0
   plots: true             # auc_add.png, auc_adds.png, coverage.png, rotation_distribution.png
 

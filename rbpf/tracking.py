@@ -30,8 +30,9 @@ from rbpf.evaluation import CoverageSpec, FrameRecord, frame_coverage
 from rbpf.filter.estimate import Estimate
 from rbpf.frame import Frame, ObjectAnnotation
 from rbpf.io import atomic_path
+from rbpf.rotations import matrix_to_quaternion
 
-__all__ = ["STAGES", "Tracker", "BoxSource", "StandInBoxes", "FrameResult", "Callback", "run_sequence",
+__all__ = ["STAGES", "Tracker", "BoxSource", "StandInBoxes", "FirstFrameBox", "DetectionBoxes", "FrameResult", "Callback", "run_sequence",
            "DiagnosticsRecorder", "EvaluationRecorder", "DistributionSnapshot", "OverlayRecorder"]
 
 #: Per-stage timings a tracker may report in ``Estimate.diagnostics["timings"]`` (seconds), in table order.
@@ -104,6 +105,40 @@ class StandInBoxes:
             return None
         size = size * max(1.0 + self.scale_noise * scale, 0.2)
         return np.concatenate((centre - 0.5 * size, centre + 0.5 * size))
+
+
+class FirstFrameBox:
+    """A box for the first frame only (the user's click): the filter starts from it and then tracks alone; after
+    a failure it keeps predicting (there is no box to re-start from).
+
+    Shape: box (4,) ``(x0, y0, x1, y1)``
+    """
+
+    def __init__(self, box) -> None:
+        self.box, self.used = np.asarray(box, dtype=np.float64).reshape(4), False
+
+    def __call__(self, frame: Frame, annotation: ObjectAnnotation | None) -> np.ndarray | None:
+        if self.used:
+            return None
+        self.used = True
+        return self.box
+
+
+class DetectionBoxes:
+    """Boxes of a detector, per image id (e.g. from :mod:`datamodules.detections`); a frame without a detection
+    gets None. The tracker decides what a box is for (:meth:`rbpf.filter.PoseRBPF.step`): to start, to re-start
+    after a failure (when lost with no detection it keeps predicting and re-starts from the next one), or every
+    frame for ``gt_box`` / ``single_frame``.
+
+    Args:
+        boxes: ``{im_id: (x0, y0, x1, y1)}``.
+    """
+
+    def __init__(self, boxes: dict) -> None:
+        self.boxes = {int(k): np.asarray(v, dtype=np.float64).reshape(4) for k, v in boxes.items()}
+
+    def __call__(self, frame: Frame, annotation: ObjectAnnotation | None) -> np.ndarray | None:
+        return self.boxes.get(int(frame.im_id))
 
 
 @dataclass
@@ -193,19 +228,26 @@ def run_sequence(tracker: Tracker, frames: Sequence[Frame] | Iterable[Frame], bo
 
 
 class DiagnosticsRecorder(Callback):
-    """Per-frame diagnostics rows (box, estimate, ESS, max similarity, entropy, distinct distributions, lost,
-    re-initialised, visible fraction, step and per-stage milliseconds) → :meth:`write` as CSV."""
+    """One row per frame, annotated or not (box, the pose as ``tx ty tz`` metres and quaternion ``qw qx qy qz`` in
+    the model frame, ESS, max similarity, entropy, distinct distributions, lost, re-initialised, visible fraction,
+    step and per-stage milliseconds) → :meth:`write` as CSV."""
 
-    COLUMNS = ("frame", "im_id", "has_box", "has_estimate", "ess", "max_similarity", "entropy", "unique", "lost",
-               "reinit", "visib_fract", "step_ms") + tuple(f"{s}_ms" for s in STAGES)
+    COLUMNS = ("frame", "im_id", "has_box", "has_estimate", "tx", "ty", "tz", "qw", "qx", "qy", "qz", "ess",
+               "max_similarity", "entropy", "unique", "lost", "reinit", "visib_fract", "step_ms") \
+        + tuple(f"{s}_ms" for s in STAGES)
 
     def __init__(self) -> None:
         self.rows: list[dict] = []
 
     def on_frame(self, tracker: Tracker, result: FrameResult) -> None:
         d, ann, rec = result.diagnostics, result.annotation, result.record
+        pose = {}
+        if rec.R is not None:
+            q = matrix_to_quaternion(torch.as_tensor(rec.R, dtype=torch.float64)).tolist()
+            pose = dict(zip(("tx", "ty", "tz"), (round(float(v), 6) for v in rec.t)),
+                        **dict(zip(("qw", "qx", "qy", "qz"), (round(v, 8) for v in q))))
         self.rows.append({"frame": result.index, "im_id": result.frame.im_id, "has_box": result.box is not None,
-                          "has_estimate": result.estimate is not None, "ess": d.get("ess", ""),
+                          "has_estimate": result.estimate is not None, **pose, "ess": d.get("ess", ""),
                           "max_similarity": d.get("max_similarity", ""), "entropy": d.get("entropy", ""),
                           "unique": d.get("unique", ""), "lost": rec.lost, "reinit": rec.reinit,
                           "visib_fract": "" if ann is None or ann.visib_fract is None else ann.visib_fract,
@@ -264,19 +306,22 @@ class DistributionSnapshot(Callback):
 
 class OverlayRecorder(Callback):
     """Overlay images of every ``every``-th frame: the annotated box, the tracker's RoIs, the model rendered
-    at the estimate and a status line (see :func:`rbpf.viz.tracking_overlay`).
+    at the estimate and a status line (see :func:`rbpf.viz.tracking_overlay`); kept in ``images``, or written
+    frame by frame to ``stream`` (e.g. :class:`rbpf.viz.VideoStream`, closed at the end).
 
     Args:
         obj: the tracked :class:`rbpf.objects.ObjectModel`.
         renderer_fn: returns the shared :class:`rbpf.render.Renderer`.
         every: frame stride.
+        stream: anything with ``write(image)`` and ``close()``, or None.
     """
 
-    def __init__(self, obj, renderer_fn: Callable, every: int = 1) -> None:
+    def __init__(self, obj, renderer_fn: Callable, every: int = 1, stream=None) -> None:
         if int(every) < 1:
             raise ValueError(f"overlay every must be >= 1, got {every}")
-        self.obj, self.renderer_fn, self.every = obj, renderer_fn, int(every)
+        self.obj, self.renderer_fn, self.every, self.stream = obj, renderer_fn, int(every), stream
         self.images: list[np.ndarray] = []
+        self.written = 0
 
     def on_frame(self, tracker: Tracker, result: FrameResult) -> None:
         from rbpf import viz
@@ -291,6 +336,14 @@ class OverlayRecorder(Callback):
             out = self.renderer_fn().render([(self.obj, T)], frame.intrinsics)
             render = (out.color, out.depth)
         text = f"#{result.index} sim {rec.score:.2f}" + (" LOST" if rec.lost else "") + (" reinit" if rec.reinit else "")
-        self.images.append(viz.tracking_overlay(frame.image, gt_box=None if ann is None else ann.box,
-                                                particle_boxes=tracker.particle_boxes(frame, result.box),
-                                                render=render, text=text))
+        image = viz.tracking_overlay(frame.image, gt_box=None if ann is None else ann.box,
+                                     particle_boxes=tracker.particle_boxes(frame, result.box), render=render, text=text)
+        if self.stream is not None:  # written now, not held (a 2,000-frame video would need gigabytes)
+            self.stream.write(image)
+        else:
+            self.images.append(image)
+        self.written += 1
+
+    def on_end(self, tracker: Tracker, results: list[FrameResult]) -> None:
+        if self.stream is not None:
+            self.stream.close()

@@ -7,6 +7,7 @@ Convention:
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -18,6 +19,7 @@ __all__ = [
     "blend_render",
     "tracking_overlay",
     "write_animation",
+    "VideoStream",
     "accuracy_curve",
     "plot_auc_curves",
     "plot_coverage_curves",
@@ -93,6 +95,43 @@ def tracking_overlay(image: np.ndarray, gt_box=None, particle_boxes=None, render
         cv2.putText(out, text, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 2, cv2.LINE_AA)
         cv2.putText(out, text, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     return out
+
+
+class VideoStream:
+    """An MP4 written frame by frame (OpenCV ``VideoWriter``, ``mp4v``): nothing is held in memory. The file
+    appears under its name only when :meth:`close` finishes it (written as ``.<name>.partial.mp4`` before).
+
+    Shape: write (H, W, 3) uint8 RGB, every frame the size of the first
+    """
+
+    def __init__(self, path: str | Path, fps: float = 10.0) -> None:
+        self.path, self.fps = Path(path), float(fps)
+        if self.path.suffix.lower() != ".mp4":
+            raise ValueError(f"VideoStream writes .mp4 files, got {self.path}")
+        self.partial = self.path.with_name(f".{self.path.stem}.partial.mp4")
+        self.writer, self.size, self.frames = None, None, 0
+
+    def write(self, image: np.ndarray) -> None:
+        h, w = image.shape[:2]
+        if self.writer is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.writer = cv2.VideoWriter(str(self.partial), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
+            if not self.writer.isOpened():
+                raise RuntimeError(f"OpenCV cannot write MP4 video to {self.partial} (no mp4v encoder?)")
+            self.size = (w, h)
+        if (w, h) != self.size:
+            raise ValueError(f"VideoStream {self.path}: frame is {w}x{h}, the video {self.size[0]}x{self.size[1]}")
+        self.writer.write(cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR))
+        self.frames += 1
+
+    def close(self) -> Path | None:
+        """Finish the file; returns its path (None when nothing was written)."""
+        if self.writer is None:
+            return None
+        self.writer.release()
+        self.writer = None
+        os.replace(self.partial, self.path)
+        return self.path
 
 
 def write_animation(frames: Sequence[np.ndarray], path: str | Path, fps: float = 10.0) -> Path:

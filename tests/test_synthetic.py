@@ -162,17 +162,19 @@ def test_yaml_configs_match_code():
     from hydra.utils import instantiate
 
     raw = OmegaConf.to_container(OmegaConf.load(CONF / "synthetic.yaml"))
+    assert raw.pop("seed") == "${seed}"  # the run's seed (track.yaml), 0 by default
     assert SequenceConfig.from_mapping(raw) == SequenceConfig()  # 1:1, same defaults
     with initialize_config_dir(config_dir=str(CONF.parent), version_base=None):
         for name in ("easy", "hard"):
-            cfg = compose(overrides=[f"+data=synthetic_{name}"]).data
+            cfg = compose(overrides=[f"+data=synthetic_{name}", "+seed=0"]).data
             assert instantiate(cfg) == SequenceConfig.from_preset(name)
         assert SequenceConfig.from_preset("medium") == SequenceConfig()
         assert set(PRESETS) == {"easy", "medium", "hard"}
         from datamodules.bop import BopSequence as Bop
+        from datamodules.video import VideoSequence
         from datamodules.ycbv import YcbvSequence
 
-        for name, target in (("ycbv", Bop), ("tless", Bop), ("ycb_video", YcbvSequence)):
+        for name, target in (("ycbv", Bop), ("tless", Bop), ("ycb_video", YcbvSequence), ("video", VideoSequence)):
             cfg = OmegaConf.load(CONF / f"{name}.yaml")
             params = set(inspect.signature(target).parameters)
             keys = set(cfg) - {"_target_"}

@@ -122,7 +122,7 @@ def test_track_end_to_end_outputs(track_overrides, tmp_path):
                                               "output.overlay_every=2"])
     metrics = track(cfg, tmp_path)
     for name in ("estimates.csv", "metrics.json", "diagnostics.csv", "distances.npz", "auc_add.png", "auc_adds.png",
-                 "coverage.png", "rotation_distribution.png", "overlay.gif"):
+                 "coverage.png", "rotation_distribution.png", "overlay.mp4"):
         assert (tmp_path / name).is_file() and (tmp_path / name).stat().st_size > 0, name
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert {"add_auc", "adds_auc", "add_acc_10", "adds_acc_10", "rot_err_deg", "trans_err_cm", "n_frames", "n_lost",
@@ -253,3 +253,65 @@ def test_the_optuna_search_composes_and_the_objective_is_returned():
     params = cfg.hydra.sweeper.params
     assert set(params) == {"filter.similarity_sigma", "filter.rotation_sigma_deg"}
     assert cfg.hydra.sweeper.n_trials == 6 and cfg.optimized_metric == "add_auc"
+
+
+
+def _read_video(path) -> int:
+    import cv2
+
+    cap, n = cv2.VideoCapture(str(path)), 0
+    while cap.read()[0]:
+        n += 1
+    cap.release()
+    return n
+
+
+@pytest.mark.slow
+def test_tracking_a_video_without_annotations_from_detections_with_gaps(tmp_path, track_overrides, sequence_cache):
+    import csv
+
+    import cv2
+    import yaml
+
+    from datamodules.bop import BopSequence
+
+    scene = next(sequence_cache.rglob("sequence_config.json")).parent
+    seq = BopSequence.from_scene_dir(scene, obj_id=1)
+    clip = tmp_path / "clip"  # a user's folder: the video, its intrinsics, detections, no annotation files
+    clip.mkdir()
+    K = seq[0].intrinsics
+    (clip / "camera.yaml").write_text(yaml.safe_dump({"fx": K.fx, "fy": K.fy, "cx": K.cx, "cy": K.cy}))
+    writer = cv2.VideoWriter(str(clip / "clip.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (K.width, K.height))
+    with (clip / "detections.csv").open("w", newline="") as f:
+        rows = csv.writer(f)
+        rows.writerow(["im_id", "x0", "y0", "x1", "y1", "score"])
+        for i in range(12):
+            frame = seq[i]
+            writer.write(cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR))
+            if not 3 <= i < 8:  # a detector that misses frames 3-7
+                rows.writerow([i, *frame.annotation(1).box.round(2).tolist(), 0.9])
+    writer.release()
+    overrides = [o for o in track_overrides if not o.startswith("data")] + [
+        "data=video", f"data.path={clip / 'clip.mp4'}", f"data.intrinsics={clip / 'camera.yaml'}",
+        "boxes.source=csv", f"boxes.file={clip / 'detections.csv'}", "output.save_overlay=true", "filter=rgb"]
+    metrics = track(compose("track", overrides), tmp_path / "run")
+    assert metrics["n_frames_tracked"] == 12 and metrics["n_frames_annotated"] == 0 and "add_auc" not in metrics
+    diag = list(csv.DictReader((tmp_path / "run" / "diagnostics.csv").open()))
+    assert [int(r["im_id"]) for r in diag] == list(range(12))  # every frame has a row
+    assert all(r["has_estimate"] == "True" and r["tz"] != "" for r in diag)  # predicted through the gap too
+    assert [r["has_box"] for r in diag].count("True") == 7
+    assert len(read_estimates(tmp_path / "run" / "estimates.csv")) == 12
+    assert _read_video(tmp_path / "run" / "overlay.mp4") == 12  # the streamed overlay plays back
+
+
+def test_first_frame_box_and_detection_box_sources():
+    from rbpf.camera import Intrinsics
+    from rbpf.frame import Frame
+    from rbpf.tracking import DetectionBoxes, FirstFrameBox
+
+    frames = [Frame(np.zeros((40, 60, 3), np.uint8), Intrinsics(50.0, 50.0, 29.5, 19.5, 60, 40), im_id=i)
+              for i in range(3)]
+    first = FirstFrameBox([1, 2, 30, 20])
+    assert first(frames[0], None).tolist() == [1, 2, 30, 20] and first(frames[1], None) is None
+    det = DetectionBoxes({0: [1, 2, 30, 20], 2: [3, 4, 20, 30]})
+    assert det(frames[1], None) is None and det(frames[2], None).tolist() == [3, 4, 20, 30]

@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     results: dict[str, dict] = {}
     print(f"[demo] 2/3 tracking with {', '.join(args.variants)}", flush=True)
     for variant in args.variants:
-        overlay = ["output.save_overlay=true"] if variant == args.variants[-1] else []
+        overlay = ["output.save_overlay=true", "output.overlay_format=gif"] if variant == args.variants[-1] else []
         cfg = compose_config("track", common + [f"filter={variant}", "data=synthetic"] + overlay + args.track)
         run_dir = out / "runs" / variant
         if run_dir.exists():

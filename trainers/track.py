@@ -41,11 +41,11 @@ from rbpf.api import load_models as _load_models
 from rbpf.evaluation import CoverageSpec, evaluate_sequence, vsd_errors
 from rbpf.filter import FilterConfig, MeshDepthRenderer, NoisyGroundTruthSource, PoseRBPF, SingleFrameSource
 from rbpf.filter.single_frame import SingleFrameEstimator
-from rbpf.io import write_json
+from rbpf.io import atomic_path, write_json
 from rbpf.objects import load_object
 from rbpf.rotations import egocentric_to_allocentric
-from rbpf.tracking import (DiagnosticsRecorder, DistributionSnapshot, EvaluationRecorder, OverlayRecorder,
-                           StandInBoxes, run_sequence)
+from rbpf.tracking import (DetectionBoxes, DiagnosticsRecorder, DistributionSnapshot, EvaluationRecorder,
+                           FirstFrameBox, OverlayRecorder, StandInBoxes, run_sequence)
 from trainers.jobs import make_loggers, run_task
 
 log = logging.getLogger(__name__)
@@ -98,6 +98,9 @@ def open_sequence(cfg: DictConfig, obj, renderer=None):
         seq = BopSequence.from_scene_dir(scene, obj_id=1, box=cfg.boxes.kind)
         obj_id = 1 if cfg.track.obj_id is None else int(cfg.track.obj_id)
         return seq, obj_id, seq.scene_id
+    if target.endswith("VideoSequence"):  # a user's own footage: no ground truth, one object
+        seq = hydra.utils.instantiate(cfg.data)
+        return seq, 1 if cfg.track.obj_id is None else int(cfg.track.obj_id), seq.scene_id
     obj_id = int(cfg.track.obj_id if cfg.track.obj_id is not None else data["obj_id"])
     kwargs = {"obj_id": obj_id}
     if obj.origin_offset.any():
@@ -115,6 +118,31 @@ def filter_settings(cfg: DictConfig) -> tuple[dict, dict | None]:
     return values, source
 
 
+#: Where boxes come from (``boxes.source``).
+BOX_SOURCES = ("annotations", "first", "csv", "bop")
+
+
+def build_boxes(cfg: DictConfig, scene_id: int, obj_id: int):
+    """The box source of ``boxes.source``: the dataset's annotated boxes (a detector stand-in), the first
+    frame's box given on the command line (``boxes.first=[x0,y0,x1,y1]``), or a detections file
+    (``boxes.file``: a CSV, or BOP detections JSON filtered by scene and object)."""
+    from datamodules.detections import read_bop_detections, read_detections_csv
+
+    bx = cfg.boxes
+    source = str(bx.source)
+    if source == "annotations":
+        return StandInBoxes(bx.min_visib_fract, bx.centre_noise, bx.scale_noise, bx.seed)
+    if source == "first":
+        if bx.first is None or len(bx.first) != 4:
+            raise TrackError(f"boxes.source=first needs boxes.first=[x0,y0,x1,y1] (pixels), got {bx.first}")
+        return FirstFrameBox([float(v) for v in bx.first])
+    if bx.file is None:
+        raise TrackError(f"boxes.source={source} needs boxes.file=<detections file>")
+    table = read_detections_csv(bx.file) if source == "csv" else read_bop_detections(bx.file, scene_id, obj_id)
+    log.info("boxes: %d detections from %s", len(table), bx.file)
+    return DetectionBoxes(table)
+
+
 def validate(cfg: DictConfig) -> None:
     """Check the filter and box settings before any model is loaded or frame read (one-line errors)."""
     values, _ = filter_settings(cfg)
@@ -122,6 +150,10 @@ def validate(cfg: DictConfig) -> None:
         FilterConfig.from_dict(values)
     bx = cfg.boxes
     StandInBoxes(bx.min_visib_fract, bx.centre_noise, bx.scale_noise, bx.seed)
+    if bx.source not in BOX_SOURCES:
+        raise TrackError(f"boxes.source must be one of {BOX_SOURCES}, got {bx.source!r}")
+    if cfg.output.overlay_format not in ("gif", "mp4"):
+        raise TrackError(f"output.overlay_format must be 'gif' or 'mp4', got {cfg.output.overlay_format!r}")
     if cfg.track.max_frames is not None and int(cfg.track.max_frames) < 1:
         raise TrackError(f"track.max_frames must be null or >= 1, got {cfg.track.max_frames}")
 
@@ -203,41 +235,53 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
         snapshot = DistributionSnapshot(n // 2 if cfg.evaluation.distribution_frame is None
                                         else int(cfg.evaluation.distribution_frame))
         callbacks = [evaluation_cb, diagnostics, snapshot]
-        overlay = OverlayRecorder(obj, renderer_fn, int(cfg.output.overlay_every)) if cfg.output.save_overlay else None
-        callbacks += [overlay] if overlay is not None else []
-        bx = cfg.boxes
-        boxes = StandInBoxes(bx.min_visib_fract, bx.centre_noise, bx.scale_noise, bx.seed)
+        overlay = None
+        if cfg.output.save_overlay:
+            stream = viz.VideoStream(run_dir / "overlay.mp4", float(cfg.output.overlay_fps)) \
+                if cfg.output.overlay_format == "mp4" else None
+            overlay = OverlayRecorder(obj, renderer_fn, int(cfg.output.overlay_every), stream)
+            callbacks.append(overlay)
+        boxes = build_boxes(cfg, scene_id, obj_id)
         progress = lambda it: tqdm(it, total=n, desc=f"track {obj.name} {variant}", unit="frame",
                                    disable=not cfg.track.progress)
         results = run_sequence(tracker, seq, boxes, obj_id, callbacks, max_frames=n, progress=progress)
         records = evaluation_cb.records
-        if not records:
-            raise TrackError(f"object {obj_id} is not annotated in any of the {n} tracked frames")
-        evaluation = _evaluate(cfg, records, np.stack(evaluation_cb.gt), evaluation_cb.visib, evaluation_cb.views,
-                               obj, renderer_fn, spec)
-        metrics = dict(evaluation.metrics)
-        boxed = [r for r, v in zip(records, evaluation_cb.visib) if v >= float(cfg.boxes.min_visib_fract)]
-        metrics["lost_visible_share"] = float(np.mean([r.lost for r in boxed])) if boxed else None
+        evaluation = None
+        if records:  # metrics only where ground truth exists
+            evaluation = _evaluate(cfg, records, np.stack(evaluation_cb.gt), evaluation_cb.visib,
+                                   evaluation_cb.views, obj, renderer_fn, spec)
+            metrics = dict(evaluation.metrics)
+            boxed = [r for r, v in zip(records, evaluation_cb.visib) if v >= float(cfg.boxes.min_visib_fract)]
+            metrics["lost_visible_share"] = float(np.mean([r.lost for r in boxed])) if boxed else None
+        else:
+            log.info("no ground truth of object %d in the %d tracked frames: poses and diagnostics only", obj_id,
+                     len(results))
+            steps = [r.step_s for r in results]
+            metrics = {"fps": len(steps) / sum(steps) if sum(steps) > 0 else None,
+                       "n_lost": int(sum(r.record.lost for r in results)),
+                       "n_estimates": int(sum(r.estimate is not None for r in results))}
         metrics.update({
             "variant": variant, "num_particles": None if variant == "single_frame" else int(cfg.filter.num_particles),
-            "object": obj.name, "preset": cfg.preset_name, "n_frames_tracked": n,
+            "object": obj.name, "preset": cfg.preset_name, "n_frames_tracked": len(results),
+            "n_frames_annotated": len(records),
             "encoder": {"path": str(Path(cfg.paths.models) / "encoder.pt"),
                         "global_step": encoder.extra.get("global_step"),
                         "input_size": encoder.hparams()["input_size"], "grid_step_deg": codebook.grid.step_deg,
                         "codebook_key": codebook.key[:16]},
             "sequence": str(getattr(seq, "scene_dir", cfg.data.get("_target_"))),
-            "coverage": evaluation.coverage,
+            "coverage": None if evaluation is None else evaluation.coverage,
         })
         # Estimates are in the model frame; written in the frame of the sequence's own ground truth.
         # every tracked frame with an estimate gets a row, annotated or not (metrics use the annotated ones)
         write_estimates(run_dir / "estimates.csv", [r.record for r in results], scene_id, obj_id,
                         getattr(seq, "origin_offset", None))
         diagnostics.write(run_dir / "diagnostics.csv")
-        np.savez(run_dir / "distances.npz", add=evaluation.add, adds=evaluation.adds,
-                 im_id=np.array([r.im_id for r in records]), lost=np.array([r.lost for r in records]),
-                 diameter=obj.diameter)
-        if cfg.output.plots:
-            _plots(run_dir, variant, evaluation, snapshot.snapshot, codebook)
+        if evaluation is not None:
+            with atomic_path(run_dir / "distances.npz") as tmp, tmp.open("wb") as f:
+                np.savez(f, add=evaluation.add, adds=evaluation.adds, im_id=np.array([r.im_id for r in records]),
+                         lost=np.array([r.lost for r in records]), diameter=obj.diameter)
+            if cfg.output.plots:
+                _plots(run_dir, variant, evaluation, snapshot.snapshot, codebook)
         if overlay is not None and overlay.images:
             viz.write_animation(overlay.images, run_dir / "overlay.gif", fps=float(cfg.output.overlay_fps))
         log_to_loggers(make_loggers(cfg, run_dir), cfg, metrics, diagnostics.rows)

@@ -1,0 +1,82 @@
+"""2D detections from files, as ``{im_id: (x0, y0, x1, y1)}`` for :class:`rbpf.tracking.DetectionBoxes`.
+
+- CSV: header ``im_id,x0,y0,x1,y1[,score]`` (``frame`` is accepted for ``im_id``), boxes edge to edge in this
+  project's pixel convention; frames without a row have no detection. Several rows of one frame: the highest
+  score wins.
+- BOP detections JSON (the BOP challenge's default detections): a list of ``{scene_id, image_id, category_id,
+  bbox: [x, y, w, h], score}``, COCO boxes (top-left corner, pixel edges at integers), filtered by scene and
+  object; the highest score per image wins.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["read_detections_csv", "read_bop_detections"]
+
+
+def _keep_best(table: dict, im_id: int, box: np.ndarray, score: float) -> None:
+    if im_id not in table or score > table[im_id][1]:
+        table[im_id] = (box, score)
+
+
+def read_detections_csv(path: str | Path) -> dict[int, np.ndarray]:
+    """Boxes per image id from a detections CSV (see the module docstring).
+
+    Raises:
+        FileNotFoundError / ValueError: in one line, naming the file, the row and what was expected.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"missing {path}: expected a detections CSV with columns im_id,x0,y0,x1,y1[,score]")
+    table: dict = {}
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        fields = set(reader.fieldnames or [])
+        key = "im_id" if "im_id" in fields else "frame"
+        missing = {key, "x0", "y0", "x1", "y1"} - fields
+        if missing:
+            raise ValueError(f"{path}: missing columns {sorted(missing)}; expected im_id,x0,y0,x1,y1[,score]")
+        for line, row in enumerate(reader, start=2):
+            try:
+                box = np.array([float(row[k]) for k in ("x0", "y0", "x1", "y1")])
+                im_id, score = int(row[key]), float(row.get("score") or 1.0)
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}: line {line} must hold numbers, got {dict(row)}") from None
+            if not np.isfinite(box).all() or box[2] <= box[0] or box[3] <= box[1]:
+                raise ValueError(f"{path}: line {line}: box {box.tolist()} needs x1 > x0 and y1 > y0")
+            _keep_best(table, im_id, box, score)
+    return {k: v[0] for k, v in table.items()}
+
+
+def read_bop_detections(path: str | Path, scene_id: int, obj_id: int) -> dict[int, np.ndarray]:
+    """Boxes per image id of one object in one scene from a BOP detections JSON.
+
+    Raises:
+        FileNotFoundError / ValueError: in one line, naming the file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"missing {path}: expected a BOP detections JSON")
+    try:
+        entries = json.loads(path.read_text())
+    except ValueError as err:
+        raise ValueError(f"{path} is not valid JSON ({err})") from None
+    if not isinstance(entries, list):
+        raise ValueError(f"{path}: expected a list of {{scene_id, image_id, category_id, bbox, score}}")
+    table: dict = {}
+    for i, e in enumerate(entries):
+        try:
+            if int(e["scene_id"]) != int(scene_id) or int(e["category_id"]) != int(obj_id):
+                continue
+            x, y, w, h = (float(v) for v in e["bbox"])
+            im_id, score = int(e["image_id"]), float(e.get("score", 1.0))
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"{path}: entry {i} must have scene_id, image_id, category_id, bbox [x, y, w, h]") from None
+        if w > 0 and h > 0:  # COCO edges at integers → pixel centres at integers (rbpf.camera)
+            _keep_best(table, im_id, np.array([x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5]), score)
+    return {k: v[0] for k, v in table.items()}

@@ -1,0 +1,157 @@
+"""A user's own footage: a video file or an image folder (RGB), an optional depth folder, intrinsics from a
+small YAML / JSON file — no ground truth. Frames stream one at a time (a video is never held in memory).
+
+Intrinsics file (YAML or JSON), one of::
+
+    fx: 572.4   fy: 573.6   cx: 325.3   cy: 242.0      # [width, height: checked against the images]
+    K: [[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]]
+    cam_K: [572.4, 0, 325.3, 0, 573.6, 242.0, 0, 0, 1]  # BOP style, row-major
+
+Convention: ``im_id`` is the frame's position in the video / folder (0-based); depth images are 16-bit PNGs
+(or float TIFFs) in sensor units, metres = raw · ``depth_scale``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import imageio.v3 as iio
+import numpy as np
+import yaml
+
+from rbpf.camera import Intrinsics
+from rbpf.frame import Frame
+
+__all__ = ["VideoSequence", "read_intrinsics", "VIDEO_EXTENSIONS", "IMAGE_EXTENSIONS"]
+
+VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+def read_intrinsics(source, width: int, height: int) -> Intrinsics:
+    """Intrinsics from a YAML / JSON file or a mapping (``fx fy cx cy`` | ``K`` 3×3 | ``cam_K`` 9 numbers).
+
+    Raises:
+        FileNotFoundError / ValueError: in one line, naming the file and the expected keys.
+    """
+    where = "intrinsics"
+    if isinstance(source, (str, Path)):
+        path = Path(source)
+        if not path.is_file():
+            raise FileNotFoundError(f"missing {path}: expected camera intrinsics (fx, fy, cx, cy) as YAML or JSON")
+        where = str(path)
+        try:
+            source = json.loads(path.read_text()) if path.suffix == ".json" else yaml.safe_load(path.read_text())
+        except (ValueError, yaml.YAMLError) as err:
+            raise ValueError(f"{path} is not valid YAML / JSON ({str(err).splitlines()[0]})") from None
+    if not isinstance(source, dict):
+        raise ValueError(f"{where}: expected a mapping with fx, fy, cx, cy (or K / cam_K), got {type(source).__name__}")
+    try:
+        if "K" in source or "cam_K" in source:
+            K = np.asarray(source.get("K", source.get("cam_K")), dtype=np.float64).reshape(3, 3)
+        else:
+            K = np.array([[source["fx"], 0, source["cx"]], [0, source["fy"], source["cy"]], [0, 0, 1]], dtype=np.float64)
+    except (KeyError, ValueError, TypeError) as err:
+        raise ValueError(f"{where}: expected fx, fy, cx, cy (numbers) or K (3×3) or cam_K (9 numbers); "
+                         f"{type(err).__name__}: {err}") from None
+    for key, actual in (("width", width), ("height", height)):
+        if key in source and int(source[key]) != actual:
+            raise ValueError(f"{where}: {key} is {source[key]} but the images are {width}x{height}: intrinsics "
+                             "of another resolution (scale fx, fy, cx, cy with the image)")
+    return Intrinsics.from_matrix(K, width, height)
+
+
+class VideoSequence:
+    """Frames of a video file or an image folder with intrinsics and optional depth; no annotations.
+
+    Args:
+        path: a video file (``.mp4``, ``.avi``, … read by OpenCV) or a folder of images (sorted by name).
+        intrinsics: YAML / JSON file or mapping (see the module docstring).
+        depth: folder of depth images (sorted by name, one per frame), or None.
+        depth_scale: metres per depth unit (0.001 for millimetre PNGs).
+        scene_id: the ``scene_id`` written into results.
+
+    Shape: frames (H, W, 3) uint8 RGB; depth (H, W) float32 metres
+    """
+
+    def __init__(self, path: str | Path, intrinsics, depth: str | Path | None = None, depth_scale: float = 0.001,
+                 scene_id: int = 0) -> None:
+        self.path, self.scene_id = Path(path), int(scene_id)
+        if not self.path.exists():
+            raise FileNotFoundError(f"missing {self.path}: expected a video file ({', '.join(VIDEO_EXTENSIONS)}) "
+                                    "or a folder of images")
+        if not float(depth_scale) > 0:
+            raise ValueError(f"depth_scale must be > 0 (metres per depth unit), got {depth_scale}")
+        self.depth_scale = float(depth_scale)
+        if self.path.is_dir():
+            self.images = sorted(p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS)
+            if not self.images:
+                raise FileNotFoundError(f"{self.path} holds no images ({', '.join(IMAGE_EXTENSIONS)})")
+            self._count = len(self.images)
+            first = self._read_image(0)
+        else:
+            if self.path.suffix.lower() not in VIDEO_EXTENSIONS:
+                raise ValueError(f"{self.path}: unsupported video type {self.path.suffix!r}; expected one of "
+                                 f"{VIDEO_EXTENSIONS} or an image folder")
+            self.images = None
+            cap = self._open()
+            ok, bgr = cap.read()
+            self._count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+            cap.release()
+            if not ok:
+                raise ValueError(f"{self.path}: OpenCV cannot decode this video")
+            first = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        self.height, self.width = first.shape[:2]
+        self.K = read_intrinsics(intrinsics, self.width, self.height)
+        self.depths = None
+        if depth is not None:
+            folder = Path(depth)
+            if not folder.is_dir():
+                raise FileNotFoundError(f"missing {folder}: expected a folder of depth images, one per frame")
+            self.depths = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".png", ".tif", ".tiff"))
+            if len(self.depths) < self._count:
+                raise ValueError(f"{folder} has {len(self.depths)} depth images for {self._count} frames")
+
+    def _open(self):
+        cap = cv2.VideoCapture(str(self.path))
+        if not cap.isOpened():
+            raise ValueError(f"{self.path}: OpenCV cannot open this video")
+        return cap
+
+    def _read_image(self, index: int) -> np.ndarray:
+        image = iio.imread(self.images[index])
+        if image.ndim == 2:
+            image = np.repeat(image[..., None], 3, axis=2)
+        if image.dtype != np.uint8:
+            raise ValueError(f"{self.images[index]}: expected an 8-bit RGB image, got {image.dtype}")
+        return np.ascontiguousarray(image[..., :3])
+
+    def _frame(self, index: int, image: np.ndarray) -> Frame:
+        depth = None
+        if self.depths is not None:
+            raw = iio.imread(self.depths[index])
+            depth = (raw.astype(np.float64) * self.depth_scale).astype(np.float32)
+        return Frame(image, self.K, depth, [], scene_id=self.scene_id, im_id=index)
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __iter__(self) -> Iterator[Frame]:
+        if self.images is not None:
+            for i in range(self._count):
+                yield self._frame(i, self._read_image(i))
+            return
+        cap = self._open()
+        try:
+            index = 0
+            while True:
+                ok, bgr = cap.read()
+                if not ok:
+                    break
+                yield self._frame(index, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+                index += 1
+        finally:
+            cap.release()
