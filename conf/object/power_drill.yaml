@@ -6,4 +6,4 @@ missing_texture: uniform
 uniform_color: [0.2, 0.35, 0.75]
 symmetry: null
 textured: null
-recentre: false      # its origin lies 9.3 cm from the box centre (load warns); true moves it there (retrain)
+recentre: true       # its origin lies 9.3 cm from the box centre: rendered about the box centre (poses converted)
