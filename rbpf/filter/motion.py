@@ -94,6 +94,7 @@ class BlurOperators:
 
     The elevation blur reads the sheet itself (``elevation``) and, for the few rows within the kernel radius of
     a pole (``pole_out_rows``), the half-turn-rolled sheet (its ``pole_rows``, weighted by ``elevation_rolled``).
+    ``radius`` is the kernel radius r in bins (taps at offsets ``-r..r``).
 
     Shape: azimuth (n_a, n_a), elevation (n_e, n_e), elevation_rolled (Q, P), pole_rows (P,), pole_out_rows (Q,),
         inplane (n_g, n_g)
@@ -106,6 +107,7 @@ class BlurOperators:
     pole_rows: Tensor
     pole_out_rows: Tensor
     inplane: Tensor
+    radius: int
 
 
 def rotation_blur_operators(grid: EulerGrid, sigma_deg: float, truncate: float = 3.0, dtype=torch.float32,
@@ -125,7 +127,8 @@ def rotation_blur_operators(grid: EulerGrid, sigma_deg: float, truncate: float =
     out_rows = torch.nonzero(rolled.abs().sum(1) > 0).flatten()  # … by these rows (both near the poles)
     mats = (_circulant(n_a, taps), fold[:, :n_e], rolled[out_rows][:, rows], _circulant(n_g, taps).T)
     a, e, e_rolled, g = (o.to(dtype=dtype, device=device).contiguous() for o in mats)
-    return BlurOperators(grid.shape, a, e, e_rolled, rows.to(device), out_rows.to(device), g)
+    return BlurOperators(grid.shape, a, e, e_rolled, rows.to(device), out_rows.to(device), g,
+                         (taps.numel() - 1) // 2)
 
 
 def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor | None = None,
@@ -137,6 +140,11 @@ def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor |
     sheet. The operator keeps constants constant; each distribution's total mass is then restored exactly
     (bins within the kernel radius of a pole, where the Euler grid covers a rotation many times, would
     otherwise gain or lose a little).
+
+    Distributions that are exactly zero outside a narrow azimuth range (at most half a turn with the kernel
+    radius on both sides; typical after a few frames, when far bins have underflowed to 0) are blurred only
+    within a box around their support (:func:`_windowed_blur`); the others take the dense products. Both give
+    the same result up to float rounding, and all-zero distributions stay zero.
 
     Args:
         distributions: non-negative distributions (any scale).
@@ -150,6 +158,145 @@ def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor |
     U, M = distributions.shape
     if M != n_a * n_e * n_g:
         raise ValueError(f"distributions have {M} bins, the blur is for a {ops.shape} grid")
+    if out is None:
+        out = torch.empty_like(distributions)
+    if U == 0:
+        return out
+    x = distributions.contiguous()
+    slabs = x.view(U, n_a, n_e * n_g)  # one (elevation × in-plane) slab per azimuth
+    r = ops.radius
+    # a few bins of each slab first: when these alone already span too many azimuths, go dense at once
+    if not _fits(slabs[:, :, ::_PROBE_STRIDE].amax(2) > 0, r).any():
+        return _dense_blur(x, ops, out, workspace)
+    # the sum of each slab (a product with ones: at memory speed) is > 0 exactly where a bin is (bins ≥ 0)
+    a_held = (torch.mv(x.view(U * n_a, -1), x.new_ones(n_e * n_g)).view(U, n_a) > 0).cpu()
+    nonzero = a_held.any(1)
+    windowed = nonzero & _fits(a_held, r)
+    if windowed.any() and _windowed_blur(x, ops, out, torch.nonzero(windowed).flatten(), a_held[windowed]):
+        dense = nonzero & ~windowed
+    else:
+        dense = nonzero
+    if dense.all():
+        return _dense_blur(x, ops, out, workspace)
+    out.index_fill_(0, torch.nonzero(~nonzero).flatten().to(x.device), 0.0)  # all-zero distributions stay zero
+    if dense.any():
+        rows = torch.nonzero(dense).flatten().to(x.device)
+        out.index_copy_(0, rows, _dense_blur(x.index_select(0, rows), ops, workspace=workspace))
+    return out
+
+
+#: the stride of the first look at each azimuth slab (a prime: the few bins read spread over the slab)
+_PROBE_STRIDE = 331
+#: the largest box, as a share of the grid, that the windowed blur takes on (beyond, the dense products are faster)
+_MAX_BOX = 1 / 3
+
+
+def _periodic_support(mask: Tensor) -> tuple[Tensor, Tensor]:
+    """The shortest circular range of each row covering its True entries: first index and length (0 and 0
+    for an empty row). Deterministic (the first of equally long gaps is cut).
+
+    Shape: mask (U, n) bool → (U,), (U,) int64
+    """
+    U, n = mask.shape
+    pos = torch.arange(2 * n)
+    # the next True at or after each position of the doubled row
+    nxt = torch.where(torch.cat((mask, mask), 1), pos, 2 * n).flip(1).cummin(1).values.flip(1)
+    gap = torch.where(mask, nxt[:, 1:n + 1] - pos[:n] - 1, -1)  # run of False after each True
+    longest, after = gap.max(1)
+    empty = ~mask.any(1)
+    start = torch.where(empty, 0, (after + longest + 1) % n)
+    return start, torch.where(empty, 0, n - longest)
+
+
+def _fits(held: Tensor, r: int) -> Tensor:
+    """Whether each row's circular support, dilated by ``r`` on both sides, spans at most half the circle.
+
+    Shape: held (U, n) bool → (U,) bool (CPU)
+    """
+    _, width = _periodic_support(held.cpu())
+    return width + 2 * r <= held.shape[1] // 2
+
+
+def _periodic_window(held: Tensor, r: int) -> Tensor:
+    """Indices of a window of common length (at most n) per row covering its True entries dilated by ``r``,
+    wrapping around. Shape: held (B, n) bool, no row empty → (B, L) int64"""
+    n = held.shape[1]
+    start, width = _periodic_support(held)
+    return (start[:, None] - r + torch.arange(min(n, int(width.max()) + 2 * r))) % n
+
+
+def _segments(window: Tensor) -> list[tuple[slice, slice]]:
+    """A circular window (consecutive indices mod n, as from :func:`_periodic_window`) as at most two plain
+    ranges: pairs (range on the axis, range in the window)."""
+    start, L = int(window[0]), window.numel()
+    first = min(L, int(window.max()) + 1 - start)
+    pieces = [(slice(start, start + first), slice(0, first))]
+    return pieces + ([(slice(0, L - first), slice(first, L))] if first < L else [])
+
+
+def _windowed_blur(x: Tensor, ops: BlurOperators, out: Tensor, rows: Tensor, a_held: Tensor) -> bool:
+    """The blur of distributions ``rows`` computed only over a box that contains each one's support dilated by
+    the kernel radius r — its own azimuth window, and elevation and in-plane windows shared by the batch —
+    written into ``out`` (zeros outside the box). Returns False, leaving ``out`` untouched, when the box exceeds
+    ``_MAX_BOX`` of the grid.
+
+    Outside the box the result is exactly zero, and only bins of the box hold mass, so the 1-D operators
+    restricted to the window indices (``op[w][:, w]``, wrap-around included) give the dense result. Rows within r
+    of a pole also reach the half-turn-rolled sheet: that share goes to the box shifted by half a turn in azimuth
+    and in-plane angle, disjoint from the box as its azimuth window spans at most half a turn.
+
+    Args:
+        x: all distributions (contiguous).
+        out: the result buffer of all distributions.
+        rows: the distributions to blur, none all-zero, each with azimuth support + 2r at most half a turn.
+        a_held: which of their azimuths hold mass.
+
+    Shape: x (U, M), out (U, M), rows (B,) int64 (CPU), a_held (B, n_a) bool (CPU)
+    """
+    n_a, n_e, n_g = ops.shape
+    r, dev, B = ops.radius, x.device, rows.numel()
+    a = _periodic_window(a_held, r).to(dev)  # (B, L_a), per distribution
+    slabs = (rows.to(dev)[:, None] * n_a + a).flatten()  # (B·L_a,): one (n_e, n_g) slab per azimuth
+    box = x.view(-1, n_e * n_g).index_select(0, slabs).view(B * a.shape[1], n_e, n_g)
+    line_mass = box.view(B, -1, n_e, n_g).sum(1)  # (B, n_e, n_g)
+    mass_in = line_mass.sum((1, 2))
+    g = _periodic_window((line_mass.sum((0, 1)) > 0).cpu()[None], r)[0]  # (L_g,), shared
+    e_rows = torch.nonzero(line_mass.sum((0, 2)) > 0).flatten().cpu()
+    e = slice(max(int(e_rows[0]) - r, 0), min(int(e_rows[-1]) + r, n_e - 1) + 1)  # shared
+    L_a, L_e, L_g = a.shape[1], e.stop - e.start, g.numel()
+    if L_a * L_e * L_g > _MAX_BOX * n_a * n_e * n_g:
+        return False
+    # the in-plane product onto the window's columns (it reads whole lines: bins outside the window are 0)
+    y = torch.bmm(box[:, e], ops.inplane[:, g.to(dev)].expand(B * L_a, n_g, L_g)).view(B, L_a, L_e * L_g)
+    azimuth = ops.azimuth[a[:, :, None], a[:, None, :]]  # (B, L_a, L_a)
+    y = torch.bmm(azimuth, y).view(B * L_a, L_e, L_g)
+    shares = [(slabs, e, g, torch.matmul(ops.elevation[e, e], y))]  # (slabs, elevations, in-plane window, values)
+    rolled = torch.zeros_like(ops.elevation)
+    rolled[ops.pole_out_rows[:, None], ops.pole_rows] = ops.elevation_rolled
+    into = torch.nonzero(rolled[e, e].abs().sum(1)).flatten().cpu()  # window rows the rolled sheet reaches
+    if into.numel():  # the rolled share, from this box into the one half a turn away in azimuth and in-plane
+        q = slice(int(into[0]), int(into[-1]) + 1)
+        half_turn = (rows.to(dev)[:, None] * n_a + (a + n_a // 2) % n_a).flatten()
+        shares.append((half_turn, slice(e.start + q.start, e.start + q.stop), (g + n_g // 2) % n_g,
+                       torch.matmul(rolled[e, e][q], y)))
+    mass_out = sum(v.view(B, -1).sum(1) for *_, v in shares)
+    scale = (mass_in / mass_out.clamp_min(torch.finfo(y.dtype).tiny)).repeat_interleave(L_a)[:, None, None]
+    out.index_fill_(0, rows.to(dev), 0.0)
+    for where, e_range, g_window, v in shares:
+        v.mul_(scale)
+        for g_range, part in _segments(g_window):
+            out.view(-1, n_e, n_g)[:, e_range, g_range].index_copy_(0, where, v[:, :, part])
+    return True
+
+
+def _dense_blur(distributions: Tensor, ops: BlurOperators, out: Tensor | None = None,
+                workspace: tuple[Tensor, Tensor] | None = None) -> Tensor:
+    """:func:`rotation_prior_blur` over every bin (three dense products with the banded matrices).
+
+    Shape: distributions (U, M) → (U, M)
+    """
+    n_a, n_e, n_g = ops.shape
+    U, M = distributions.shape
     if workspace is None:
         workspace = (distributions.new_empty(U * M), distributions.new_empty(U * M))
     y = workspace[0][: U * M]
