@@ -67,7 +67,8 @@ def test_sparse_support_wrapping_azimuth_and_inplane(grid_name, sigma_deg, monke
     _assert_same(got, ref, x)
     # the first one's blur reaches r bins beyond its support on both sides of 0/360, on both periodic axes
     v, r = got.view(-1, *grid.shape)[0], ops.radius
-    assert v[n_a - 1 - r].sum() > 0 and v[1 + r].sum() > 0 and v[:, :, n_g - 1 - r].sum() > 0 and v[:, :, 1 + r].sum() > 0
+    assert v[n_a - 1 - r].sum() > 0 and v[1 + r].sum() > 0
+    assert v[:, :, n_g - 1 - r].sum() > 0 and v[:, :, 1 + r].sum() > 0
 
 
 @pytest.mark.parametrize("grid_name", GRIDS)

@@ -169,19 +169,23 @@ def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor |
     if not _fits(slabs[:, :, ::_PROBE_STRIDE].amax(2) > 0, r).any():
         return _dense_blur(x, ops, out, workspace)
     # the sum of each slab (a product with ones: at memory speed) is > 0 exactly where a bin is (bins ≥ 0)
-    a_held = (torch.mv(x.view(U * n_a, -1), x.new_ones(n_e * n_g)).view(U, n_a) > 0).cpu()
+    slab_mass = torch.mv(x.view(U * n_a, -1), x.new_ones(n_e * n_g)).view(U, n_a)
+    mass_in = slab_mass.sum(1)
+    a_held = (slab_mass > 0).cpu()
     nonzero = a_held.any(1)
     windowed = nonzero & _fits(a_held, r)
-    if windowed.any() and _windowed_blur(x, ops, out, torch.nonzero(windowed).flatten(), a_held[windowed]):
+    rows = torch.nonzero(windowed).flatten()
+    if rows.numel() and _windowed_blur(x, ops, out, rows, a_held[rows], mass_in[rows.to(x.device)]):
         dense = nonzero & ~windowed
     else:
         dense = nonzero
     if dense.all():
-        return _dense_blur(x, ops, out, workspace)
+        return _dense_blur(x, ops, out, workspace, mass_in)
     out.index_fill_(0, torch.nonzero(~nonzero).flatten().to(x.device), 0.0)  # all-zero distributions stay zero
     if dense.any():
         rows = torch.nonzero(dense).flatten().to(x.device)
-        out.index_copy_(0, rows, _dense_blur(x.index_select(0, rows), ops, workspace=workspace))
+        dense_part = _dense_blur(x.index_select(0, rows), ops, workspace=workspace, mass_in=mass_in[rows])
+        out.index_copy_(0, rows, dense_part)
     return out
 
 
@@ -234,7 +238,8 @@ def _segments(window: Tensor) -> list[tuple[slice, slice]]:
     return pieces + ([(slice(0, L - first), slice(first, L))] if first < L else [])
 
 
-def _windowed_blur(x: Tensor, ops: BlurOperators, out: Tensor, rows: Tensor, a_held: Tensor) -> bool:
+def _windowed_blur(x: Tensor, ops: BlurOperators, out: Tensor, rows: Tensor, a_held: Tensor, mass_in: Tensor
+                   ) -> bool:
     """The blur of distributions ``rows`` computed only over a box that contains each one's support dilated by
     the kernel radius r — its own azimuth window, and elevation and in-plane windows shared by the batch —
     written into ``out`` (zeros outside the box). Returns False, leaving ``out`` untouched, when the box exceeds
@@ -250,8 +255,9 @@ def _windowed_blur(x: Tensor, ops: BlurOperators, out: Tensor, rows: Tensor, a_h
         out: the result buffer of all distributions.
         rows: the distributions to blur, none all-zero, each with azimuth support + 2r at most half a turn.
         a_held: which of their azimuths hold mass.
+        mass_in: their total masses.
 
-    Shape: x (U, M), out (U, M), rows (B,) int64 (CPU), a_held (B, n_a) bool (CPU)
+    Shape: x (U, M), out (U, M), rows (B,) int64 (CPU), a_held (B, n_a) bool (CPU), mass_in (B,)
     """
     n_a, n_e, n_g = ops.shape
     r, dev, B = ops.radius, x.device, rows.numel()
@@ -259,7 +265,6 @@ def _windowed_blur(x: Tensor, ops: BlurOperators, out: Tensor, rows: Tensor, a_h
     slabs = (rows.to(dev)[:, None] * n_a + a).flatten()  # (B·L_a,): one (n_e, n_g) slab per azimuth
     box = x.view(-1, n_e * n_g).index_select(0, slabs).view(B * a.shape[1], n_e, n_g)
     line_mass = box.view(B, -1, n_e, n_g).sum(1)  # (B, n_e, n_g)
-    mass_in = line_mass.sum((1, 2))
     g = _periodic_window((line_mass.sum((0, 1)) > 0).cpu()[None], r)[0]  # (L_g,), shared
     e_rows = torch.nonzero(line_mass.sum((0, 2)) > 0).flatten().cpu()
     e = slice(max(int(e_rows[0]) - r, 0), min(int(e_rows[-1]) + r, n_e - 1) + 1)  # shared
@@ -290,10 +295,11 @@ def _windowed_blur(x: Tensor, ops: BlurOperators, out: Tensor, rows: Tensor, a_h
 
 
 def _dense_blur(distributions: Tensor, ops: BlurOperators, out: Tensor | None = None,
-                workspace: tuple[Tensor, Tensor] | None = None) -> Tensor:
-    """:func:`rotation_prior_blur` over every bin (three dense products with the banded matrices).
+                workspace: tuple[Tensor, Tensor] | None = None, mass_in: Tensor | None = None) -> Tensor:
+    """:func:`rotation_prior_blur` over every bin (three dense products with the banded matrices); ``mass_in``:
+    the distributions' total masses, if already known.
 
-    Shape: distributions (U, M) → (U, M)
+    Shape: distributions (U, M), mass_in (U,) → (U, M)
     """
     n_a, n_e, n_g = ops.shape
     U, M = distributions.shape
@@ -311,7 +317,7 @@ def _dense_blur(distributions: Tensor, ops: BlurOperators, out: Tensor | None = 
     if out is None:
         out = torch.empty_like(distributions)
     torch.matmul(ops.azimuth, blurred.view(U, n_a, n_e * n_g), out=out.view(U, n_a, n_e * n_g))
-    mass_in = distributions.sum(1, keepdim=True)
+    mass_in = distributions.sum(1, keepdim=True) if mass_in is None else mass_in[:, None]
     mass_out = out.sum(1, keepdim=True)
     out.mul_(mass_in / mass_out.clamp_min(torch.finfo(out.dtype).tiny))
     return out
