@@ -5,7 +5,11 @@ rate for 50/100/200/400 particles, RGB and RGB-D, fp32 vs bf16, at the full 5° 
 auto-encoder, plus the ``cpu`` preset (64² network with channels (64, 128, 128, 256), 10° grid) at 100
 particles, and the encoder's floor (the encoder alone on N RoIs, in TFLOP/s, next to a bf16 GEMM on the same
 machine). Weights and codebook are random (timing only: costs do not depend on the values, except that
-random weights keep nearly all particles distinct after resampling, the worst case for the blur). Writes
+random weights keep nearly all particles distinct after resampling and their distributions nonzero at most
+azimuths, the worst case for the blur). The blur is therefore also timed on its own, as the filter calls it,
+for N distributions dense at random (that worst case, ``blur_dense_ms``) and N distributions of realistic
+support (each zero beyond 30° of its mode, modes within 10° of one rotation, as after a few frames of
+tracking, when far bins have underflowed to 0: ``blur_sparse_ms``; 60°: ``blur_sparse_60_ms``). Writes
 ``outputs/bench/filter.json`` with a description of the machine and prints a markdown table.
 """
 
@@ -20,14 +24,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
+from torch import Tensor, nn
 
 from rbpf.autoencoder import AutoEncoder
 from rbpf.camera import Intrinsics
 from rbpf.codebook import CanonicalView, Codebook
-from rbpf.filter import FilterConfig, FusedEncoder, MeshDepthRenderer, PoseRBPF
+from rbpf.filter import FilterConfig, FusedEncoder, MeshDepthRenderer, PoseRBPF, rotation_blur_operators, \
+    rotation_prior_blur
 from rbpf.frame import Frame
-from rbpf.rotations import EulerGrid
+from rbpf.rotations import EulerGrid, euler_to_matrix
 from rbpf.tracking import STAGES
 
 
@@ -84,6 +89,51 @@ def _median_s(fn, repeats: int) -> float:
     return float(np.median(times))
 
 
+def sparse_distributions(grid: EulerGrid, n: int, radius_deg: float = 30.0, spread_deg: float = 10.0,
+                         seed: int = 0) -> Tensor:
+    """``n`` distributions of realistic support: a Gaussian bump (σ = radius / 3) around each mode, exactly zero
+    beyond ``radius_deg`` (geodesic), the modes within ``spread_deg`` per Euler angle of one rotation (azimuth
+    40°, elevation 20°, in-plane 100°).
+
+    Shape: → (n, M) float32
+    """
+    g = torch.Generator().manual_seed(seed)
+    centre = torch.tensor([40.0, 20.0, 100.0], dtype=torch.float64)
+    offsets = (torch.rand(n, 3, generator=g, dtype=torch.float64) * 2 - 1) * spread_deg
+    modes = euler_to_matrix(torch.deg2rad(centre + offsets)).reshape(n, 9)
+    bins = grid.matrices(torch.float64).reshape(-1, 9)
+    out = torch.empty(n, grid.size)
+    for i in range(0, n, 32):  # geodesic angle to each mode, from the trace of the relative rotation
+        angle = torch.rad2deg(torch.acos(((modes[i:i + 32] @ bins.T - 1) / 2).clamp(-1, 1)))
+        bump = torch.exp(-0.5 * (3 * angle / radius_deg) ** 2) * (angle <= radius_deg)
+        out[i:i + 32] = bump / bump.sum(1, keepdim=True)
+    return out
+
+
+def blur_timing(grid: EulerGrid, n: int, sigma_deg: float = 5.0, device: str = "cpu", repeats: int = 5) -> dict:
+    """The rotation blur alone, with the filter's ``out`` and ``workspace`` buffers: median ms on ``n``
+    distributions dense at random (the worst case) and on ``n`` of realistic support
+    (:func:`sparse_distributions` of radius 30°, and a wider 60°), with the share of exact zeros of those."""
+    ops = rotation_blur_operators(grid, sigma_deg, device=device)
+    out = torch.empty(n + 1, grid.size, device=device)
+    workspace = (torch.empty((n + 1) * grid.size, device=device), torch.empty((n + 1) * grid.size, device=device))
+
+    def ms(x: Tensor) -> float:
+        def blur():
+            rotation_prior_blur(x, ops, out=out[:n], workspace=workspace)
+            if x.is_cuda:
+                torch.cuda.synchronize()
+        return round(_median_s(blur, repeats) * 1e3, 1)
+
+    report = {"distributions": n, "sigma_deg": sigma_deg,
+              "blur_dense_ms": ms(torch.rand(n, grid.size, generator=torch.Generator().manual_seed(1)).to(device))}
+    for radius, key in ((30.0, "sparse"), (60.0, "sparse_60")):
+        x = sparse_distributions(grid, n, radius)
+        report[f"blur_{key}_ms"] = ms(x.to(device))
+        report[f"{key}_zero_share"] = round(float((x == 0).float().mean()), 3)
+    return report
+
+
 def encoder_floor(encoder: nn.Module, n: int, repeats: int = 3) -> dict:
     """The encoder alone on ``n`` RoIs (eager bf16 autocast vs :class:`FusedEncoder`), in ms and TFLOP/s,
     next to a 4096³ bf16 GEMM (the machine's practical matrix-multiply ceiling, measured just before)."""
@@ -124,6 +174,12 @@ def markdown(report: dict) -> str:
         cells = [r["setting"], r["variant"], str(r["particles"]), r["precision"]]
         cells += [str(r["stages_ms"].get(k, "")) for k in STAGES] + [str(r["frame_ms"]), str(r["fps"])]
         lines.append("| " + " | ".join(cells) + " |")
+    if report.get("blur"):
+        lines += ["", "| blur alone: distributions | dense at random ms | 30° support ms (zeros) | "
+                  "60° support ms (zeros) |", "|---|---|---|---|"]
+        lines += [f"| {b['distributions']} | {b['blur_dense_ms']} | {b['blur_sparse_ms']} "
+                  f"({100 * b['sparse_zero_share']:.1f} %) | {b['blur_sparse_60_ms']} "
+                  f"({100 * b['sparse_60_zero_share']:.1f} %) |" for b in report["blur"]]
     return "\n".join(lines)
 
 
@@ -175,10 +231,14 @@ def main(argv=None) -> dict:
     frames = _frames(timed + 2, False)
     for bf16 in (False, True):
         record(run_one(small, small_book, 100, "rgb", bf16, frames, args.device, setting="cpu"))
+    blur = [blur_timing(grid, n, device=args.device) for n in particles]
+    for b in blur:
+        print(f"blur alone, {b['distributions']} distributions: dense {b['blur_dense_ms']} ms, 30° support "
+              f"{b['blur_sparse_ms']} ms, 60° support {b['blur_sparse_60_ms']} ms", flush=True)
     report = {"machine": machine(), "grid": grid.to_dict(), "network": "AutoEncoder(128, (128,256,256,512), 128), "
               "random weights (timing only)", "codebook": "random unit codes, 191,808 bins",
               "cpu_preset": "AutoEncoder(64, (64,128,128,256), 128), 10° grid (13,392 bins)",
-              "timed_frames": timed, "encoder_floor": floor, "results": results}
+              "timed_frames": timed, "encoder_floor": floor, "results": results, "blur": blur}
     report["markdown"] = markdown(report)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
