@@ -182,7 +182,8 @@ def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor |
         dense = nonzero
     if dense.all():
         return _dense_blur(x, ops, out, workspace, mass_in)
-    out.index_fill_(0, torch.nonzero(~nonzero).flatten().to(x.device), 0.0)  # all-zero distributions stay zero
+    if not nonzero.all():  # all-zero distributions stay zero
+        out.index_fill_(0, torch.nonzero(~nonzero).flatten().to(x.device), 0.0)
     if dense.any():
         rows = torch.nonzero(dense).flatten().to(x.device)
         dense_part = _dense_blur(x.index_select(0, rows), ops, workspace=workspace, mass_in=mass_in[rows])
@@ -247,7 +248,8 @@ def _windowed_blur(x: Tensor, ops: BlurOperators, out: Tensor, rows: Tensor, a_h
     ``_MAX_BOX`` of the grid.
 
     Outside the box the result is exactly zero, and only bins of the box hold mass, so the 1-D operators
-    restricted to the window indices (``op[w][:, w]``, wrap-around included) give the dense result. Rows within r
+    restricted to the window indices (``op[w][:, w]``, wrap-around included) give the dense result; the windows
+    being shared or consecutive (mod n) indices of a circulant, these restrictions are shared by the batch. Rows within r
     of a pole also reach the half-turn-rolled sheet: that share goes to the box shifted by half a turn in azimuth
     and in-plane angle, disjoint from the box as its azimuth window spans at most half a turn.
 
@@ -274,8 +276,8 @@ def _windowed_blur(x: Tensor, ops: BlurOperators, out: Tensor, rows: Tensor, a_h
         return False
     # the in-plane product onto the window's columns (it reads whole lines: bins outside the window are 0)
     y = torch.bmm(box[:, e], ops.inplane[:, g.to(dev)].expand(B * L_a, n_g, L_g)).view(B, L_a, L_e * L_g)
-    azimuth = ops.azimuth[a[:, :, None], a[:, None, :]]  # (B, L_a, L_a)
-    y = torch.bmm(azimuth, y).view(B * L_a, L_e, L_g)
+    # a circulant restricted to any L_a consecutive indices is its leading L_a × L_a block
+    y = torch.matmul(ops.azimuth[:L_a, :L_a], y).view(B * L_a, L_e, L_g)
     shares = [(slabs, e, g, torch.matmul(ops.elevation[e, e], y))]  # (slabs, elevations, in-plane window, values)
     rolled = torch.zeros_like(ops.elevation)
     rolled[ops.pole_out_rows[:, None], ops.pole_rows] = ops.elevation_rolled
@@ -287,7 +289,10 @@ def _windowed_blur(x: Tensor, ops: BlurOperators, out: Tensor, rows: Tensor, a_h
                        torch.matmul(rolled[e, e][q], y)))
     mass_out = sum(v.view(B, -1).sum(1) for *_, v in shares)
     scale = (mass_in / mass_out.clamp_min(torch.finfo(y.dtype).tiny)).repeat_interleave(L_a)[:, None, None]
-    out.index_fill_(0, rows.to(dev), 0.0)
+    if B == out.shape[0]:
+        out.zero_()
+    else:
+        out.index_fill_(0, rows.to(dev), 0.0)
     for where, e_range, g_window, v in shares:
         v.mul_(scale)
         for g_range, part in _segments(g_window):
