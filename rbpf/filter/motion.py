@@ -145,7 +145,7 @@ def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor |
     radius on both sides; typical after a few frames, when far bins have underflowed to 0) are blurred only
     within a box around their support (:func:`_windowed_blur`, unless that box exceeds ``_MAX_BOX`` of the
     grid); the others take the dense products. Both give the same result up to float rounding, exact zeros
-    where no mass reaches, and all-zero distributions stay zero.
+    where no mass reaches, and all-zero distributions stay zero. Finding the support synchronises a device.
 
     Args:
         distributions: non-negative distributions (any scale).
@@ -248,8 +248,8 @@ def _windowed_blur(x: Tensor, ops: BlurOperators, out: Tensor, rows: Tensor, a_h
     ``_MAX_BOX`` of the grid.
 
     Outside the box the result is exactly zero, and only bins of the box hold mass, so the 1-D operators
-    restricted to the window indices (``op[w][:, w]``, wrap-around included) give the dense result; the windows
-    being shared or consecutive (mod n) indices of a circulant, these restrictions are shared by the batch. Rows within r
+    restricted to the window indices (``op[w][:, w]``, wrap-around included) give the dense result; as the
+    windows are shared, or consecutive indices (mod n) of a circulant, so are these restrictions. Rows within r
     of a pole also reach the half-turn-rolled sheet: that share goes to the box shifted by half a turn in azimuth
     and in-plane angle, disjoint from the box as its azimuth window spans at most half a turn.
 
@@ -260,12 +260,12 @@ def _windowed_blur(x: Tensor, ops: BlurOperators, out: Tensor, rows: Tensor, a_h
         a_held: which of their azimuths hold mass.
         mass_in: their total masses.
 
-    Shape: x (U, M), out (U, M), rows (B,) int64 (CPU), a_held (B, n_a) bool (CPU), mass_in (B,)
+    Shape: x (U, M), out (U, M), rows (B,) int64, a_held (B, n_a) bool (CPU), mass_in (B,)
     """
     n_a, n_e, n_g = ops.shape
     r, dev, B = ops.radius, x.device, rows.numel()
-    a = _periodic_window(a_held, r).to(dev)  # (B, L_a), per distribution
-    slabs = (rows.to(dev)[:, None] * n_a + a).flatten()  # (B·L_a,): one (n_e, n_g) slab per azimuth
+    a, rows = _periodic_window(a_held, r).to(dev), rows.to(dev)  # a: (B, L_a), per distribution
+    slabs = (rows[:, None] * n_a + a).flatten()  # (B·L_a,): one (n_e, n_g) slab per azimuth
     box = x.view(-1, n_e * n_g).index_select(0, slabs).view(B * a.shape[1], n_e, n_g)
     line_mass = box.view(B, -1, n_e, n_g).sum(1)  # (B, n_e, n_g)
     g = _periodic_window((line_mass.sum((0, 1)) > 0).cpu()[None], r)[0]  # (L_g,), shared
@@ -284,7 +284,7 @@ def _windowed_blur(x: Tensor, ops: BlurOperators, out: Tensor, rows: Tensor, a_h
     into = torch.nonzero(rolled[e, e].abs().sum(1)).flatten().cpu()  # window rows the rolled sheet reaches
     if into.numel():  # the rolled share, from this box into the one half a turn away in azimuth and in-plane
         q = slice(int(into[0]), int(into[-1]) + 1)
-        half_turn = (rows.to(dev)[:, None] * n_a + (a + n_a // 2) % n_a).flatten()
+        half_turn = (rows[:, None] * n_a + (a + n_a // 2) % n_a).flatten()
         shares.append((half_turn, slice(e.start + q.start, e.start + q.stop), (g + n_g // 2) % n_g,
                        torch.matmul(rolled[e, e][q], y)))
     mass_out = sum(v.view(B, -1).sum(1) for *_, v in shares)
@@ -292,7 +292,7 @@ def _windowed_blur(x: Tensor, ops: BlurOperators, out: Tensor, rows: Tensor, a_h
     if B == out.shape[0]:
         out.zero_()
     else:
-        out.index_fill_(0, rows.to(dev), 0.0)
+        out.index_fill_(0, rows, 0.0)
     for where, e_range, g_window, v in shares:
         v.mul_(scale)
         for g_range, part in _segments(g_window):
