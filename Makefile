@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.rbpf-installed
 
-.PHONY: setup test demo bench clean-outputs
+.PHONY: setup test demo bench gpu-check clean-outputs
 
 $(STAMP): pyproject.toml .ci/setup.sh
 	PYTHON=$(PYTHON) VENV=$(VENV) bash .ci/setup.sh
@@ -23,3 +23,6 @@ bench: $(STAMP)
 
 clean-outputs:
 	rm -rf outputs/*/ && touch outputs/.gitkeep
+
+gpu-check: $(STAMP)
+	$(PY) -m trainers.gpu_check

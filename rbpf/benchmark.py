@@ -32,6 +32,7 @@ from rbpf.codebook import CanonicalView, Codebook
 from rbpf.filter import FilterConfig, FusedEncoder, MeshDepthRenderer, PoseRBPF, rotation_blur_operators, \
     rotation_prior_blur
 from rbpf.frame import Frame
+from rbpf.io import write_json
 from rbpf.rotations import EulerGrid, euler_to_matrix
 from rbpf.tracking import STAGES
 
@@ -134,6 +135,38 @@ def blur_timing(grid: EulerGrid, n: int, sigma_deg: float = 5.0, device: str = "
     return report
 
 
+def _rss_mb() -> float:
+    """Resident memory of this process (MB), from /proc (0 where unavailable)."""
+    try:
+        with open("/proc/self/status") as fh:
+            return next(int(line.split()[1]) for line in fh if line.startswith("VmRSS")) / 1024.0
+    except (OSError, StopIteration):
+        return 0.0
+
+
+def memory_profile(encoder, codebook, n: int, frames: list[Frame], total: int, device: str = "cpu",
+                   every: int = 100) -> dict:
+    """Resident memory of a filter of ``n`` particles tracking ``total`` frames (``frames`` cycled; the first
+    initialises): the peak above what the process held before the filter was built (model and codebook
+    included there), and the growth from the first sample (after ``every`` frames, allocator warm) to the end.
+    """
+    cfg = FilterConfig(num_particles=n, device=device, lost_threshold=-1.0, init_hypotheses=n)
+    before = _rss_mb()
+    f = PoseRBPF(cfg, encoder, codebook)
+    f.step(frames[0], [270.0, 190.0, 370.0, 290.0])
+    samples, peak = [], 0.0
+    for i in range(1, total):
+        f.step(frames[i % len(frames)])
+        rss = _rss_mb()
+        peak = max(peak, rss)
+        if i % every == 0 or i == total - 1:
+            samples.append((i, round(rss, 1)))
+    first, last = samples[0][1], samples[-1][1]
+    return {"particles": n, "bins": codebook.grid.size, "frames": total, "rss_before_filter_mb": round(before, 1),
+            "peak_above_model_mb": round(peak - before, 1), "growth_pct": round(100.0 * (last - first) / first, 2),
+            "samples": samples}
+
+
 def encoder_floor(encoder: nn.Module, n: int, repeats: int = 3) -> dict:
     """The encoder alone on ``n`` RoIs (eager bf16 autocast vs :class:`FusedEncoder`), in ms and TFLOP/s,
     next to a 4096³ bf16 GEMM (the machine's practical matrix-multiply ceiling, measured just before)."""
@@ -180,6 +213,10 @@ def markdown(report: dict) -> str:
         lines += [f"| {b['distributions']} | {b['blur_dense_ms']} | {b['blur_sparse_ms']} "
                   f"({100 * b['sparse_zero_share']:.1f} %) | {b['blur_sparse_60_ms']} "
                   f"({100 * b['sparse_60_zero_share']:.1f} %) |" for b in report["blur"]]
+    if report.get("memory"):
+        lines += ["", "| memory run | particles × bins | frames | peak above model MB | growth % |", "|---|---|---|---|---|"]
+        lines += [f"| {k} | {v['particles']} × {v['bins']} | {v['frames']} | {v['peak_above_model_mb']} | "
+                  f"{v['growth_pct']} |" for k, v in report["memory"].items()]
     return "\n".join(lines)
 
 
@@ -191,6 +228,8 @@ def main(argv=None) -> dict:
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--out", default="outputs/bench/filter.json")
+    p.add_argument("--memory-frames", type=int, default=2000, help="frames of the memory-flatness run")
+    p.add_argument("--memory-only", action="store_true", help="only the memory runs (written to the same JSON)")
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -211,6 +250,23 @@ def main(argv=None) -> dict:
         print(f"{r['setting']:4s} {r['variant']:5s} N={r['particles']:4d} {r['precision']}: {r['fps']:6.2f} fps  "
               f"{r['frame_ms']:8.1f} ms/frame  " + "  ".join(f"{k}={v}" for k, v in r["stages_ms"].items()), flush=True)
 
+    small = AutoEncoder(64, (64, 128, 128, 256), 128).eval()
+    coarse = EulerGrid(10.0)
+    small_book = Codebook(torch.nn.functional.normalize(torch.randn(coarse.size, 128), dim=1), coarse,
+                          CanonicalView(64, 144.0, 0.8), "random-benchmark-cpu")
+    memory = {
+        # the paper's state: 200 particles × 191,808 bins (a few frames: the buffers are allocated at once)
+        "full_200": memory_profile(encoder, codebook, 200, _frames(4, False), 12 if args.quick else 30,
+                                   args.device, every=5),
+        # flatness over a long run, at the cpu preset's sizes (2,000 frames take minutes, not hours)
+        "long_cpu_preset": memory_profile(small, small_book, 100, _frames(4, False),
+                                          200 if args.quick else args.memory_frames, args.device),
+    }
+    for name, m in memory.items():
+        print(f"memory {name}: {m['particles']} particles × {m['bins']} bins, {m['frames']} frames: peak "
+              f"{m['peak_above_model_mb']} MB above the model, growth {m['growth_pct']} %", flush=True)
+    if args.memory_only:
+        variants, particles = [], []
     for variant in variants:
         depth_renderer = None
         if variant == "rgbd":
@@ -224,12 +280,8 @@ def main(argv=None) -> dict:
             for bf16 in (False, True):
                 record(run_one(encoder, codebook, n, variant, bf16, frames, args.device, depth_renderer))
     # the cpu preset: 64² network (64, 128, 128, 256), code 128, 10° grid
-    small = AutoEncoder(64, (64, 128, 128, 256), 128).eval()
-    coarse = EulerGrid(10.0)
-    small_book = Codebook(torch.nn.functional.normalize(torch.randn(coarse.size, 128), dim=1), coarse,
-                          CanonicalView(64, 144.0, 0.8), "random-benchmark-cpu")
     frames = _frames(timed + 2, False)
-    for bf16 in (False, True):
+    for bf16 in (False, True) if not args.memory_only else ():
         record(run_one(small, small_book, 100, "rgb", bf16, frames, args.device, setting="cpu"))
     blur = [blur_timing(grid, n, device=args.device) for n in particles]
     for b in blur:
@@ -238,11 +290,11 @@ def main(argv=None) -> dict:
     report = {"machine": machine(), "grid": grid.to_dict(), "network": "AutoEncoder(128, (128,256,256,512), 128), "
               "random weights (timing only)", "codebook": "random unit codes, 191,808 bins",
               "cpu_preset": "AutoEncoder(64, (64,128,128,256), 128), 10° grid (13,392 bins)",
-              "timed_frames": timed, "encoder_floor": floor, "results": results, "blur": blur}
+              "timed_frames": timed, "encoder_floor": floor, "results": results, "blur": blur, "memory": memory}
     report["markdown"] = markdown(report)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2))
+    write_json(out, report)
     print(report["markdown"] + f"\nwrote {out}")
     if renderer is not None:
         renderer.close()
