@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from rbpf.autoencoder import AutoEncoder, load_autoencoder
 from rbpf.camera import Intrinsics

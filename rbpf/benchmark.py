@@ -16,7 +16,6 @@ tracking, when far bins have underflowed to 0: ``blur_sparse_ms``; 60°: ``blur_
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import time

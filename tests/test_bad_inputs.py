@@ -131,7 +131,7 @@ def test_one_nan_depth_pixel_keeps_rgbd_finite():
 @pytest.mark.parametrize("value, message", [(0.0, "no valid depth in the object's region"),
                                              (500.0, "is the depth in millimetres")])
 def test_missing_or_millimetre_depth_warns_once_per_run(caplog, value, message):
-    with caplog.at_level(logging.WARNING, logger="rbpf.filter.rbpf"):
+    with caplog.at_level(logging.WARNING, logger="rbpf.filter.variants"):
         ests = _rgbd(value)
     assert all(torch.isfinite(e.t).all() for e in ests)
     assert sum(message in r.message for r in caplog.records) == 1

@@ -34,7 +34,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from datamodules.bop import BopSequence, read_estimates, write_estimates
+from datamodules.bop import BopSequence, write_estimates
 from datamodules.synthetic import SequenceConfig, synthetic_scene
 from rbpf import viz
 from rbpf.api import load_models as _load_models

@@ -37,7 +37,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from datamodules.render_ae import RenderAEDataModule
 from rbpf.autoencoder import load_autoencoder, save_autoencoder, topk_for_size
-from rbpf.codebook import CanonicalView, Codebook, CodebookMismatchError, codebook_key, codebook_spread, collapse_warning
+from rbpf.codebook import CanonicalView, Codebook, codebook_key, codebook_spread, collapse_warning
 from rbpf.io import load_torch, write_json
 from rbpf.objects import load_object
 from rbpf.rotations import EulerGrid

@@ -24,21 +24,20 @@ import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
 
-import numpy as np
 import torch
 from torch import Tensor
 
 from rbpf.camera import backproject, box_centre_and_size, check_box, roi_boxes
 from rbpf.codebook import encode_images
 from rbpf.frame import Frame
-from rbpf.rotations import allocentric_to_egocentric, egocentric_to_allocentric
 from rbpf.filter.estimate import Estimate, mean_translation, rotation_estimate, rotation_summary, summary_entropy
 from rbpf.filter.motion import constant_velocity_prior, rotation_blur_operators, rotation_prior_blur
-from rbpf.filter.observation import (FusedEncoder, crop_rois, depth_likelihood, gaussian_likelihood_, image_tensor,
+from rbpf.filter.observation import (FusedEncoder, crop_rois, gaussian_likelihood_, image_tensor,
                                      rotation_likelihood, rotation_posterior, translation_likelihood)
 from rbpf.filter.resample import effective_sample_size, stratified_resample, systematic_resample
 from rbpf.filter.sources import box_depth_range, matched_box_translation
 from rbpf.filter.state import ParticleState
+from rbpf.filter.variants import observation_models
 
 log = logging.getLogger(__name__)
 
@@ -152,23 +151,6 @@ class FilterConfig:
 FALLBACK_LOST_THRESHOLD = 0.5
 
 
-def _check_observed_depth(observed: Tensor, im_id: int) -> bool:
-    """Warn once per run when the depth in the particles' RoIs is missing or implausible (rgbd then silently
-    degrades to rgb: the depth likelihood is flat). Returns True once it has warned (no further checks)."""
-    valid = observed[observed > 0]
-    if valid.numel() < 0.01 * observed.numel():
-        log.warning("rgbd: image %d has no valid depth in the object's region (%.1f %% of RoI pixels): the depth "
-                    "likelihood is flat there and the filter tracks on RGB alone; check the depth images",
-                    im_id, 100.0 * valid.numel() / max(observed.numel(), 1))
-        return True
-    mean = float(valid.mean())
-    if not 0.05 <= mean <= 20.0:
-        log.warning("rgbd: mean depth in the object's region of image %d is %.3g m, outside 0.05-20 m: is the "
-                    "depth in millimetres (set its depth scale) or in the wrong unit?", im_id, mean)
-        return True
-    return False
-
-
 def resolve_lost_threshold(value: float | None, codebook) -> float:
     """``value`` when set, else the object-specific threshold calibrated at training time and stored in the
     codebook's meta (``lost_threshold``), else :data:`FALLBACK_LOST_THRESHOLD` with a warning."""
@@ -214,10 +196,7 @@ class PoseRBPF:
     """
 
     def __init__(self, config: FilterConfig, encoder, codebook, depth_renderer=None, pose_source=None) -> None:
-        if config.variant == "rgbd" and depth_renderer is None:
-            raise ValueError("filter variant 'rgbd' needs a depth_renderer")
-        if config.variant == "plusplus" and pose_source is None:
-            raise ValueError("filter variant 'plusplus' needs a pose_source")
+        self.models = observation_models(config.variant, depth_renderer, pose_source)
         self.config, self.codebook = config, codebook
         torch.set_flush_denormal(True)
         self.device = torch.device(config.device)
@@ -253,7 +232,6 @@ class PoseRBPF:
         self._previous_R: Tensor | None = None
         self._diag: dict = {}
         self._timings: dict = {}
-        self._depth_checked = False  # warned once about missing / implausible depth (see _check_observed_depth)
 
     # -- helpers ----------------------------------------------------------------------------------------
     def _tick(self, stage: str, start: float) -> float:
@@ -289,7 +267,8 @@ class PoseRBPF:
         else:
             z_min, z_max = box_depth_range(box, K, self.codebook, cfg.box_fill, cfg.init_depth_margin)
             ranges = [((max(z_min, 1e-3), max(z_max, z_min + 1e-6)), h)]
-            measured = self._box_depth(frame, box) if cfg.variant == "rgbd" and frame.depth is not None else None
+            measured = next((d for d in (m.depth_prior(self, frame, box) for m in self.models) if d is not None),
+                             None)
             if measured is not None and h >= 2:
                 near = max(measured[0] - 0.1 * self._diameter(), 1e-3)
                 far = measured[1] + 0.6 * self._diameter()
@@ -305,21 +284,6 @@ class PoseRBPF:
     def _diameter(self) -> float:
         """The object's diameter in metres, from the canonical view (``z0 = focal · d / (fill · size)``)."""
         return self.view.z0 * self.config.box_fill * self.view.size / self.view.focal
-
-    @staticmethod
-    def _box_depth(frame: Frame, box: Tensor) -> tuple[float, float] | None:
-        """10th and 50th percentile of the valid (finite, > 0) depth in the central half of the box, or None."""
-        depth = np.asarray(frame.depth)
-        x0, y0, x1, y1 = box.tolist()
-        cx, cy, hw, hh = 0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.25 * (x1 - x0), 0.25 * (y1 - y0)
-        H, W = depth.shape[:2]
-        r0, r1 = max(int(cy - hh), 0), min(int(np.ceil(cy + hh)) + 1, H)
-        c0, c1 = max(int(cx - hw), 0), min(int(np.ceil(cx + hw)) + 1, W)
-        patch = depth[r0:r1, c0:c1]
-        valid = patch[np.isfinite(patch) & (patch > 0)]
-        if valid.size < 10:
-            return None
-        return float(np.quantile(valid, 0.1)), float(np.median(valid))
 
     @torch.no_grad()
     def initialize(self, frame: Frame, box) -> Estimate:
@@ -348,11 +312,8 @@ class PoseRBPF:
         t0 = self._tick("match", t0)
         best_bins = sims.argmax(dim=1)
         lik, _, _, top = rotation_likelihood(sims, cfg.similarity_sigma)  # keeps the raw sims for below
-        scores = translation_likelihood(lik).double()
-        if cfg.variant == "rgbd" and frame.depth is not None:
-            scores = scores * self._depth(frame, boxes, best_bins, K, t0, hypotheses).double()
+        scores = self._times_models(translation_likelihood(lik).double(), frame, boxes, best_bins, K, t0, hypotheses)
         best = int(scores.argmax())
-        n = cfg.num_particles
         dist = self.state.distributions if self.state is not None else self._distributions
         if self.codebook.boxes is None:  # no view boxes: the diameter rule is no better than the hypotheses
             dist[0] = lik[best] / lik[best].sum()
@@ -364,15 +325,23 @@ class PoseRBPF:
         codes_r, boxes_r, t0 = self._codes(image, refined[None], K, t0)
         both = torch.cat((sims[best:best + 1], self.codebook.similarity(codes_r)))
         lik2, _, bins2, top2 = rotation_likelihood(both, cfg.similarity_sigma)  # one φ centre for the pair
-        pair = translation_likelihood(lik2).double()
-        if cfg.variant == "rgbd" and frame.depth is not None:
-            pair = pair * self._depth(frame, torch.cat((boxes[best:best + 1], boxes_r)), bins2, K, t0,
-                                      torch.stack((hypotheses[best], refined))).double()
+        pair = self._times_models(translation_likelihood(lik2).double(), frame,
+                                  torch.cat((boxes[best:best + 1], boxes_r)), bins2, K, t0,
+                                  torch.stack((hypotheses[best], refined)))
         pick = int(pair.argmax())
         dist[0] = lik2[pick] / lik2[pick].sum()
         self._start((hypotheses[best], refined)[pick])
         self._tick("likelihood", t0)
         return self._started(torch.maximum(top, top2), z_min, z_max)
+
+    def _times_models(self, scores: Tensor, frame: Frame, boxes: Tensor, bins: Tensor, K: Tensor, t0: float,
+                      hypotheses: Tensor) -> Tensor:
+        """Initial hypothesis scores × each observation model's likelihood (``rgbd``: the depth, with depth)."""
+        for m in self.models:
+            extra = m.likelihood(self, frame, boxes, bins, K, t0, hypotheses, initializing=True)
+            if extra is not None:
+                scores = scores * extra.double()
+        return scores
 
     def _start(self, t: Tensor) -> None:
         """All particles at ``t`` sharing distribution row 0 (already written), equal weights."""
@@ -419,13 +388,8 @@ class PoseRBPF:
         cfg = self.config
         t0 = time.perf_counter()
         K = frame.intrinsics.tensor(torch.float32, self.device)
-        if cfg.variant == "gt_box":
-            if box is None:
-                raise ValueError("filter variant 'gt_box' needs the 2D box of every frame")
-            st.translations[:] = matched_box_translation(self._box(box, frame), K, self.codebook, self._estimate_bin(),
-                                                         cfg.box_fill)
-        elif cfg.variant == "plusplus":
-            self._inject(frame, box)
+        for m in self.models:  # gt_box: translations from the box; plusplus: particles around a pose
+            m.propose(self, frame, box, K)
         t0 = self._tick("motion", t0)
         image = image_tensor(frame.image, self.device)
         codes, boxes, t0 = self._codes(image, st.translations, K, t0)
@@ -439,14 +403,16 @@ class PoseRBPF:
         t0 = self._tick("match", t0)
         top_z = lik.amax(dim=1).max()
         top = top_z / k
-        best_bin = lik.argmax(dim=1) if cfg.variant == "rgbd" else None
+        best_bin = lik.argmax(dim=1) if any(m.needs_best_bins for m in self.models) else None
         gaussian_likelihood_(lik, top_z)
         rows = self._prior_rows
         _, mass = rotation_posterior(lik, self._prior[:rows], self._prior_index, self._posterior[: st.num_particles])
         log_w = torch.log(mass.double())
         t0 = self._tick("likelihood", t0)
-        if cfg.variant == "rgbd":
-            log_w = log_w + torch.log(self._depth(frame, boxes, best_bin, K, t0).double())
+        for m in self.models:  # rgbd: × the depth likelihood
+            extra = m.likelihood(self, frame, boxes, best_bin, K, t0)
+            if extra is not None:
+                log_w = log_w + torch.log(extra.double())
         if not cfg.resample_every_frame:
             log_w = log_w + torch.log(st.weights.double())
         st.weights = torch.softmax(log_w, 0).float()
@@ -455,50 +421,6 @@ class PoseRBPF:
         self.lost = bool(top < self.lost_threshold)
         self._diag = {"ess": float(effective_sample_size(st.weights)), "max_similarity": float(top),
                       "initialized": False}
-
-    def _estimate_bin(self) -> Tensor:
-        """The allocentric grid bin of the current rotation estimate (``gt_box``'s view for its box)."""
-        st = self._require()
-        if self._previous_R is None:
-            return rotation_summary(st.unique).argmax()
-        bin_, _ = self.grid.nearest(egocentric_to_allocentric(self._previous_R.float(), st.mean.float())[None])
-        return bin_.reshape(()).to(self.device)
-
-    def _depth(self, frame: Frame, boxes: Tensor, best_bin: Tensor, K: Tensor, t0: float,
-               translations: Tensor | None = None) -> Tensor:
-        if frame.depth is None:
-            raise ValueError("filter variant 'rgbd' needs frames with depth")
-        cfg = self.config
-        translations = self.state.translations if translations is None else translations
-        R = allocentric_to_egocentric(self.rotations[best_bin], translations)
-        intrinsics = [frame.intrinsics.crop(b.tolist(), cfg.depth_size) for b in boxes.cpu()]
-        rendered = self.depth_renderer(R, translations, intrinsics).to(self.device).float()
-        t0 = self._tick("depth_render", t0)
-        observed = crop_rois(image_tensor(frame.depth, self.device), boxes, cfg.depth_size, mode="nearest")[:, 0]
-        if not self._depth_checked:
-            self._depth_checked = _check_observed_depth(observed, frame.im_id)
-        lik, _, _, _ = depth_likelihood(rendered, observed, cfg.depth_margin, cfg.depth_tau, cfg.depth_sigma)
-        self._tick("depth_likelihood", t0)
-        return lik
-
-    def _inject(self, frame: Frame, box) -> None:
-        """PoseRBPF++: redraw ``plusplus_fraction`` of the particles around the pose source's estimate."""
-        cfg, st = self.config, self.state
-        pose = self.pose_source(frame, None if box is None else self._box(box, frame))
-        k = int(round(cfg.plusplus_fraction * st.num_particles))
-        if pose is None or k == 0:
-            return
-        R, t = (p.to(self.device, torch.float32) for p in pose)
-        chosen = torch.randperm(st.num_particles, generator=self.generator)[:k].to(self.device)
-        sigma = torch.tensor(cfg.plusplus_translation_sigma, device=self.device)
-        st.translations[chosen] = t + self._randn(k, 3) * sigma
-        seed_bin, _ = self.grid.nearest(egocentric_to_allocentric(R, t)[None])
-        row = self._prior_rows
-        one_hot = torch.zeros(1, self.grid.size, device=self.device)
-        one_hot[0, seed_bin.to(self.device)] = 1.0
-        rotation_prior_blur(one_hot, self.blur, out=self._prior[row:row + 1])
-        self._prior_index[chosen] = row
-        self._prior_rows = row + 1
 
     @torch.no_grad()
     def resample(self) -> bool:
@@ -556,10 +478,10 @@ class PoseRBPF:
         report: no box to start from, or ``gt_box`` without a box."""
         if self.state is None or (self.lost and box is not None):
             return None if box is None else self.initialize(frame, box)
-        if self.config.variant == "gt_box" and box is None:
+        if box is None and any(m.box_every_frame for m in self.models):
             return None
         self.predict()
-        self.update(frame, box if self.config.variant in ("gt_box", "plusplus") else None)
+        self.update(frame, box if any(m.wants_box for m in self.models) else None)
         self.resample()
         return self.estimate()
 
