@@ -1,0 +1,44 @@
+"""trainers.onboard end to end on the built-in object (smoke preset): object config, contact sheet, training,
+lookup, rgb + rgbd check tracking, one report; and the origin check on a shifted mesh."""
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+
+@pytest.mark.slow
+def test_onboard_the_builtin_object_end_to_end(tmp_path):
+    from trainers.onboard import main
+
+    code = main(["mesh=default", "name=onboard_check", "preset=smoke", "frames=12", f"paths.outputs={tmp_path}",
+                 "codebook.grid_step_deg=30", "codebook.eval_n=16", "--out", str(tmp_path / "onboard"),
+                 "--object-dir", str(tmp_path / "objects")])
+    assert code == 0
+    out = tmp_path / "onboard" / "onboard_check"
+    summary = json.loads((out / "onboard.json").read_text())
+    assert set(summary["tracking"]) == {"rgb", "rgbd"} and summary["lookup"]["clean"] is not None
+    assert all(np.isfinite(m["add_auc"]) for m in summary["tracking"].values())
+    report = (out / "report.md").read_text()
+    assert "## Track a real video of it" in report and report.rstrip().endswith("(see the README).")
+    assert "data=video" in report and "object=onboard_check" in report
+    for png in ("contact_sheet.png", "error_over_frames.png"):
+        assert (out / png).stat().st_size > 5000
+    spec = (tmp_path / "objects" / "onboard_check.yaml").read_text()
+    assert "name: onboard_check" in spec and "recentre: false" in spec
+
+
+def test_a_shifted_mesh_is_recentred_and_said_so(tmp_path):
+    from trainers.onboard import object_spec
+
+    box = trimesh.creation.box((0.1, 0.06, 0.04))
+    box.apply_translation((0.06, 0.0, 0.0))  # the origin 6 cm from the box centre (> 0.1 × the 12.9 cm diameter)
+    path = tmp_path / "shifted.ply"
+    box.export(path)
+    spec, notes = object_spec({"mesh": str(path), "missing_texture": "uniform"})
+    assert spec["recentre"] is True and any("re-centred: the origin lay 6.0 cm" in n for n in notes)
+    kept, _ = object_spec({"mesh": str(path), "recentre": "false", "missing_texture": "uniform"})
+    assert kept["recentre"] is False
+    with pytest.raises(ValueError, match="recentre must be auto, true or false"):
+        object_spec({"mesh": str(path), "recentre": "maybe"})
