@@ -288,7 +288,7 @@ def main(argv=None) -> dict:
               f"{b['blur_sparse_ms']} ms, 60° support {b['blur_sparse_60_ms']} ms", flush=True)
     report = {"machine": machine(), "grid": grid.to_dict(), "network": "AutoEncoder(128, (128,256,256,512), 128), "
               "random weights (timing only)", "codebook": "random unit codes, 191,808 bins",
-              "cpu_preset": "AutoEncoder(64, (64,128,128,256), 128), 10° grid (13,392 bins)",
+              "cpu_preset": "AutoEncoder(64, (64,128,128,256), 128), 10° grid (24,624 bins)",
               "timed_frames": timed, "encoder_floor": floor, "results": results, "blur": blur, "memory": memory}
     report["markdown"] = markdown(report)
     out = Path(args.out)

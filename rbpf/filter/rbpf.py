@@ -223,7 +223,6 @@ class PoseRBPF:
         self._posterior = torch.empty(n + 1, m, **f32)
         self._prior = torch.empty(n + 1, m, **f32)
         self._distributions = torch.empty(n + 1, m, **f32)
-        self._workspace = (torch.empty((n + 1) * m, **f32), torch.empty((n + 1) * m, **f32))
         self.state: ParticleState | None = None
         self.lost = False
         self._prior_index: Tensor | None = None
@@ -365,7 +364,9 @@ class PoseRBPF:
         self._timings = {}
         t0 = time.perf_counter()
         u = st.num_unique
-        rotation_prior_blur(st.unique, self.blur, out=self._prior[:u], workspace=self._workspace)
+        # the likelihood and posterior buffers are free until update(): the blur's workspace (saves 2 · N · M floats)
+        rotation_prior_blur(st.unique, self.blur, out=self._prior[:u],
+                            workspace=(self._likelihood.view(-1), self._posterior.view(-1)))
         self._prior_index, self._prior_rows = st.index.clone(), u
         t0 = self._tick("blur", t0)
         sigma = torch.tensor(cfg.translation_sigma, device=self.device)
