@@ -41,7 +41,7 @@ from rbpf.api import load_models as _load_models
 from rbpf.evaluation import CoverageSpec, evaluate_sequence, vsd_errors
 from rbpf.filter import FilterConfig, MeshDepthRenderer, NoisyGroundTruthSource, PoseRBPF, SingleFrameSource
 from rbpf.filter.single_frame import SingleFrameEstimator
-from rbpf.io import atomic_path, write_json
+from rbpf.io import atomic_path, write_json, write_text
 from rbpf.objects import load_object
 from rbpf.rotations import egocentric_to_allocentric
 from rbpf.tracking import (DetectionBoxes, DiagnosticsRecorder, DistributionSnapshot, EvaluationRecorder,
@@ -109,6 +109,11 @@ def open_sequence(cfg: DictConfig, obj, renderer=None):
         kwargs["box"] = cfg.boxes.kind
     seq = hydra.utils.instantiate(cfg.data, **kwargs)
     return seq, obj_id, int(getattr(seq, "scene_id", 0) or 0)
+
+
+def target_is_synthetic(cfg: DictConfig) -> bool:
+    """Whether ``cfg.data`` is a synthetic sequence (rendered into the cache) rather than a dataset."""
+    return str(cfg.data.get("_target_", "")).endswith("SequenceConfig")
 
 
 def filter_settings(cfg: DictConfig) -> tuple[dict, dict | None]:
@@ -273,8 +278,11 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
         })
         # Estimates are in the model frame; written in the frame of the sequence's own ground truth.
         # every tracked frame with an estimate gets a row, annotated or not (metrics use the annotated ones)
-        write_estimates(run_dir / "estimates.csv", [r.record for r in results], scene_id, obj_id,
-                        getattr(seq, "origin_offset", None))
+        estimates = write_estimates(run_dir / "estimates.csv", [r.record for r in results], scene_id, obj_id,
+                                    getattr(seq, "origin_offset", None))
+        if isinstance(seq, BopSequence) and not target_is_synthetic(cfg):  # the name bop_toolkit parses
+            bop_name = f"rbpf-{variant.replace('_', '')}_{Path(seq.root).name}-{seq.split}.csv"
+            write_text(run_dir / bop_name, estimates.read_text())
         diagnostics.write(run_dir / "diagnostics.csv")
         if evaluation is not None:
             with atomic_path(run_dir / "distances.npz") as tmp, tmp.open("wb") as f:

@@ -1,4 +1,5 @@
-# T-LESS in BOP format (tless_base/models/test_primesense_bop19 from https://bop.felk.cvut.cz/datasets/).
+# T-LESS in BOP format (https://bop.felk.cvut.cz/datasets/: tless_base.zip, tless_models.zip and the FULL test
+# split tless_test_primesense_all.zip — test_primesense_bop19 holds only the scored subset, not a video).
 # hydra.utils.instantiate → datamodules.bop.BopSequence. Grey Primesense images are read as RGB.
 _target_: datamodules.bop.BopSequence
 root: ${oc.env:BOP_ROOT,datasets/bop}/tless

@@ -1,4 +1,5 @@
-# YCB-Video in BOP format (download ycbv_base/models/test_bop19 from https://bop.felk.cvut.cz/datasets/).
+# YCB-Video in BOP format (https://bop.felk.cvut.cz/datasets/: ycbv_base.zip, ycbv_models.zip and the FULL test
+# split ycbv_test_all.zip — test_bop19 holds only the scored keyframes, which is not a video to track).
 # hydra.utils.instantiate → datamodules.bop.BopSequence. Meshes: <root>/models/obj_<id:06d>.ply in mm.
 _target_: datamodules.bop.BopSequence
 root: ${oc.env:BOP_ROOT,datasets/bop}/ycbv
