@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import os
 import sys
 import time
@@ -24,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from rbpf.io import write_json
 
-__all__ = ["make_loggers", "one_line", "config_hash", "MANIFEST", "write_manifest", "read_manifest", "run_task", "FailedJobsExit",
+__all__ = ["make_loggers", "log_to_loggers", "one_line", "config_hash", "MANIFEST", "write_manifest", "read_manifest", "run_task", "FailedJobsExit",
            "Terminated"]
 
 log = logging.getLogger(__name__)
@@ -143,3 +144,37 @@ def make_loggers(cfg: DictConfig, run_dir: str | Path) -> list:
                                           f"(or choose logger=csv)") from None
             raise
     return loggers
+
+
+#: Per-frame diagnostics logged as series (step = frame index).
+_FRAME_SERIES = ("ess", "max_similarity", "entropy", "unique", "lost", "step_ms")
+
+
+def log_to_loggers(loggers: list, cfg: DictConfig, metrics: dict, rows: list[dict]) -> None:
+    """The run's config (as hyper-parameters), its per-frame diagnostics (``frame/<name>``, step = frame) and
+    its scalar metrics (step = number of frames) to the Lightning loggers of the ``logger`` group, so tracking
+    sweeps land in the experiment tracker training uses."""
+    if not loggers:
+        return
+    params = {k: v for k, v in _flatten(OmegaConf.to_container(cfg, resolve=True)).items()
+              if not k.startswith(("paths/", "hydra/"))}
+    scalars = {k: float(v) for k, v in _flatten(metrics).items()
+               if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and "coverage" not in k}
+    for logger in loggers:
+        logger.log_hyperparams(params)
+        for row in rows:
+            values = {f"frame/{k}": float(row[k]) for k in _FRAME_SERIES if row.get(k, "") != ""}
+            if values:
+                logger.log_metrics(values, step=int(row["frame"]))
+        logger.log_metrics(scalars, step=len(rows))
+        logger.finalize("success")
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}/"))
+        elif not isinstance(v, (list, tuple)):
+            out[f"{prefix}{k}"] = v
+    return out

@@ -46,7 +46,7 @@ from rbpf.objects import load_object
 from rbpf.rotations import egocentric_to_allocentric
 from rbpf.tracking import (DetectionBoxes, DiagnosticsRecorder, DistributionSnapshot, EvaluationRecorder,
                            FirstFrameBox, OverlayRecorder, StandInBoxes, run_sequence)
-from trainers.jobs import make_loggers, run_task
+from trainers.jobs import log_to_loggers, make_loggers, run_task
 
 log = logging.getLogger(__name__)
 
@@ -298,40 +298,6 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
     finally:
         if renderer is not None:
             renderer.close()
-
-
-#: Per-frame diagnostics logged as series (step = frame index).
-_FRAME_SERIES = ("ess", "max_similarity", "entropy", "unique", "lost", "step_ms")
-
-
-def log_to_loggers(loggers: list, cfg: DictConfig, metrics: dict, rows: list[dict]) -> None:
-    """The run's config (as hyper-parameters), its per-frame diagnostics (``frame/<name>``, step = frame) and
-    its scalar metrics (step = number of frames) to the Lightning loggers of the ``logger`` group, so tracking
-    sweeps land in the experiment tracker training uses."""
-    if not loggers:
-        return
-    params = {k: v for k, v in _flatten(OmegaConf.to_container(cfg, resolve=True)).items()
-              if not k.startswith(("paths/", "hydra/"))}
-    scalars = {k: float(v) for k, v in _flatten(metrics).items()
-               if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and "coverage" not in k}
-    for logger in loggers:
-        logger.log_hyperparams(params)
-        for row in rows:
-            values = {f"frame/{k}": float(row[k]) for k in _FRAME_SERIES if row.get(k, "") != ""}
-            if values:
-                logger.log_metrics(values, step=int(row["frame"]))
-        logger.log_metrics(scalars, step=len(rows))
-        logger.finalize("success")
-
-
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}/"))
-        elif not isinstance(v, (list, tuple)):
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 def _evaluate(cfg, records, gt, visib, views, obj, renderer_fn, spec):
