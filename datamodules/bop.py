@@ -33,8 +33,8 @@ Convention:
 from __future__ import annotations
 
 import csv
-
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,7 +46,12 @@ from rbpf.frame import Frame, ObjectAnnotation
 from rbpf.io import atomic_path
 from rbpf.objects import pose_to_mesh_frame, pose_to_model_frame
 
-__all__ = ["write_estimates", "read_estimates", 
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "write_estimates",
+    "read_estimates",
+    "bop_object",
     "DatasetFormatError",
     "require_file",
     "origin_offset_of",
@@ -360,6 +365,42 @@ class BopDataset:
     def model_path(self, obj_id: int) -> Path:
         """Mesh file ``models/obj_<obj_id:06d>.ply`` (BOP meshes are in millimetres)."""
         return require_file(self.root / "models" / f"obj_{int(obj_id):06d}.ply", f"the mesh of object {obj_id}")
+
+
+# -- objects of a dataset ----------------------------------------------------------------------------
+def bop_object(bop_root: str | Path, obj_id: int, name: str | None = None, models: str = "models",
+               missing_texture: str = "uniform", uniform_color=(0.7, 0.7, 0.7), recentre: bool = False,
+               textured: bool | None = None):
+    """The :class:`rbpf.objects.ObjectModel` of object ``obj_id`` of a BOP dataset: mesh
+    ``<bop_root>/<models>/obj_<obj_id:06d>.ply`` in millimetres (scaled to metres; its texture from the PLY's
+    ``TextureFile`` comment when present, vertex colours otherwise), symmetries from ``models_info.json``
+    (discrete transforms and continuous axes, metres). T-LESS trains on ``models_cad`` and evaluates on
+    ``models`` (bop_toolkit's ``dataset_params``).
+
+    Raises:
+        FileNotFoundError / DatasetFormatError: a missing mesh or models_info.json (one line, naming the file).
+    """
+    from rbpf.objects import ObjectModel, Symmetry
+
+    folder = Path(bop_root) / models
+    mesh = require_file(folder / f"obj_{int(obj_id):06d}.ply", f"the mesh of object {obj_id} (BOP, millimetres)")
+    infos = read_models_info(require_file(folder / "models_info.json", "BOP models_info.json"))
+    if int(obj_id) not in infos:
+        raise DatasetFormatError(f"{folder / 'models_info.json'} has no object {obj_id}")
+    info = infos[int(obj_id)]
+    symmetry = Symmetry()
+    if info.symmetries_continuous:
+        axis, offset = info.symmetries_continuous[0]
+        symmetry = Symmetry("continuous", np.eye(4)[None], axis / np.linalg.norm(axis), offset)
+    elif len(info.symmetries_discrete):
+        symmetry = Symmetry("discrete", np.concatenate([np.eye(4)[None], info.symmetries_discrete]))
+    model = ObjectModel.load(mesh, name=name or f"obj_{int(obj_id):06d}", scale=0.001,
+                             missing_texture=missing_texture, uniform_color=tuple(uniform_color), symmetry=symmetry,
+                             textured=textured, recentre=bool(recentre))
+    if abs(model.diameter - info.diameter) > 0.02 * info.diameter:
+        log.warning("%s: diameter %.1f mm differs from models_info.json's %.1f mm", mesh, 1000 * model.diameter,
+                    1000 * info.diameter)
+    return model
 
 
 # -- BOP results files ------------------------------------------------------------------------------

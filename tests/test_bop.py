@@ -150,3 +150,27 @@ def test_clear_errors(tmp_path):
     (scene / "scene_camera.json").unlink()
     with pytest.raises(FileNotFoundError, match="scene_camera.json: expected"):
         BopSequence(tmp_path, "test", 3)
+
+
+def test_object_of_a_bop_dataset_in_metres_with_its_symmetry(tmp_path):
+    import trimesh
+
+    from conftest import compose
+    from datamodules.bop import bop_object
+    from trainers.jobs import build_object
+
+    models = tmp_path / "models"
+    models.mkdir()
+    cyl = trimesh.creation.cylinder(radius=30.0, height=80.0)  # millimetres, like every BOP mesh
+    cyl.export(models / "obj_000002.ply")
+    diameter = float(np.hypot(60.0, 80.0))
+    (models / "models_info.json").write_text(json.dumps({"2": {"diameter": diameter, "symmetries_continuous": [
+        {"axis": [0, 0, 1], "offset": [0, 0, 0]}]}}))
+    obj = bop_object(tmp_path, 2)
+    assert obj.name == "obj_000002" and obj.diameter == pytest.approx(diameter / 1000, rel=0.02)
+    assert obj.symmetry.kind == "continuous" and np.allclose(obj.symmetry.axis, [0, 0, 1])
+    cfg = compose("train", ["object=bop", f"object.bop_root={tmp_path}", "object.obj_id=2"])
+    assert cfg.object.name == "ycbv_obj_2" and cfg.paths.models.endswith("models/ycbv_obj_2/cpu")
+    assert build_object(cfg.object).digest == bop_object(tmp_path, 2, name="ycbv_obj_2").digest
+    with pytest.raises(FileNotFoundError, match="obj_000009.ply"):
+        bop_object(tmp_path, 9)

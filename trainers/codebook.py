@@ -28,7 +28,7 @@ from rbpf.autoencoder import AutoEncoder, load_encoder, topk_l2_loss
 from rbpf.codebook import (Codebook, CanonicalView, best_similarities, build_codebook, calibrate_lost_threshold,
                            canonical_poses, codebook_key, codebook_spread, collapse_warning, encode_images,
                            load_or_build, lookup_accuracy, to_tensor_images)
-from rbpf.objects import load_object
+from trainers.jobs import build_object
 from rbpf.rotations import EulerGrid
 
 log = logging.getLogger(__name__)
@@ -212,7 +212,7 @@ def bench(cfg: DictConfig, obj, view: CanonicalView, subset: int = 1024) -> dict
 def main(cfg: DictConfig) -> None:
     if cfg.threads is not None:
         torch.set_num_threads(int(cfg.threads))
-    obj = load_object(OmegaConf.to_container(cfg.object, resolve=True))
+    obj = build_object(cfg.object)
     view = CanonicalView.for_object(obj, int(cfg.model.input_size), cfg.view.focal, float(cfg.view.fill))
     if cfg.action == "bench":
         log.info("bench\n%s", json.dumps(bench(cfg, obj, view), indent=2))

@@ -25,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from rbpf.io import write_json
 
-__all__ = ["make_loggers", "log_to_loggers", "one_line", "config_hash", "MANIFEST", "write_manifest", "read_manifest", "run_task", "FailedJobsExit",
+__all__ = ["build_object", "make_loggers", "log_to_loggers", "one_line", "config_hash", "MANIFEST", "write_manifest", "read_manifest", "run_task", "FailedJobsExit",
            "Terminated"]
 
 log = logging.getLogger(__name__)
@@ -178,3 +178,15 @@ def _flatten(d: dict, prefix: str = "") -> dict:
         elif not isinstance(v, (list, tuple)):
             out[f"{prefix}{k}"] = v
     return out
+
+
+def build_object(node):
+    """The :class:`rbpf.objects.ObjectModel` of an ``object`` config: built from its ``_target_`` when it has
+    one (e.g. ``object=bop``: :func:`datamodules.bop.bop_object`), else by :func:`rbpf.objects.load_object`."""
+    from hydra.utils import instantiate
+
+    from rbpf.objects import load_object
+
+    if "_target_" in node:
+        return instantiate(node)
+    return load_object(OmegaConf.to_container(node, resolve=True))

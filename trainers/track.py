@@ -42,11 +42,10 @@ from rbpf.evaluation import CoverageSpec, evaluate_sequence, vsd_errors
 from rbpf.filter import FilterConfig, MeshDepthRenderer, NoisyGroundTruthSource, PoseRBPF, SingleFrameSource
 from rbpf.filter.single_frame import SingleFrameEstimator
 from rbpf.io import atomic_path, write_json, write_text
-from rbpf.objects import load_object
 from rbpf.rotations import egocentric_to_allocentric
 from rbpf.tracking import (DetectionBoxes, DiagnosticsRecorder, DistributionSnapshot, EvaluationRecorder,
                            FirstFrameBox, OverlayRecorder, StandInBoxes, run_sequence)
-from trainers.jobs import log_to_loggers, make_loggers, run_task
+from trainers.jobs import build_object, log_to_loggers, make_loggers, run_task
 
 log = logging.getLogger(__name__)
 
@@ -214,7 +213,7 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
     run_dir.mkdir(parents=True, exist_ok=True)
     validate(cfg)
     torch.manual_seed(int(cfg.seed))
-    obj = load_object(OmegaConf.to_container(cfg.object, resolve=True))
+    obj = build_object(cfg.object)
     variant = str(cfg.filter.variant)
     encoder, codebook = load_models(cfg, obj, str(cfg.filter.device))
     renderer = None

@@ -39,10 +39,9 @@ from datamodules.render_ae import RenderAEDataModule
 from rbpf.autoencoder import load_autoencoder, save_autoencoder, topk_for_size
 from rbpf.codebook import CanonicalView, Codebook, codebook_key, codebook_spread, collapse_warning
 from rbpf.io import load_torch, write_json
-from rbpf.objects import load_object
 from rbpf.rotations import EulerGrid
 from trainers.autoencoder import AAEModule
-from trainers.jobs import Terminated, make_loggers, run_task
+from trainers.jobs import Terminated, build_object, make_loggers, run_task
 
 log = logging.getLogger(__name__)
 
@@ -215,7 +214,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     ``paths.models/metrics.json``); ``reused`` tells whether training was skipped."""
     run_dir = Path(run_dir)
     validate(cfg)
-    obj = load_object(OmegaConf.to_container(cfg.object, resolve=True))
+    obj = build_object(cfg.object)
     view = build_view(cfg, obj)
     key = train_key(cfg, obj)
     if cfg.reuse:
