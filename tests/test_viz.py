@@ -42,3 +42,25 @@ def test_plots_and_animation_are_written(tmp_path):
     assert len(imageio.mimread(gif)) == 3
     with pytest.raises(ValueError, match="no frames"):
         write_animation([], tmp_path / "b.gif")
+
+
+def test_video_stream_appears_only_when_finished_and_plays_back(tmp_path):
+    import cv2
+
+    from rbpf.viz import VideoStream
+
+    stream = VideoStream(tmp_path / "overlay.mp4", fps=5)
+    assert stream.close() is None and not (tmp_path / "overlay.mp4").exists()  # nothing written, no file
+    stream = VideoStream(tmp_path / "overlay.mp4", fps=5)
+    for i in range(7):
+        stream.write(np.full((48, 64, 3), 30 * i, np.uint8))
+    assert not (tmp_path / "overlay.mp4").exists()  # still partial
+    with pytest.raises(ValueError, match="frame is 32x32"):
+        stream.write(np.zeros((32, 32, 3), np.uint8))
+    assert stream.close() == tmp_path / "overlay.mp4"
+    cap, n = cv2.VideoCapture(str(tmp_path / "overlay.mp4")), 0
+    while cap.read()[0]:
+        n += 1
+    assert n == 7 and not list(tmp_path.glob(".*partial*"))
+    with pytest.raises(ValueError, match=".mp4"):
+        VideoStream(tmp_path / "overlay.gif")
