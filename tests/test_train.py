@@ -116,3 +116,17 @@ def test_matching_train_key_reuses_encoder_and_codebook(tmp_path, caplog):
     # reuse=false forces training even when everything matches.
     forced = train(_cfg(tmp_path, *common, "optim.lr=1e-3", "reuse=false", "resume=false"), run_dir)
     assert forced["reused"] is False and forced["global_step"] == 4
+
+
+def test_hyper_parameters_are_plain_python_so_checkpoints_load_weights_only():
+    from omegaconf import ListConfig
+
+    from rbpf.objects import default_object
+    from trainers.train import build_module
+
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=["preset=cpu"])  # code_zoom is a list in the cpu preset
+    module = build_module(cfg, default_object())
+    assert cfg.loss.code_zoom is not None
+    flat = [v for v in module.hparams.values()] + list(module.hparams.get("model", {}).values())
+    assert not any(isinstance(v, ListConfig) for v in flat)

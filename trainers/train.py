@@ -95,7 +95,9 @@ def build_module(cfg: DictConfig, obj) -> AAEModule:
     return AAEModule(model, resolve_topk(cfg, obj), float(o.lr), int(cfg.log.image_every), bool(m.channels_last),
                      o.schedule, int(o.warmup_steps), int(cfg.trainer.max_steps), float(o.min_lr_ratio),
                      train_key(cfg, obj, with_max_steps=False), float(cfg.loss.code_weight),
-                     float(cfg.loss.code_temperature), cfg.loss.code_zoom, bool(cfg.loss.code_zoom_input))
+                     float(cfg.loss.code_temperature),
+                     None if cfg.loss.code_zoom is None else [float(v) for v in cfg.loss.code_zoom],  # plain list:
+                     bool(cfg.loss.code_zoom_input))  # a ListConfig in the hyper-parameters breaks weights-only loads
 
 
 @contextmanager
@@ -256,7 +258,9 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
         module.heldout_loss_initial = _val_loss(trainer, module, dm)
     t = time.perf_counter()
     try:
-        trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path)
+        # our own checkpoints (their resume key checked); older ones hold OmegaConf containers in their
+        # hyper-parameters, which torch's weights-only loading refuses
+        trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path, weights_only=False)
     except SIGTERMException as exc:  # a SystemExit(None); _CheckpointOnSigterm saved last.ckpt
         raise Terminated(f"received SIGTERM at step {trainer.global_step}; saved {last}; rerun the same command "
                          "to resume") from exc
