@@ -38,6 +38,7 @@ def test_a_shifted_mesh_is_recentred_and_said_so(tmp_path):
     box.export(path)
     spec, notes = object_spec({"mesh": str(path), "missing_texture": "uniform"})
     assert spec["recentre"] is True and any("re-centred: the origin lay 6.0 cm" in n for n in notes)
+    assert not any("set `object.recentre=true`" in n for n in notes)  # done, so not suggested as well
     kept, _ = object_spec({"mesh": str(path), "recentre": "false", "missing_texture": "uniform"})
     assert kept["recentre"] is False
     with pytest.raises(ValueError, match="recentre must be auto, true or false"):

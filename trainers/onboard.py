@@ -64,6 +64,7 @@ def object_spec(args: dict) -> tuple[dict, list[str]]:
     offset = 0.0 if builtin else float(np.linalg.norm(0.5 * (model.bbox[0] + model.bbox[1])))
     if recentre == "true" or (recentre == "auto" and not builtin and offset > 0.1 * model.diameter):
         spec["recentre"] = True
+        notes = [n for n in notes if "object.recentre=true" not in n]  # done, not to be suggested
         notes.append(f"re-centred: the origin lay {100 * offset:.1f} cm from the bounding-box centre "
                      f"({100 * offset / model.diameter:.0f} % of the diameter); poses stay in the mesh's frame")
     elif recentre not in ("auto", "false"):
