@@ -1,20 +1,22 @@
 """Hydra entry point: track one object through one sequence with one filter variant, evaluate, write results.
 
     python -m trainers.track filter=<rgb|rgbd|plusplus|gt_box|single_frame> object=default preset=cpu \\
-        data=<synthetic|synthetic_easy|synthetic_hard|ycbv|tless|ycb_video> [key=value ...]
+        data=<synthetic|synthetic_easy|synthetic_hard|ycbv|tless|ycb_video|video> [key=value ...]
     python -m trainers.track -m experiment=ablate_particles [hydra/launcher=joblib]
 
 Flow: the object (``conf/object``), the encoder + codebook of ``paths.models`` (``trainers.train``), the
 sequence (synthetic ones are rendered once into ``paths.sequences/<object>/<hash>/`` and re-used), the filter
 (``conf/filter`` + ``conf/preset/track``), every frame tracked with re-initialisation from the next frame's
-box after a failure. Boxes come from the dataset's annotated 2D box (a detector stand-in, see ``boxes`` in
-``conf/track.yaml``); ground-truth poses are used only for evaluation (and by the benchmark-only
-``plusplus`` source ``noisy_gt``).
+box after a failure. Boxes come from the dataset's annotated 2D box (a detector stand-in), the first frame's
+box, or a detections file (``boxes`` in ``conf/track.yaml``); ground-truth poses are used only for evaluation
+(and by the benchmark-only ``plusplus`` source ``noisy_gt``), and a sequence without them (``data=video``) gets
+poses and diagnostics only.
 
 The run folder gets ``estimates.csv`` (BOP results: ``scene_id,im_id,obj_id,score,R,t,time``; R row-major,
 t in mm), ``metrics.json``, ``diagnostics.csv`` (per frame), ``distances.npz`` (per-frame ADD / ADD-S),
 ``auc_add.png`` / ``auc_adds.png`` / ``coverage.png`` / ``rotation_distribution.png`` and, with
-``output.save_overlay=true``, ``overlay.gif``; ``run.json`` (the manifest, :mod:`trainers.jobs`) says whether
+``output.save_overlay=true``, ``overlay.mp4`` (streamed; ``overlay.gif`` with ``output.overlay_format=gif``);
+BOP data also gives ``rbpf-<variant>_<dataset>-<split>.csv``; ``run.json`` (the manifest, :mod:`trainers.jobs`) says whether
 the run is complete. A failed job of a multirun records its one-line error there and lets the sweep continue
 (the sweep then exits with 1); a failed single run exits with 1.
 """
