@@ -18,7 +18,6 @@ Convention:
 
 from __future__ import annotations
 
-import logging
 import math
 import time
 from contextlib import contextmanager
@@ -39,7 +38,6 @@ from rbpf.filter.sources import box_depth_range, matched_box_translation
 from rbpf.filter.state import ParticleState
 from rbpf.filter.variants import observation_models
 
-log = logging.getLogger(__name__)
 
 __all__ = ["FilterConfig", "PoseRBPF", "VARIANTS", "resolve_lost_threshold", "FALLBACK_LOST_THRESHOLD"]
 
