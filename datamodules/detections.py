@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_detections_csv", "read_bop_detections"]
+__all__ = ["read_detections_csv", "read_bop_detections", "read_bop_detections_all"]
 
 
 def _keep_best(table: dict, im_id: int, box: np.ndarray, score: float) -> None:
@@ -54,7 +54,19 @@ def read_detections_csv(path: str | Path) -> dict[int, np.ndarray]:
 
 
 def read_bop_detections(path: str | Path, scene_id: int, obj_id: int) -> dict[int, np.ndarray]:
-    """Boxes per image id of one object in one scene from a BOP detections JSON.
+    """Boxes per image id of one object in one scene from a BOP detections JSON (the best-scoring one per image).
+
+    Raises:
+        FileNotFoundError / ValueError: in one line, naming the file.
+    """
+    table = read_bop_detections_all(path, scene_id, obj_id)
+    return {k: v[0][0] for k, v in table.items()}
+
+
+def read_bop_detections_all(path: str | Path, scene_id: int, obj_id: int,
+                            min_score: float = 0.0) -> dict[int, list[tuple[np.ndarray, float]]]:
+    """Every detection of one object in one scene with a score of at least ``min_score``, per image id, best
+    first: ``{im_id: [(box, score), ...]}`` (several instances of one object, false positives included).
 
     Raises:
         FileNotFoundError / ValueError: in one line, naming the file.
@@ -71,12 +83,14 @@ def read_bop_detections(path: str | Path, scene_id: int, obj_id: int) -> dict[in
     table: dict = {}
     for i, e in enumerate(entries):
         try:
+            if not isinstance(e, dict):
+                raise TypeError
             if int(e["scene_id"]) != int(scene_id) or int(e["category_id"]) != int(obj_id):
                 continue
             x, y, w, h = (float(v) for v in e["bbox"])
             im_id, score = int(e["image_id"]), float(e.get("score", 1.0))
         except (KeyError, TypeError, ValueError):
             raise ValueError(f"{path}: entry {i} must have scene_id, image_id, category_id, bbox [x, y, w, h]") from None
-        if w > 0 and h > 0:  # COCO edges at integers → pixel centres at integers (rbpf.camera)
-            _keep_best(table, im_id, np.array([x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5]), score)
-    return {k: v[0] for k, v in table.items()}
+        if w > 0 and h > 0 and score >= float(min_score):  # COCO edges at integers → pixel centres at integers
+            table.setdefault(im_id, []).append((np.array([x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5]), score))
+    return {k: sorted(v, key=lambda bs: -bs[1]) for k, v in table.items()}

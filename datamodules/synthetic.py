@@ -399,10 +399,13 @@ def _mm(x) -> list[float]:
     return [float(v) for v in np.asarray(x, dtype=np.float64).reshape(-1) * 1000.0]
 
 
-def _write_models(models_dir: Path, objects: Sequence[ObjectModel]) -> None:
+def _write_models(models_dir: Path, objects: Mapping[int, ObjectModel]) -> None:
+    """Write ``obj_<id>.ply`` (millimetres) and ``models_info.json`` of ``{obj_id: model}``; the entries of other
+    ids already in ``models_info.json`` are kept (a dataset of several scenes shares one models folder)."""
     models_dir.mkdir(parents=True, exist_ok=True)
-    info = {}
-    for obj_id, model in enumerate(objects, start=1):
+    info_path = models_dir / "models_info.json"
+    info = json.loads(info_path.read_text()) if info_path.is_file() else {}
+    for obj_id, model in objects.items():
         lo, hi = model.bbox
         rec = {"diameter": float(model.diameter * 1000.0),
                "min_x": float(lo[0] * 1000), "min_y": float(lo[1] * 1000), "min_z": float(lo[2] * 1000),
@@ -422,7 +425,7 @@ def _write_models(models_dir: Path, objects: Sequence[ObjectModel]) -> None:
             mesh.visual = mesh.visual.to_color()
         mesh.apply_scale(1000.0)
         mesh.export(models_dir / f"obj_{obj_id:06d}.ply")
-    (models_dir / "models_info.json").write_text(json.dumps(info, indent=2))
+    info_path.write_text(json.dumps(dict(sorted(info.items(), key=lambda kv: int(kv[0]))), indent=2))
 
 
 def generate_sequence(
@@ -432,6 +435,7 @@ def generate_sequence(
     renderer: Renderer | None = None,
     split: str = "test",
     scene_id: int = 0,
+    obj_ids: Sequence[int] | None = None,
 ) -> Path:
     """Render a synthetic sequence and write it as BOP scene ``<out_dir>/<split>/<scene_id:06d>``.
 
@@ -443,6 +447,8 @@ def generate_sequence(
         config: sequence settings; default ``SequenceConfig()`` (the ``medium`` preset).
         renderer: a renderer to reuse (one is created and closed otherwise).
         split, scene_id: where the scene goes.
+        obj_ids: the dataset id of each object (default 1, 2, …); a repeated id makes several instances of one
+            object (they must be the same model), each with its own trajectory.
 
     Returns:
         the scene folder (open it with :meth:`datamodules.bop.BopSequence.from_scene_dir`).
@@ -451,6 +457,13 @@ def generate_sequence(
     if not objects:
         raise ValueError("generate_sequence needs at least one object")
     config = SequenceConfig() if config is None else config
+    ids = list(range(1, len(objects) + 1)) if obj_ids is None else [int(i) for i in obj_ids]
+    if len(ids) != len(objects) or min(ids) < 1:
+        raise ValueError(f"generate_sequence: obj_ids must give one id >= 1 per object, got {obj_ids}")
+    models = {}
+    for obj_id, model in zip(ids, objects):
+        if models.setdefault(obj_id, model) is not model and models[obj_id].digest != model.digest:
+            raise ValueError(f"generate_sequence: obj_id {obj_id} is given to two different models")
     K, n = config.intrinsics(), config.n_frames
     rng = np.random.default_rng(config.seed)
     out_dir = Path(out_dir)
@@ -459,7 +472,7 @@ def generate_sequence(
         shutil.rmtree(scene)
     for sub in ("rgb", "depth", "mask", "mask_visib"):
         (scene / sub).mkdir(parents=True)
-    _write_models(out_dir / "models", objects)
+    _write_models(out_dir / "models", models)
 
     radius = np.array([np.linalg.norm(m.mesh.vertices, axis=1).max() for m in objects])
     cam = camera_trajectory(rng, config)
@@ -511,7 +524,7 @@ def generate_sequence(
                 mask_visib = full.labels == i + 1
                 n_all, n_visib = int(mask_all.sum()), int(mask_visib.sum())
                 gt_json[str(k)].append({"cam_R_m2c": [float(v) for v in T[:3, :3].reshape(-1)],
-                                        "cam_t_m2c": _mm(T[:3, 3]), "obj_id": i + 1})
+                                        "cam_t_m2c": _mm(T[:3, 3]), "obj_id": ids[i]})
                 info_json[str(k)].append({
                     "bbox_obj": _projected_bop_box(model, T, K), "bbox_visib": mask_bop_box(mask_visib),
                     "px_count_all": n_all, "px_count_valid": int((mask_all & (raw > 0)).sum()),

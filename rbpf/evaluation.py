@@ -29,7 +29,8 @@ from rbpf.metrics import (
 )
 from rbpf.rotations import EulerGrid, egocentric_to_allocentric
 
-__all__ = ["FrameRecord", "CoverageSpec", "SequenceEvaluation", "frame_coverage", "evaluate_sequence", "vsd_errors"]
+__all__ = ["FrameRecord", "CoverageSpec", "SequenceEvaluation", "frame_coverage", "evaluate_sequence", "vsd_errors",
+           "match_instances"]
 
 #: Percentiles (in %) and angle thresholds (degrees) of the paper's rotation-coverage figure.
 DEFAULT_PERCENTILES = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
@@ -176,3 +177,30 @@ def evaluate_sequence(records: Sequence[FrameRecord], gt_poses: np.ndarray, poin
     if coverage:
         coverage["percentiles"] = list(spec.percentiles)
     return SequenceEvaluation(metrics, d_add, d_adds, coverage)
+
+
+def match_instances(estimates: Sequence[tuple | None], gt_poses: Sequence[np.ndarray], points: np.ndarray) -> list[int | None]:
+    """Which target's estimate scores each ground-truth instance of one object in one image.
+
+    Greedy, as the BOP evaluation matches: the targets' estimates in order of decreasing score each take the
+    not yet matched instance with the smallest ADD-S distance (symmetry-blind identity); an instance left
+    without an estimate is a failure, an estimate left without an instance is not scored.
+
+    Args:
+        estimates: per target ``(R (3, 3), t (3,), score)`` or None (no estimate in this image).
+        gt_poses: per instance the object-to-camera pose (4, 4).
+        points: model points (P, 3), metres.
+
+    Returns:
+        per instance the index of its target in ``estimates``, or None.
+    """
+    order = sorted((i for i, e in enumerate(estimates) if e is not None), key=lambda i: -float(estimates[i][2]))
+    match: list[int | None] = [None] * len(gt_poses)
+    for i in order:
+        R, t, _ = estimates[i]
+        free = [g for g in range(len(gt_poses)) if match[g] is None]
+        if not free:
+            break
+        d = [adds(points, R, t, gt_poses[g][:3, :3], gt_poses[g][:3, 3]) for g in free]
+        match[free[int(np.argmin(d))]] = i
+    return match

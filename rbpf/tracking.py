@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import csv
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -32,7 +32,7 @@ from rbpf.frame import Frame, ObjectAnnotation
 from rbpf.io import atomic_path
 from rbpf.rotations import matrix_to_quaternion
 
-__all__ = ["STAGES", "Tracker", "BoxSource", "StandInBoxes", "FirstFrameBox", "DetectionBoxes", "FrameResult", "Callback", "run_sequence",
+__all__ = ["STAGES", "Tracker", "BoxSource", "StandInBoxes", "FirstFrameBox", "DetectionBoxes", "box_iou", "associate_boxes", "FrameResult", "Callback", "run_sequence",
            "DiagnosticsRecorder", "EvaluationRecorder", "DistributionSnapshot", "OverlayRecorder"]
 
 #: Per-stage timings a tracker may report in ``Estimate.diagnostics["timings"]`` (seconds), in table order.
@@ -139,6 +139,63 @@ class DetectionBoxes:
 
     def __call__(self, frame: Frame, annotation: ObjectAnnotation | None) -> np.ndarray | None:
         return self.boxes.get(int(frame.im_id))
+
+
+def box_iou(a, b) -> float:
+    """Intersection over union of two ``(x0, y0, x1, y1)`` boxes (0 when either is empty)."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    inter = max(w, 0.0) * max(h, 0.0)
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+def associate_boxes(candidates: Mapping[int, Sequence[tuple]], im_ids: Sequence[int], n_targets: int,
+                    min_iou: float = 0.3, max_age: int = 10) -> list[dict[int, np.ndarray]]:
+    """Split the boxes of several instances of one object into one box track per target (tracking by
+    detection), so each instance is tracked as its own target.
+
+    Per image in order, the candidates are matched greedily to the
+    targets by the IoU of a candidate with the target's last box (highest first, at least ``min_iou``); a
+    candidate left over (best score first) starts a target that has no box yet, or one whose last box is older
+    than ``max_age`` images (its instance was lost), the oldest first. Any other left-over candidate is dropped (a false
+    positive, or an instance beyond ``n_targets``). With one target and no box yet, the best-scoring candidate
+    starts it, as a single-object tracker does.
+
+    Args:
+        candidates: ``{im_id: [(box, score), ...]}``; an image without an entry has no detection.
+        im_ids: the images in tracking order.
+        n_targets: the number of targets (instances of the object in the scene).
+
+    Returns:
+        one ``{im_id: box}`` per target, for :class:`DetectionBoxes`.
+    """
+    if int(n_targets) < 1:
+        raise ValueError(f"associate_boxes: n_targets must be >= 1, got {n_targets}")
+    tracks: list[dict[int, np.ndarray]] = [{} for _ in range(int(n_targets))]
+    last: list[tuple[int, np.ndarray] | None] = [None] * int(n_targets)  # (position of the image, box)
+    for pos, im_id in enumerate(im_ids):
+        cands = sorted(candidates.get(int(im_id), ()), key=lambda bs: -float(bs[1]))
+        boxes = [np.asarray(b, dtype=np.float64).reshape(4) for b, _ in cands]
+        pairs = sorted(((box_iou(box, last[k][1]), i, k) for i, box in enumerate(boxes)
+                        for k in range(len(tracks)) if last[k] is not None), reverse=True)
+        assigned = {}
+        for iou, i, k in pairs:
+            if iou < min_iou:
+                break
+            if i not in assigned and k not in assigned.values():
+                assigned[i] = k
+        free = [k for k in range(len(tracks)) if k not in assigned.values()
+                and (last[k] is None or pos - last[k][0] > int(max_age))]
+        free.sort(key=lambda k: -1 if last[k] is None else last[k][0])
+        for i in range(len(boxes)):
+            if i not in assigned and free:
+                assigned[i] = free.pop(0)
+        for i, k in assigned.items():
+            tracks[k][int(im_id)] = boxes[i]
+            last[k] = (pos, boxes[i])
+    return tracks
 
 
 @dataclass

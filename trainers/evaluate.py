@@ -1,0 +1,413 @@
+"""Hydra entry point: a whole BOP split, every scene and every target instance, scored by the dataset's protocol.
+
+    python -m trainers.evaluate dataset.name=ycbv filter=rgbd preset=paper protocol.keyframes=<keyframe.txt>
+    python -m trainers.evaluate dataset.name=tless dataset.split=test_primesense object.models=models_cad \\
+        protocol.targets=$BOP_ROOT/tless/test_targets_bop19.json evaluation.vsd=true
+    python -m trainers.evaluate ... action=collect        # merge the finished jobs into the CSV and tables again
+
+Flow: :func:`datamodules.bop_protocol.split_jobs` lists one job per scene × object (every instance of the
+object in the scene is its own target); each job tracks every frame of its scene in order with a fresh tracker
+per target, its boxes from the annotations (the detector stand-in) or a BOP detections JSON, split into one
+box track per instance by :func:`rbpf.tracking.associate_boxes`; it scores the frames the protocol names
+(:class:`datamodules.bop_protocol.ScoredFrames`, ground truth matched to the targets by
+:func:`rbpf.evaluation.match_instances`) and writes ``tracks.csv`` (every frame of every target) and
+``scores.json`` (every scored instance) into ``<output.dir>/jobs/<scene>_<obj>/`` under the manifest of
+:mod:`trainers.jobs`. A job whose manifest says ``complete`` for the same config hash is skipped when the
+runner is started again; a failed job records its one-line error and the run goes on. The collect step merges
+every job into ``<output.dir>/<method>_<dataset>-<split>.csv`` (BOP results, one time per image) and the tables
+``<output.dir>/tables.{md,csv,json}`` (+ ``tables_add.png`` / ``tables_adds.png``), where a failed job is
+listed and its scored instances count as failures. With ``bop_toolkit_lib`` importable,
+``evaluation.bop_toolkit=true`` also runs its ``eval_bop19_pose`` on the CSV. The run exits 1 when a job failed.
+
+Scale-out: ``shard.count=N shard.index=i`` runs every N-th job only (e.g. ``-m shard.index=0,1,2,3
+shard.count=4 action=track hydra/launcher=joblib hydra.launcher.n_jobs=4``), then ``action=collect`` once.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
+from omegaconf import DictConfig, OmegaConf
+
+from datamodules.bop import BopSequence, bop_box_to_xyxy, bop_object, load_json, read_models_info
+from datamodules.bop_protocol import (Job, ScoredFrames, bop_results_name, check_bop_results_csv,
+                                      scene_instances, split_jobs, write_dataset_csv)
+from rbpf.evaluation import FrameRecord, match_instances, vsd_errors
+from rbpf.io import atomic_path, write_json
+from rbpf.metrics import add, adds
+from rbpf.objects import pose_to_mesh_frame
+from rbpf.tables import YCBV_SYMMETRIC_IDS, object_table, plot_object_curves, table_markdown, write_tables
+from rbpf.tracking import DetectionBoxes, associate_boxes, run_sequence
+from trainers.jobs import build_object, config_hash, read_manifest, run_task
+from trainers.track import build_tracker, load_models
+
+log = logging.getLogger(__name__)
+
+__all__ = ["evaluate", "job_config", "job_dir", "track_job", "collect", "main", "EvaluateError"]
+
+ACTIONS = ("all", "track", "collect")
+TRACK_COLUMNS = ("scene_id", "im_id", "obj_id", "target", "scored", "score", "R", "t", "time")
+
+
+class EvaluateError(RuntimeError):
+    """A dataset run cannot start (bad config); the message is one line."""
+
+
+# -- composition ------------------------------------------------------------------------------------------
+def _validate(cfg: DictConfig) -> None:
+    if cfg.action not in ACTIONS:
+        raise EvaluateError(f"action must be one of {ACTIONS}, got {cfg.action!r}")
+    if cfg.boxes.source not in ("annotations", "bop"):
+        raise EvaluateError(f"boxes.source must be 'annotations' or 'bop' (a BOP detections JSON in boxes.file), "
+                            f"got {cfg.boxes.source!r}")
+    if cfg.boxes.source == "bop" and not cfg.boxes.file:
+        raise EvaluateError("boxes.source=bop needs boxes.file=<BOP detections JSON>")
+    if not 0 <= int(cfg.shard.index) < int(cfg.shard.count):
+        raise EvaluateError(f"need 0 <= shard.index < shard.count, got {cfg.shard.index} of {cfg.shard.count}")
+
+
+def scored_frames(cfg: DictConfig) -> ScoredFrames:
+    """The protocol's scored frames: ``protocol.targets`` (test_targets_bop19.json) or ``protocol.keyframes``
+    (YCB-Video keyframe.txt), else every annotated frame."""
+    return ScoredFrames.from_files(cfg.protocol.targets, cfg.protocol.keyframes)
+
+
+def list_jobs(cfg: DictConfig, scored: ScoredFrames) -> list[Job]:
+    d = cfg.dataset
+    jobs = split_jobs(d.root, d.split, scored, d.scene_ids, d.obj_ids)
+    if not jobs:
+        raise EvaluateError(f"no (scene, object) of {Path(d.root) / d.split} has a frame the protocol scores "
+                            f"({scored.kind})")
+    return jobs
+
+
+def job_config(cfg: DictConfig, job: Job) -> DictConfig:
+    """The config of one job: the run's config with ``object.obj_id`` and a ``job`` node set, without the keys
+    that do not change a job's result (``action``, ``shard``, ``progress`` and the collect-only evaluation
+    keys); its hash keys the job's manifest."""
+    job_cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
+    for key in ("action", "shard", "progress"):
+        job_cfg.pop(key, None)
+    for key in ("symmetric_ids", "curves", "bop_toolkit"):
+        job_cfg.evaluation.pop(key, None)
+    job_cfg.object.obj_id = job.obj_id
+    job_cfg.job = {"scene_id": job.scene_id, "obj_id": job.obj_id, "n_instances": job.n_instances}
+    return job_cfg
+
+
+def job_dir(cfg: DictConfig, job: Job) -> Path:
+    return Path(cfg.output.dir) / "jobs" / job.name
+
+
+def is_finished(run_dir: Path, digest: str) -> bool:
+    """A job is finished when its manifest says ``complete`` for this config hash and its outputs exist."""
+    m = read_manifest(run_dir)
+    return bool(m and m.get("status") == "complete" and m.get("config_hash") == digest
+                and (run_dir / "tracks.csv").is_file() and (run_dir / "scores.json").is_file())
+
+
+def symmetric_ids(cfg: DictConfig) -> list[int]:
+    """``evaluation.symmetric_ids``; ``auto``: YCB-Video's five symmetric objects for ``ycbv``, else every
+    object whose ``models_info.json`` declares a symmetry."""
+    value = cfg.evaluation.symmetric_ids
+    if value != "auto":
+        return [int(v) for v in (value or [])]
+    if str(cfg.dataset.name) == "ycbv":
+        return list(YCBV_SYMMETRIC_IDS)
+    infos = read_models_info(Path(cfg.dataset.root) / cfg.dataset.eval_models)
+    return sorted(i for i, m in infos.items() if m.symmetries_continuous or len(m.symmetries_discrete))
+
+
+def vsd_enabled(cfg: DictConfig) -> bool:
+    value = cfg.evaluation.vsd
+    return str(cfg.dataset.name).startswith("tless") if value == "auto" else bool(value)
+
+
+# -- one job ---------------------------------------------------------------------------------------------
+def _candidates(cfg: DictConfig, seq: BopSequence, job: Job) -> dict:
+    """``{im_id: [(box, score), ...]}``: every instance's annotated box (visible enough) or the detections."""
+    bx = cfg.boxes
+    if bx.source == "bop":
+        from datamodules.detections import read_bop_detections_all
+
+        return read_bop_detections_all(bx.file, job.scene_id, job.obj_id, float(bx.min_score))
+    gt = load_json(seq.scene_dir / "scene_gt.json", "BOP scene_gt.json")
+    info = load_json(seq.scene_dir / "scene_gt_info.json", "BOP scene_gt_info.json")
+    out = {}
+    for im_id in seq.im_ids:
+        boxes = []
+        for rec, inf in zip(gt[str(im_id)], info[str(im_id)]):
+            if int(rec["obj_id"]) != job.obj_id or float(inf["visib_fract"]) < float(bx.min_visib_fract):
+                continue
+            box = bop_box_to_xyxy(inf[f"bbox_{bx.kind}"])
+            if box is not None and min(box[2:] - box[:2]) >= 4.0:
+                boxes.append((box, 1.0))
+        if boxes:
+            out[im_id] = boxes
+    return out
+
+
+def track_job(cfg: DictConfig, run_dir: str | Path) -> dict:
+    """Track every instance of ``cfg.job.obj_id`` through scene ``cfg.job.scene_id`` and score the protocol's
+    frames; writes ``tracks.csv`` and ``scores.json`` into ``run_dir``. Returns the job's summary."""
+    from tqdm import tqdm
+
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    job = Job(int(cfg.job.scene_id), int(cfg.job.obj_id), int(cfg.job.n_instances))
+    torch.manual_seed(int(cfg.seed))
+    obj = build_object(cfg.object)  # the tracker's model (T-LESS: models_cad)
+    d = cfg.dataset
+    eval_obj = bop_object(d.root, job.obj_id, models=d.eval_models, missing_texture="uniform")  # scoring model
+    encoder, codebook = load_models(cfg, obj, str(cfg.filter.device))
+    scored = scored_frames(cfg)
+    with_vsd = vsd_enabled(cfg)
+    offset = obj.origin_offset
+    seq = BopSequence(d.root, d.split, job.scene_id, obj_id=job.obj_id, load_depth=bool(d.load_depth),
+                      box=str(cfg.boxes.kind), origin_offset=[float(v) for v in offset] if offset.any() else None)
+    tracks = associate_boxes(_candidates(cfg, seq, job), seq.im_ids, job.n_instances, float(cfg.boxes.min_iou),
+                             int(cfg.boxes.max_age))
+    renderer = None
+
+    def renderer_fn():
+        nonlocal renderer
+        if renderer is None:
+            from rbpf.render import Renderer
+
+            renderer = Renderer(128, 128)
+        return renderer
+
+    def mesh_pose(R, t):
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t
+        return pose_to_mesh_frame(T, offset)
+
+    try:
+        estimates: list[dict[int, tuple]] = []  # per target: im_id → (R, t, score) in the mesh frame, or None
+        times: list[dict[int, float]] = []
+        truth: dict[int, tuple] = {}  # scored im_id → (gt poses in the mesh frame, visib, depth, K)
+        for k, boxes in enumerate(tracks):
+            tracker = build_tracker(cfg, encoder, codebook, obj, job.obj_id, renderer_fn)
+            progress = lambda it: tqdm(it, total=len(seq), desc=f"{job.name} target {k}", unit="frame",
+                                       disable=not cfg.get("progress", False))
+            results = run_sequence(tracker, seq, DetectionBoxes(boxes), job.obj_id, progress=progress)
+            est, tim = {}, {}
+            for r in results:
+                im_id = int(r.frame.im_id)
+                rec = r.record
+                est[im_id] = None if rec.R is None else (*_split(mesh_pose(rec.R, rec.t)), float(rec.score))
+                tim[im_id] = float(r.step_s)
+                if k == 0 and scored(job.scene_id, im_id, job.obj_id) and r.frame.objects:
+                    gts = [pose_to_mesh_frame(a.pose, offset) for a in r.frame.objects]
+                    visib = [1.0 if a.visib_fract is None else float(a.visib_fract) for a in r.frame.objects]
+                    truth[im_id] = (gts, visib, r.frame.depth if with_vsd else None, r.frame.intrinsics)
+            estimates.append(est)
+            times.append(tim)
+        scores = _score(job, truth, estimates, eval_obj, with_vsd, cfg, renderer_fn)
+        _write_tracks(run_dir / "tracks.csv", job, seq.im_ids, estimates, times, scored)
+        write_json(run_dir / "scores.json", _json_safe(scores))
+    finally:
+        if renderer is not None:
+            renderer.close()
+    finite = [s["add"] for s in scores if math.isfinite(s["add"])]
+    return {"job": job.name, "n_targets": len(tracks), "n_frames": len(seq), "n_scored_instances": len(scores),
+            "n_scored_with_estimate": len(finite)}
+
+
+def _split(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return T[:3, :3], T[:3, 3]
+
+
+def _score(job: Job, truth: dict, estimates: list, eval_obj, with_vsd: bool, cfg: DictConfig, renderer_fn) -> list[dict]:
+    """One row per scored ground-truth instance: ADD / ADD-S (inf without an estimate), VSD error (1 without)."""
+    rows = []
+    for im_id in sorted(truth):
+        gts, visib, depth, K = truth[im_id]
+        per_target = [e.get(im_id) for e in estimates]
+        match = match_instances(per_target, gts, eval_obj.points)
+        for g, (pose, v) in enumerate(zip(gts, visib)):
+            i = match[g]
+            row = {"scene_id": job.scene_id, "im_id": im_id, "obj_id": job.obj_id, "instance": g, "target": i,
+                   "visib_fract": v, "add": float("inf"), "adds": float("inf"), "vsd": None}
+            if i is not None:
+                R, t, _ = per_target[i]
+                row["add"] = float(add(eval_obj.points, R, t, pose[:3, :3], pose[:3, 3]))
+                row["adds"] = float(adds(eval_obj.points, R, t, pose[:3, :3], pose[:3, 3]))
+            if with_vsd:
+                if depth is None:
+                    raise EvaluateError("evaluation.vsd needs depth images (dataset.load_depth=true)")
+                rec = FrameRecord(im_id, None, None) if i is None else FrameRecord(im_id, per_target[i][0], per_target[i][1])
+
+                def render_depth(T, K=K):
+                    return renderer_fn().render([(eval_obj, T)], K, depth_only=True).depth
+
+                row["vsd"] = float(vsd_errors([rec], pose[None], [depth], render_depth, float(cfg.evaluation.vsd_delta),
+                                              float(cfg.evaluation.vsd_tau))[0])
+            rows.append(row)
+    return rows
+
+
+def _write_tracks(path: Path, job: Job, im_ids, estimates: list, times: list, scored: ScoredFrames) -> None:
+    """Every frame of every target: the estimate in the dataset mesh's frame (empty R / t without one) and the
+    target's step time."""
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(TRACK_COLUMNS)
+        for k, (est, tim) in enumerate(zip(estimates, times)):
+            for im_id in im_ids:
+                e = est.get(im_id)
+                R = "" if e is None else " ".join(f"{v:.8f}" for v in np.asarray(e[0]).reshape(-1))
+                t = "" if e is None else " ".join(f"{v:.6f}" for v in np.asarray(e[1]).reshape(-1))
+                w.writerow([job.scene_id, im_id, job.obj_id, k, int(scored(job.scene_id, im_id, job.obj_id)),
+                            "" if e is None else f"{e[2]:.6f}", R, t, f"{tim.get(im_id, 0.0):.6f}"])
+
+
+def _read_tracks(path: Path) -> list[dict]:
+    rows = []
+    with path.open(newline="") as f:
+        for r in csv.DictReader(f):
+            rows.append({"scene_id": int(r["scene_id"]), "im_id": int(r["im_id"]), "obj_id": int(r["obj_id"]),
+                         "target": int(r["target"]), "scored": r["scored"] == "1",
+                         "score": float(r["score"]) if r["score"] else 0.0, "time": float(r["time"]),
+                         "R": np.array(r["R"].split(), dtype=np.float64).reshape(3, 3) if r["R"] else None,
+                         "t": np.array(r["t"].split(), dtype=np.float64) if r["t"] else None})
+    return rows
+
+
+# -- the run ---------------------------------------------------------------------------------------------
+def run_jobs(cfg: DictConfig, jobs: list[Job]) -> dict[str, str]:
+    """Run this shard's jobs one after the other; a finished job (complete manifest, same config hash) is
+    skipped. Returns ``{job name: "skipped" | "complete" | "failed"}``."""
+    status = {}
+    mine = [j for i, j in enumerate(jobs) if i % int(cfg.shard.count) == int(cfg.shard.index)]
+    for n, job in enumerate(mine, start=1):
+        job_cfg = job_config(cfg, job)
+        out = job_dir(cfg, job)
+        if is_finished(out, config_hash(job_cfg)):
+            log.info("[%d/%d] %s: finished before, skipped", n, len(mine), job.name)
+            status[job.name] = "skipped"
+            continue
+        log.info("[%d/%d] %s: %d target(s)", n, len(mine), job.name, job.n_instances)
+        _, result = run_task(f"evaluate {job.name}", track_job, job_cfg, out, multirun=True)
+        status[job.name] = "failed" if result is None else "complete"
+    return status
+
+
+def collect(cfg: DictConfig, jobs: list[Job], scored: ScoredFrames) -> dict:
+    """Merge every job into the dataset's BOP CSV and the tables; a job that is not complete (failed, killed,
+    never run, or run with another config) is listed and its scored instances count as failures."""
+    out = Path(cfg.output.dir)
+    rows, scores, failed = [], [], []
+    d = cfg.dataset
+    for job in jobs:
+        run_dir = job_dir(cfg, job)
+        if is_finished(run_dir, config_hash(job_config(cfg, job))):
+            rows += [r for r in _read_tracks(run_dir / "tracks.csv") if r["scored"]]
+            scores += json.loads((run_dir / "scores.json").read_text())
+            continue
+        m = read_manifest(run_dir)
+        error = "not run" if m is None else m.get("error") or ("run with another config" if m.get("status") ==
+                                                               "complete" else f"did not finish ({m.get('status')})")
+        failed.append({"scene_id": job.scene_id, "obj_id": job.obj_id, "job": job.name, "error": error})
+        for im_id, _, visib in scene_instances(d.root, d.split, job.scene_id).get(job.obj_id, []):
+            if scored(job.scene_id, im_id, job.obj_id):
+                scores.append({"scene_id": job.scene_id, "im_id": im_id, "obj_id": job.obj_id, "visib_fract": visib,
+                               "add": None, "adds": None, "vsd": 1.0 if vsd_enabled(cfg) else None, "failed": True})
+    for s in scores:
+        for k in ("add", "adds"):
+            s[k] = float("inf") if s[k] is None else float(s[k])
+    csv_path = write_dataset_csv(out / bop_results_name(cfg.method, d.name, d.split), rows)
+    n_estimates = check_bop_results_csv(csv_path)
+    names = {job.obj_id: f"{d.name}_obj_{job.obj_id}" for job in jobs}
+    table = object_table(scores, symmetric_ids(cfg), names, failed)
+    title = f"{cfg.method} on {d.name} {d.split} ({scored.kind}, preset {cfg.preset_name})"
+    paths = write_tables(table, out, "tables", title)
+    if cfg.evaluation.curves and scores:
+        plot_object_curves(scores, out, "tables", names)
+    summary = {"csv": str(csv_path), "n_estimates": n_estimates, "tables": str(paths["md"]),
+               "n_jobs": len(jobs), "n_failed": len(failed), "all": table["all"]}
+    if cfg.evaluation.bop_toolkit:
+        summary["bop_toolkit"] = run_bop_toolkit(csv_path, Path(d.root).parent, out / "bop_toolkit",
+                                                 cfg.protocol.targets)
+    log.info("tables\n%s", table_markdown(table, title))
+    return summary
+
+
+def run_bop_toolkit(csv_path: Path, datasets_path: Path, eval_path: Path, targets) -> str:
+    """bop_toolkit's ``scripts/eval_bop19_pose.py`` on the CSV (optional: ``pip install
+    git+https://github.com/thodan/bop_toolkit``; it reads ``BOP_PATH`` for the datasets). Returns where its
+    scores went, or why it did not run."""
+    import importlib.util
+    import os
+    import subprocess
+
+    spec = importlib.util.find_spec("bop_toolkit_lib")
+    if spec is None:
+        return "skipped: bop_toolkit_lib is not importable (pip install git+https://github.com/thodan/bop_toolkit)"
+    script = Path(spec.origin).parents[1] / "scripts" / "eval_bop19_pose.py"
+    if not script.is_file():
+        return f"skipped: {script} not found (install bop_toolkit from a git checkout, editable)"
+    eval_path.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, str(script), f"--result_filenames={csv_path.name}", f"--results_path={csv_path.parent}",
+           f"--eval_path={eval_path}"]
+    if targets:
+        cmd.append(f"--targets_filename={Path(targets).name}")
+    env = dict(os.environ, BOP_PATH=str(datasets_path))
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    (eval_path / "log.txt").write_text(proc.stdout + proc.stderr)
+    return f"exit {proc.returncode}: {eval_path}"
+
+
+def evaluate(cfg: DictConfig, run_dir: str | Path) -> dict:
+    """``action``: ``track`` the jobs not finished yet, ``collect`` them into the CSV and tables, or ``all``."""
+    _validate(cfg)
+    scored = scored_frames(cfg)
+    jobs = list_jobs(cfg, scored)
+    result: dict = {"n_jobs": len(jobs), "protocol": scored.kind}
+    if cfg.action in ("all", "track"):
+        status = run_jobs(cfg, jobs)
+        result["jobs"] = status
+        result["n_failed"] = sum(s == "failed" for s in status.values())
+    if cfg.action in ("all", "collect"):
+        result.update(collect(cfg, jobs, scored))
+    write_json(Path(run_dir) / "summary.json", _json_safe(result))
+    return result
+
+
+def _json_safe(value):
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, (np.floating, np.integer)):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+@hydra.main(config_path="../conf", config_name="evaluate", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    hc = HydraConfig.get()
+    code, result = run_task("evaluate", evaluate, cfg, hc.runtime.output_dir, hc.mode == RunMode.MULTIRUN)
+    if code:
+        sys.exit(code)
+    if result and result.get("n_failed"):
+        print(f"evaluate: {result['n_failed']} of {result['n_jobs']} jobs failed or did not run (listed in the "
+              f"tables; see their run.json under {Path(cfg.output.dir) / 'jobs'})", file=sys.stderr)
+        if hc.mode != RunMode.MULTIRUN:  # a sweep of shards goes on; FailedJobsExit does not see job folders
+            sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
