@@ -1,0 +1,318 @@
+"""trainers.evaluate on a generated BOP dataset: 3 scenes × 2 objects (a textured asymmetric toy and a
+rotationally symmetric cylinder; scene 2 holds two cylinders), a T-LESS-like ``models_cad`` folder the encoders
+are trained on, and a detections JSON with misses and false positives. Smoke encoders (4 steps, 30° codebook):
+the tests check the protocol, files and tables, not accuracy."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from conftest import compose
+from datamodules.bop_protocol import (ScoredFrames, bop_results_name, check_bop_results_csv, parse_bop_results_name,
+                                      read_keyframes, read_test_targets, split_jobs)
+from rbpf.evaluation import match_instances
+from rbpf.tables import object_table, table_markdown, write_tables
+from rbpf.tracking import associate_boxes, box_iou
+
+N_FRAMES = 6
+#: scene id → the dataset object id of each rendered object (2 = the cylinder; scene 2 has two of them)
+SCENES = {1: (1, 2), 2: (1, 2, 2), 3: (2, 1)}
+
+
+def make_dataset(root):
+    """Render the dataset (160×120, 6 frames a scene) and copy ``models`` to ``models_cad``."""
+    import trimesh
+
+    from datamodules.synthetic import SequenceConfig, generate_sequence
+    from rbpf.objects import ObjectModel, Symmetry, default_object
+    from rbpf.render import Renderer
+
+    cyl = trimesh.creation.cylinder(radius=0.03, height=0.09, sections=48)
+    cyl.visual.vertex_colors = np.tile([200, 80, 40, 255], (len(cyl.vertices), 1))
+    cylinder = ObjectModel.from_mesh(cyl, "cylinder", textured=False,
+                                     symmetry=Symmetry("continuous", np.eye(4)[None], np.array([0, 0, 1.0]), np.zeros(3)))
+    models = {1: default_object(), 2: cylinder}
+    settings = dict(n_frames=N_FRAMES, width=160, height=120, fx=150.0, fy=150.0, n_occluders=0, full_occlusion=(),
+                    z_min=0.4, z_max=0.7)
+    renderer = Renderer(160, 120)
+    try:
+        for scene_id, ids in SCENES.items():
+            generate_sequence(root, [models[i] for i in ids], SequenceConfig(**settings, seed=scene_id),
+                              renderer=renderer, scene_id=scene_id, obj_ids=ids)
+    finally:
+        renderer.close()
+    shutil.copytree(root / "models", root / "models_cad")
+    return root
+
+
+def make_detections(root, path):
+    """BOP detections from the annotated amodal boxes (COCO x, y, w, h), every third one missing, plus a false
+    positive in every image: a small box in a corner, scored above the true detections."""
+    entries, dropped = [], []
+    for scene_id in SCENES:
+        scene = root / "test" / f"{scene_id:06d}"
+        gt = json.loads((scene / "scene_gt.json").read_text())
+        info = json.loads((scene / "scene_gt_info.json").read_text())
+        n = 0
+        for im_id in sorted(gt, key=int):
+            for rec, inf in zip(gt[im_id], info[im_id]):
+                x, y, w, h = inf["bbox_obj"]
+                n += 1
+                if n % 3 == 0:
+                    dropped.append((scene_id, int(im_id), rec["obj_id"]))
+                    continue
+                entries.append({"scene_id": scene_id, "image_id": int(im_id), "category_id": rec["obj_id"],
+                                "bbox": [x, y, w + 1, h + 1], "score": 0.8, "time": 0.1})
+            entries.append({"scene_id": scene_id, "image_id": int(im_id), "category_id": 1, "bbox": [2, 2, 12, 10],
+                            "score": 0.95, "time": 0.1})
+    path.write_text(json.dumps(entries))
+    return dropped
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    """The dataset, its detections and the smoke encoder + codebook of both objects (trained on models_cad)."""
+    from trainers.train import train
+
+    root = make_dataset(tmp_path_factory.mktemp("bop") / "synth")
+    out = tmp_path_factory.mktemp("out")
+    dropped = make_detections(root, root / "detections.json")
+    for obj_id in (1, 2):
+        cfg = compose("train", ["preset=smoke", "object=bop", f"object.bop_root={root}", "object.models=models_cad",
+                                f"object.obj_id={obj_id}", f"object.name=synth_obj_{obj_id}", f"paths.outputs={out}",
+                                "trainer.max_steps=4", "trainer.val_check_interval=4", "codebook.grid_step_deg=30",
+                                "codebook.evaluate=false", "data.pool_size=16"])
+        train(cfg, out / "train" / str(obj_id))
+    return {"root": root, "out": out, "dropped": dropped}
+
+
+def run(bench, name, *overrides, variant="rgbd"):
+    from trainers.evaluate import evaluate
+
+    cfg = compose("evaluate", ["preset=smoke", f"filter={variant}", f"dataset.root={bench['root']}", "dataset.name=synth",
+                               "object.models=models_cad", f"paths.outputs={bench['out']}", "progress=false",
+                               f"output.dir={bench['out'] / name}", *overrides])
+    run_dir = bench["out"] / name / "run"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return cfg, evaluate(cfg, run_dir)
+
+
+@pytest.fixture(scope="module")
+def full_run(bench):
+    return run(bench, "full", "evaluation.vsd=true")
+
+
+def _tracks(path):
+    import csv
+
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+# -- the runner ------------------------------------------------------------------------------------------
+def test_every_scene_and_instance_is_a_job_and_the_csv_passes_bop_toolkit_rules(bench, full_run):
+    cfg, result = full_run
+    out = bench["out"] / "full"
+    assert result["n_jobs"] == 6 and result["n_failed"] == 0 and set(result["jobs"].values()) == {"complete"}
+    csv_path = out / "rbpf-rgbd_synth-test.csv"
+    assert result["csv"] == str(csv_path)
+    assert parse_bop_results_name(csv_path) == {"method": "rbpf-rgbd", "dataset": "synth", "split": "test",
+                                                "split_type": None}
+    lines = csv_path.read_text().splitlines()
+    assert lines[0] == "scene_id,im_id,obj_id,score,R,t,time"
+    assert check_bop_results_csv(csv_path) == len(lines) - 1 == result["n_estimates"]
+    # one time per image: the sum of the step times of every target of every object in that image
+    tracks = [r for p in sorted((out / "jobs").glob("*/tracks.csv")) for r in _tracks(p)]
+    assert len(tracks) == N_FRAMES * sum(len(ids) for ids in SCENES.values())  # every frame of every target
+    expected = {}
+    for r in tracks:
+        key = (int(r["scene_id"]), int(r["im_id"]))
+        expected[key] = expected.get(key, 0.0) + float(r["time"])
+    for line in lines[1:]:
+        f = line.split(",")
+        assert float(f[6]) == pytest.approx(expected[(int(f[0]), int(f[1]))], abs=2e-6)
+        assert len(f[4].split()) == 9 and len(f[5].split()) == 3
+        R = np.array(f[4].split(), dtype=float).reshape(3, 3)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-6)
+        t_mm = np.array(f[5].split(), dtype=float)  # millimetres: the job's estimate (metres) × 1000
+        assert any(np.allclose(t_mm, 1000 * np.array(r["t"].split(), dtype=float), atol=1e-3) for r in tracks
+                   if (r["scene_id"], r["im_id"], r["obj_id"]) == (f[0], f[1], f[2]) and r["t"])
+    assert (out / "tables.md").is_file() and (out / "tables.csv").is_file() and (out / "tables_add.png").is_file()
+
+
+def test_two_instances_of_one_object_are_separate_targets(bench, full_run):
+    job = bench["out"] / "full" / "jobs" / "scene_000002_obj_000002"
+    targets = {r["target"] for r in _tracks(job / "tracks.csv")}
+    assert targets == {"0", "1"}
+    scores = json.loads((job / "scores.json").read_text())
+    assert len(scores) == 2 * N_FRAMES
+    for im_id in range(N_FRAMES):
+        rows = [s for s in scores if s["im_id"] == im_id]
+        assert sorted(s["instance"] for s in rows) == [0, 1]
+        matched = [s["target"] for s in rows if s["target"] is not None]
+        assert len(matched) == len(set(matched))  # one target scores one instance
+    assert len(split_jobs(bench["root"], "test")) == 6
+    assert {(j.scene_id, j.obj_id): j.n_instances for j in split_jobs(bench["root"], "test")}[(2, 2)] == 2
+
+
+def test_the_table_is_the_pooled_auc_of_the_jobs_scores(bench, full_run):
+    from rbpf.metrics import auc_ycbv, tless_vsd_recall
+
+    out = bench["out"] / "full"
+    table = json.loads((out / "tables.json").read_text())
+    scores = [s for p in (out / "jobs").glob("*/scores.json") for s in json.loads(p.read_text())]
+    inf = float("inf")
+    for row in table["rows"]:
+        mine = [s for s in scores if s["obj_id"] == row["obj_id"]]
+        add = [inf if s["add"] is None else s["add"] for s in mine]
+        adds = [inf if s["adds"] is None else s["adds"] for s in mine]
+        assert row["n"] == len(mine) == N_FRAMES * sum(ids.count(row["obj_id"]) for ids in SCENES.values())
+        assert row["add_auc"] == pytest.approx(auc_ycbv(add)) and row["adds_auc"] == pytest.approx(auc_ycbv(adds))
+        assert row["auc_sym"] == pytest.approx(auc_ycbv(adds if row["obj_id"] == 2 else add))
+        assert row["vsd_recall"] == pytest.approx(100 * tless_vsd_recall([s["vsd"] for s in mine],
+                                                                          [s["visib_fract"] for s in mine]))
+    assert table["symmetric_ids"] == [2]  # from models_info.json (the cylinder's continuous symmetry)
+    assert table["all"]["n"] == len(scores)
+
+
+def test_keyframes_score_only_the_named_frames(bench):
+    keyframes = bench["root"] / "keyframe.txt"
+    keyframes.write_text("0001/000002\n0003/000004\n0003/000005\n")
+    cfg, result = run(bench, "keyframes", f"protocol.keyframes={keyframes}", variant="single_frame")
+    out = bench["out"] / "keyframes"
+    assert result["n_jobs"] == 4 and result["protocol"] == "keyframes"  # scene 2 has no keyframe: no job
+    scores = [s for p in (out / "jobs").glob("*/scores.json") for s in json.loads(p.read_text())]
+    assert {(s["scene_id"], s["im_id"]) for s in scores} == {(1, 2), (3, 4), (3, 5)}
+    assert len(scores) == 6  # two objects in each keyframe
+    csv_path = out / bop_results_name("rbpf-single_frame", "synth", "test")
+    assert csv_path.name == "rbpf-singleframe_synth-test.csv"
+    rows = csv_path.read_text().splitlines()[1:]
+    assert {(int(r.split(",")[0]), int(r.split(",")[1])) for r in rows} <= {(1, 2), (3, 4), (3, 5)}
+    # every frame is still tracked, in order
+    tracks = _tracks(out / "jobs" / "scene_000003_obj_000001" / "tracks.csv")
+    assert [int(r["im_id"]) for r in tracks] == list(range(N_FRAMES))
+    assert [r["scored"] for r in tracks] == ["0", "0", "0", "0", "1", "1"]
+
+
+def test_detections_with_misses_and_false_positives(bench):
+    cfg, result = run(bench, "detections", "boxes.source=bop", f"boxes.file={bench['root'] / 'detections.json'}",
+                      variant="rgb")
+    assert result["n_failed"] == 0 and result["n_jobs"] == 6
+    check_bop_results_csv(result["csv"])
+    from datamodules.detections import read_bop_detections_all
+
+    table = read_bop_detections_all(bench["root"] / "detections.json", 1, 1)
+    assert all(boxes[0][1] == 0.95 for boxes in table.values())  # the false positive is the best-scoring box
+    assert len(bench["dropped"]) > 0
+
+
+def test_a_restarted_run_skips_finished_jobs_and_lists_failed_ones(bench):
+    models = bench["out"] / "models" / "synth_obj_2" / "smoke"
+    hidden = models.parent / "hidden"
+    shutil.move(models, hidden)
+    try:
+        cfg, first = run(bench, "restart", variant="single_frame")
+    finally:
+        shutil.move(hidden, models)
+    out = bench["out"] / "restart"
+    assert first["n_failed"] == 3 and sorted(first["jobs"].values()).count("complete") == 3
+    table = json.loads((out / "tables.json").read_text())
+    assert [(j["scene_id"], j["obj_id"]) for j in table["failed_jobs"]] == [(1, 2), (2, 2), (3, 2)]
+    assert all(j["error"].startswith("TrackError: missing") and "encoder.pt" in j["error"] for j in table["failed_jobs"])
+    row2 = next(r for r in table["rows"] if r["obj_id"] == 2)
+    assert row2["failed_jobs"] == 3 and row2["n"] == 4 * N_FRAMES and row2["add_auc"] == 0.0  # failures, not dropped
+    assert "Failed jobs" in (out / "tables.md").read_text()
+    done = out / "jobs" / "scene_000001_obj_000001"
+    stamp = ((done / "run.json").stat().st_mtime_ns, (done / "tracks.csv").read_text())
+
+    cfg, second = run(bench, "restart", variant="single_frame")
+    assert second["jobs"] == {"scene_000001_obj_000001": "skipped", "scene_000001_obj_000002": "complete",
+                              "scene_000002_obj_000001": "skipped", "scene_000002_obj_000002": "complete",
+                              "scene_000003_obj_000001": "skipped", "scene_000003_obj_000002": "complete"}
+    assert ((done / "run.json").stat().st_mtime_ns, (done / "tracks.csv").read_text()) == stamp
+    assert second["n_failed"] == 0 and json.loads((out / "tables.json").read_text())["failed_jobs"] == []
+    # another filter setting is another config: the job is not taken as finished
+    cfg, third = run(bench, "restart", "filter.similarity_sigma=0.07", "dataset.scene_ids=[1]", "dataset.obj_ids=[1]",
+                     variant="single_frame")
+    assert third["jobs"] == {"scene_000001_obj_000001": "complete"}
+
+
+# -- the parts, against hand-computed values ---------------------------------------------------------------
+def test_object_table_equals_hand_computed_aucs(tmp_path):
+    inf = float("inf")
+    rows = [dict(obj_id=1, add=a, adds=s, vsd=v, visib_fract=f) for a, s, v, f in
+            [(0.02, 0.01, 0.1, 1.0), (0.06, 0.03, 0.5, 1.0), (inf, 0.05, 1.0, 1.0), (inf, inf, 0.2, 0.05)]]
+    rows += [dict(obj_id=2, add=a, adds=s, vsd=v, visib_fract=0.5) for a, s, v in [(0.08, 0.025, 0.29), (inf, 0.04, 0.31)]]
+    t = object_table(rows, symmetric_ids=[2], names={1: "toy", 2: "cyl"},
+                     failed_jobs=[{"scene_id": 3, "obj_id": 2, "error": "RuntimeError: boom"}])
+    r1, r2 = t["rows"]
+    # obj 1, ADD: curve steps 1/4 at 2 cm, 2/4 at 6 cm → (0.02·0.25 + 0.04·0.5 + 0.04·0.5) / 0.1 = 45 %
+    assert (r1["add_auc"], r1["adds_auc"], r1["auc_sym"], r1["metric"]) == pytest.approx((45.0, 65.0, 45.0, "ADD"))
+    # obj 2, ADD: 0.5 from 8 cm → 50 %; ADD-S: 0.5 at 2.5 cm, 1 at 4 cm → (0.0125 + 0.015 + 0.06) / 0.1 = 87.5 %
+    assert (r2["add_auc"], r2["adds_auc"], r2["auc_sym"], r2["metric"]) == pytest.approx((50.0, 87.5, 87.5, "ADD-S"))
+    a = t["all"]
+    # pooled over all six instances: ADD 0.22/6, ADD-S 0.395/6, ADD(-S) (obj 1 ADD + obj 2 ADD-S) 0.315/6 (/ 0.1)
+    assert (a["add_auc"], a["adds_auc"], a["auc_sym"]) == pytest.approx((220 / 6, 395 / 6, 315 / 6))
+    # VSD recall: obj 1 one of three visible instances below 0.3, obj 2 one of two, all 2 of 5
+    assert (r1["vsd_recall"], r2["vsd_recall"], a["vsd_recall"]) == pytest.approx((100 / 3, 50.0, 40.0))
+    assert (r1["failed_jobs"], r2["failed_jobs"], a["failed_jobs"], a["n"]) == (0, 1, 1, 6)
+    md = table_markdown(t, "hand")
+    assert "| cyl (2) | 2 | 50.0 | 87.5 | ADD-S | 87.5 | 50.0 | 1 |" in md
+    assert "scene 3 object 2: RuntimeError: boom" in md
+    paths = write_tables(t, tmp_path, "t")
+    assert paths["csv"].read_text().splitlines()[0] == "obj_id,name,n,add_auc,adds_auc,metric,auc_sym,vsd_recall,failed_jobs"
+    assert json.loads(paths["json"].read_text())["all"]["n"] == 6
+
+
+def test_box_association_keeps_instances_apart_and_ignores_far_false_positives():
+    a = lambda x: np.array([x, 10.0, x + 20, 30.0])
+    fp = (np.array([100.0, 80, 110, 90]), 0.99)
+    candidates = {0: [(a(0), 0.9), (a(50), 0.8)],
+                  1: [fp, (a(52), 0.7), (a(2), 0.6)],   # both instances moved, a false positive scores highest
+                  2: [(a(4), 0.9)],                      # instance 2 missed
+                  3: [fp, (a(6), 0.9), (a(56), 0.9)]}
+    tracks = associate_boxes(candidates, [0, 1, 2, 3], n_targets=2, max_age=5)
+    assert sorted(tracks[0]) == [0, 1, 2, 3] and [b[0] for b in tracks[0].values()] == [0, 2, 4, 6]
+    assert sorted(tracks[1]) == [0, 1, 3] and [b[0] for b in tracks[1].values()] == [50, 52, 56]
+    one = associate_boxes({0: [fp, (a(0), 0.5)], 1: [(a(1), 0.5)]}, [0, 1], n_targets=1)[0]
+    assert one[0][0] == 100.0 and 1 not in one  # the best box starts it; a far box does not continue it
+    assert box_iou(a(0), a(10)) == pytest.approx(200 / 600)
+
+
+def test_instances_are_matched_to_the_best_scoring_estimates_first():
+    pts = np.array([[0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]])
+    pose = lambda x: np.block([[np.eye(3), np.array([[x], [0], [1.0]])], [np.zeros((1, 3)), np.ones((1, 1))]])
+    est = lambda x, s: (np.eye(3), np.array([x, 0, 1.0]), s)
+    # the 0.9 estimate lies nearest the second instance; the 0.5 one takes the first; None is no estimate
+    assert match_instances([est(0.05, 0.5), None, est(0.21, 0.9)], [pose(0.0), pose(0.2)], pts) == [0, 2]
+    assert match_instances([est(0.0, 0.5)], [pose(0.0), pose(0.2)], pts) == [0, None]
+
+
+def test_protocol_files_and_results_names(tmp_path):
+    (tmp_path / "t.json").write_text(json.dumps([{"scene_id": 48, "im_id": 1, "obj_id": 2, "inst_count": 1},
+                                                 {"scene_id": 48, "im_id": 1, "obj_id": 5, "inst_count": 2}]))
+    targets = read_test_targets(tmp_path / "t.json")
+    assert targets == {(48, 1): {2: 1, 5: 2}}
+    scored = ScoredFrames(targets)
+    assert scored(48, 1, 5) and not scored(48, 1, 3) and not scored(48, 2, 2)
+    (tmp_path / "k.txt").write_text("0048/000001\n0059/001234\n\n")
+    assert read_keyframes(tmp_path / "k.txt") == {(48, 1), (59, 1234)}
+    (tmp_path / "bad.txt").write_text("0048-000001\n")
+    with pytest.raises(ValueError, match="line 1"):
+        read_keyframes(tmp_path / "bad.txt")
+    assert bop_results_name("rbpf-rgbd", "tless", "test_primesense") == "rbpf-rgbd_tless-test-primesense.csv"
+    assert parse_bop_results_name("rbpf-rgbd_tless-test-primesense.csv")["split_type"] == "primesense"
+    bad = tmp_path / "rbpf-rgb_synth-test.csv"
+    bad.write_text("scene_id,im_id,obj_id,score,R,t,time\n1,0,1,0.5,1 0 0 0 1 0 0 0 1,0 0 500,0.1\n"
+                   "1,0,2,0.5,1 0 0 0 1 0 0 0 1,0 0 500,0.2\n")
+    with pytest.raises(ValueError, match="one time per image"):
+        check_bop_results_csv(bad)
+    bad.write_text("scene_id,im_id,obj_id,score,R,t\n")
+    with pytest.raises(ValueError, match="first line"):
+        check_bop_results_csv(bad)
+    with pytest.raises(ValueError, match="named"):
+        check_bop_results_csv(tmp_path / "rbpf_rgb_synth-test.csv")
