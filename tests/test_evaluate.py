@@ -1,7 +1,7 @@
 """trainers.evaluate on a generated BOP dataset: 3 scenes × 2 objects (a textured asymmetric toy and a
 rotationally symmetric cylinder; scene 2 holds two cylinders), a T-LESS-like ``models_cad`` folder the encoders
-are trained on, and a detections JSON with misses and false positives. Smoke encoders (4 steps, 30° codebook):
-the tests check the protocol, files and tables, not accuracy."""
+the codebooks are rendered from, and a detections JSON with misses and false positives. Untrained smoke-size
+encoders with 45° codebooks: the tests check the protocol, files and tables, not accuracy."""
 
 from __future__ import annotations
 
@@ -75,8 +75,15 @@ def make_detections(root, path):
 
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
-    """The dataset, its detections and the smoke encoder + codebook of both objects (trained on models_cad)."""
-    from trainers.train import train
+    """The dataset, its detections and, per object, a seeded untrained encoder of the smoke network with its
+    real codebook (45° grid, rendered from models_cad), where trainers.train would put them: the runner's
+    protocol, files and tables do not depend on how well the encoder was trained."""
+    import torch
+
+    from rbpf.autoencoder import AutoEncoder, save_autoencoder
+    from trainers.codebook import build_and_save
+    from trainers.jobs import build_object
+    from trainers.train import build_view
 
     root = make_dataset(tmp_path_factory.mktemp("bop") / "synth")
     out = tmp_path_factory.mktemp("out")
@@ -84,9 +91,14 @@ def bench(tmp_path_factory):
     for obj_id in (1, 2):
         cfg = compose("train", ["preset=smoke", "object=bop", f"object.bop_root={root}", "object.models=models_cad",
                                 f"object.obj_id={obj_id}", f"object.name=synth_obj_{obj_id}", f"paths.outputs={out}",
-                                "trainer.max_steps=4", "trainer.val_check_interval=4", "codebook.grid_step_deg=30",
-                                "codebook.evaluate=false", "data.pool_size=16"])
-        train(cfg, out / "train" / str(obj_id))
+                                "codebook.grid_step_deg=45"])
+        obj = build_object(cfg.object)
+        torch.manual_seed(obj_id)
+        m = cfg.model
+        encoder = AutoEncoder(int(m.input_size), list(m.channels), int(m.code_dim), norm=m.norm).eval()
+        save_autoencoder(encoder, f"{cfg.paths.models}/encoder.pt", {"object": obj.name, "global_step": 0})
+        _, pr = build_and_save(cfg, obj, build_view(cfg, obj), encoder, rebuild=True)
+        pr.renderer.close()
     return {"root": root, "out": out, "dropped": dropped}
 
 
