@@ -25,18 +25,20 @@ Convention:
 
 from __future__ import annotations
 
+import json
+import shutil
 from pathlib import Path
 
 import imageio.v3 as iio
 import numpy as np
 import scipy.io
 
-from datamodules.bop import DatasetFormatError, origin_offset_of, require_file
+from datamodules.bop import DatasetFormatError, mask_bop_box, origin_offset_of, require_file
 from rbpf.camera import Intrinsics
 from rbpf.frame import Frame, ObjectAnnotation
 from rbpf.objects import pose_to_model_frame
 
-__all__ = ["read_classes", "read_points_xyz", "read_meta", "YcbvSequence"]
+__all__ = ["read_classes", "read_points_xyz", "read_meta", "YcbvSequence", "write_bop_scene"]
 
 META_FIELDS = ("cls_indexes", "poses", "intrinsic_matrix", "factor_depth")
 
@@ -199,3 +201,48 @@ class YcbvSequence:
             scene_id=int(self.seq_dir.name) if self.seq_dir.name.isdigit() else 0,
             im_id=int(stem.name) if stem.name.isdigit() else index,
         )
+
+
+def write_bop_scene(root: str | Path, seq: str, out_root: str | Path, split: str = "test",
+                    scene_id: int | None = None) -> Path:
+    """Write YCB-Video sequence ``data/<seq>`` as BOP scene ``<out_root>/<split>/<scene_id:06d>`` (default
+    scene id: the sequence number, as in BOP's ycbv), so :mod:`datamodules.bop` and the dataset runner read it.
+
+    ``im_id`` is the frame number; ``cam_K`` the meta file's intrinsics; ``cam_R_m2c`` / ``cam_t_m2c`` the meta
+    poses as stored (t in millimetres, the YCB-Video object frame: BOP's own ycbv models are re-centred, so
+    use this scene with ``points.xyz`` / the YCB-Video models, not BOP's); depth copied as its raw uint16 with
+    ``depth_scale = 1000 / factor_depth`` mm; ``bbox_visib`` from the label mask, ``bbox_obj`` from ``-box.txt``
+    (rounded to BOP's pixel-index box). ``visib_fract`` is not known in this layout: 1 where the label mask is
+    non-empty, else 0.
+
+    Returns: the scene folder.
+    """
+    ycb = YcbvSequence(root, seq, load_depth=False, load_masks=True)
+    scene_id = int(ycb.seq_dir.name) if scene_id is None else int(scene_id)
+    scene = Path(out_root) / split / f"{scene_id:06d}"
+    for sub in ("rgb", "depth"):
+        (scene / sub).mkdir(parents=True, exist_ok=True)
+    camera, gt, info = {}, {}, {}
+    for index, frame_id in enumerate(ycb.frame_ids):
+        frame = ycb[index]
+        stem = ycb.seq_dir / frame_id
+        meta = read_meta(Path(f"{stem}-meta.mat"))
+        key = str(frame.im_id)
+        shutil.copyfile(f"{stem}-color.png", scene / "rgb" / f"{frame.im_id:06d}.png")
+        shutil.copyfile(f"{stem}-depth.png", scene / "depth" / f"{frame.im_id:06d}.png")
+        camera[key] = {"cam_K": [float(v) for v in meta["intrinsic_matrix"].reshape(-1)],
+                       "depth_scale": 1000.0 / float(meta["factor_depth"])}
+        gt[key], info[key] = [], []
+        for ann in frame.objects:
+            gt[key].append({"cam_R_m2c": [float(v) for v in ann.pose[:3, :3].reshape(-1)],
+                            "cam_t_m2c": [float(v) * 1000.0 for v in ann.pose[:3, 3]], "obj_id": int(ann.obj_id)})
+            visib = mask_bop_box(ann.mask)
+            box = [-1, -1, -1, -1]
+            if ann.box is not None:
+                x, y = int(round(ann.box[0] + 0.5)), int(round(ann.box[1] + 0.5))
+                box = [x, y, int(round(ann.box[2] - 0.5)) - x, int(round(ann.box[3] - 0.5)) - y]
+            info[key].append({"bbox_obj": box, "bbox_visib": visib, "px_count_visib": int(ann.mask.sum()),
+                              "visib_fract": 1.0 if ann.mask.any() else 0.0})
+    for name, table in (("scene_camera", camera), ("scene_gt", gt), ("scene_gt_info", info)):
+        (scene / f"{name}.json").write_text(json.dumps(table, indent=1))
+    return scene

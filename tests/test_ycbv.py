@@ -101,3 +101,27 @@ def test_clear_errors(tmp_path):
     (tmp_path / "pts.xyz").write_text("1 2\n3 4\n")
     with pytest.raises(DatasetFormatError, match="3 numbers"):
         read_points_xyz(tmp_path / "pts.xyz")
+
+
+def test_the_ycb_video_reader_and_the_bop_reader_agree_on_the_sample(frame, tmp_path):
+    """The sample written as a BOP scene (datamodules.ycbv.write_bop_scene) reads back through datamodules.bop
+    with the same poses, intrinsics, image and depth as the YCB-Video-layout reader."""
+    from datamodules.bop import BopSequence
+    from datamodules.ycbv import write_bop_scene
+
+    scene = write_bop_scene(SAMPLE, "0000", tmp_path / "ycbv")
+    bop = BopSequence.from_scene_dir(scene, load_masks=False)
+    assert (bop.scene_id, bop.im_ids) == (0, [1])
+    other = bop[0]
+    assert (other.scene_id, other.im_id) == (frame.scene_id, frame.im_id) == (0, 1)
+    np.testing.assert_array_equal(other.intrinsics.K, frame.intrinsics.K)
+    np.testing.assert_array_equal(other.intrinsics.K, scipy.io.loadmat(META)["intrinsic_matrix"])
+    assert [a.obj_id for a in other.objects] == [a.obj_id for a in frame.objects] == [8, 14, 21]
+    for a, b in zip(other.objects, frame.objects):
+        np.testing.assert_array_equal(a.pose[:3, :3], b.pose[:3, :3])
+        np.testing.assert_allclose(a.pose[:3, 3], b.pose[:3, 3], rtol=0, atol=1e-12)  # mm on disk, metres read
+        assert a.visib_fract == 1.0
+    np.testing.assert_array_equal(other.image, frame.image)
+    np.testing.assert_allclose(other.depth, frame.depth, rtol=1e-6)
+    # the amodal box of -box.txt survives BOP's pixel-index rounding to within a pixel
+    np.testing.assert_allclose(other.objects[2].box, frame.annotation(21).box, atol=1.0)
