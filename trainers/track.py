@@ -282,7 +282,9 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
         estimates = write_estimates(run_dir / "estimates.csv", [r.record for r in results], scene_id, obj_id,
                                     getattr(seq, "origin_offset", None))
         if isinstance(seq, BopSequence) and not target_is_synthetic(cfg):  # the name bop_toolkit parses
-            bop_name = f"rbpf-{variant.replace('_', '')}_{Path(seq.root).name}-{seq.split}.csv"
+            from datamodules.bop_protocol import bop_results_name  # test_primesense → tless-test-primesense
+
+            bop_name = bop_results_name(f"rbpf-{variant}", Path(seq.root).name, seq.split)
             write_text(run_dir / bop_name, estimates.read_text())
         diagnostics.write(run_dir / "diagnostics.csv")
         if evaluation is not None:
