@@ -69,5 +69,8 @@ hydra:
   sweep:
     dir: ${output.dir}/runs/multirun-${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}
+  callbacks:
+    failed_jobs:  # a sweep of shards with a failed job exits non-zero once every shard has run
+      _target_: trainers.jobs.FailedJobsExit
   job:
     chdir: false

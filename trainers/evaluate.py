@@ -48,8 +48,9 @@ from rbpf.metrics import add, adds
 from rbpf.objects import pose_to_mesh_frame
 from rbpf.tables import YCBV_SYMMETRIC_IDS, object_table, plot_object_curves, table_markdown, write_tables
 from rbpf.tracking import DetectionBoxes, associate_boxes, run_sequence
-from trainers.jobs import build_object, config_hash, read_manifest, run_task
-from trainers.track import build_tracker, load_models
+from trainers.jobs import build_object, config_hash, read_manifest, run_task, write_manifest
+from rbpf.filter import FilterConfig
+from trainers.track import build_tracker, filter_settings, load_models
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +73,9 @@ def _validate(cfg: DictConfig) -> None:
                             f"got {cfg.boxes.source!r}")
     if cfg.boxes.source == "bop" and not cfg.boxes.file:
         raise EvaluateError("boxes.source=bop needs boxes.file=<BOP detections JSON>")
+    values, _ = filter_settings(cfg)
+    if values.get("variant") != "single_frame":
+        FilterConfig.from_dict(values)  # a bad filter setting fails here, not in every job
     if not 0 <= int(cfg.shard.index) < int(cfg.shard.count):
         raise EvaluateError(f"need 0 <= shard.index < shard.count, got {cfg.shard.index} of {cfg.shard.count}")
 
@@ -312,7 +316,7 @@ def collect(cfg: DictConfig, jobs: list[Job], scored: ScoredFrames) -> dict:
     for job in jobs:
         run_dir = job_dir(cfg, job)
         if is_finished(run_dir, config_hash(job_config(cfg, job))):
-            rows += [r for r in _read_tracks(run_dir / "tracks.csv") if r["scored"]]
+            rows += _read_tracks(run_dir / "tracks.csv")
             scores += json.loads((run_dir / "scores.json").read_text())
             continue
         m = read_manifest(run_dir)
@@ -326,6 +330,9 @@ def collect(cfg: DictConfig, jobs: list[Job], scored: ScoredFrames) -> dict:
     for s in scores:
         for k in ("add", "adds"):
             s[k] = float("inf") if s[k] is None else float(s[k])
+    # the scored images' estimates; their time sums every target tracked in the image, scored or not
+    scored_images = {(r["scene_id"], r["im_id"]) for r in rows if r["scored"]}
+    rows = [r if r["scored"] else dict(r, R=None) for r in rows if (r["scene_id"], r["im_id"]) in scored_images]
     csv_path = write_dataset_csv(out / bop_results_name(cfg.method, d.name, d.split), rows)
     n_estimates = check_bop_results_csv(csv_path)
     names = {job.obj_id: f"{d.name}_obj_{job.obj_id}" for job in jobs}
@@ -405,8 +412,10 @@ def main(cfg: DictConfig) -> None:
     if result and result.get("n_failed"):
         print(f"evaluate: {result['n_failed']} of {result['n_jobs']} jobs failed or did not run (listed in the "
               f"tables; see their run.json under {Path(cfg.output.dir) / 'jobs'})", file=sys.stderr)
-        if hc.mode != RunMode.MULTIRUN:  # a sweep of shards goes on; FailedJobsExit does not see job folders
+        if hc.mode != RunMode.MULTIRUN:
             sys.exit(1)
+        # a sweep of shards goes on; this shard's manifest says failed, so FailedJobsExit ends the sweep with 1
+        write_manifest(hc.runtime.output_dir, "failed", config_hash(cfg), error=f"{result['n_failed']} jobs failed")
 
 
 if __name__ == "__main__":
