@@ -34,7 +34,7 @@ from datamodules.bop import DatasetFormatError, load_json, require_file
 from rbpf.io import atomic_path
 
 __all__ = ["Job", "ScoredFrames", "read_test_targets", "read_keyframes", "split_jobs", "scene_instances",
-           "annotated_candidates", "bop_results_name", "parse_bop_results_name", "write_dataset_csv",
+           "bop_results_name", "parse_bop_results_name", "write_dataset_csv",
            "check_bop_results_csv", "BOP19_HEADER"]
 
 BOP19_HEADER = "scene_id,im_id,obj_id,score,R,t,time"
@@ -178,19 +178,6 @@ def split_jobs(root: str | Path, split: str, scored: ScoredFrames | None = None,
                 per_image[im_id] += 1
             jobs.append(Job(scene_id, obj_id, max(per_image.values())))
     return jobs
-
-
-def annotated_candidates(frame, obj_id: int, min_visib_fract: float = 0.1) -> list[tuple[np.ndarray, float]]:
-    """The detector stand-in of a dataset run: the annotated box of every instance of ``obj_id`` in ``frame``
-    that is at least ``min_visib_fract`` visible, score 1 (ground truth reaches the tracker only as boxes)."""
-    out = []
-    for ann in frame.objects:
-        if ann.obj_id != obj_id or ann.box is None:
-            continue
-        if ann.visib_fract is not None and ann.visib_fract < min_visib_fract:
-            continue
-        out.append((np.asarray(ann.box, dtype=np.float64), 1.0))
-    return out
 
 
 # -- results files --------------------------------------------------------------------------------------
