@@ -6,6 +6,16 @@ Convention:
     coordinates (see :mod:`rbpf.camera`): a camera-frame point projects to pixel index
     ``(u, v) = (fx x/z + cx, fy y/z + cy)``. Depth is z along the optical axis in metres, 0 where empty.
 
+Batched depth:
+    :meth:`Renderer.render_depth_batch` draws one object at N poses, each under its own intrinsics (e.g. N
+    particle RoIs), as ONE instanced draw call into an atlas of N tiles in the same GL context: each
+    instance is mapped into its tile and clipped to it (``gl_ClipDistance``); the depth buffer (same 24-bit
+    format, same near/far mapping) is read back once and linearised as pyrender does. Same rasteriser and
+    pixel-centre rules as :meth:`Renderer.render`, so the depth agrees with one ``render(depth_only=True)``
+    per pose up to float rounding of the vertex transform: a few µm inside the silhouette; a pixel whose
+    centre lies within rounding of a triangle edge can go to the other triangle (or to the background),
+    which at silhouettes and self-occlusion edges changes its depth by up to a few mm (tests/test_depth_render.py).
+
 Platform:
     PyOpenGL binds its platform when OpenGL is first imported and cannot switch afterwards in-process, so
     the choice is made before importing pyrender: ``platform`` argument, else ``PYOPENGL_PLATFORM``, else
@@ -209,6 +219,195 @@ def _check_pose(pose) -> np.ndarray:
     return pose
 
 
+_ATLAS_VS = """#version 330 core
+layout(location = 0) in vec3 position;
+layout(location = 1) in mat4 tile_clip;   // per instance: object → the tile's own clip space (w = camera z)
+layout(location = 5) in vec4 tile_place;  // per instance: (scale x, scale y, offset x, offset y) into the atlas
+void main() {
+    vec4 c = tile_clip * vec4(position, 1.0);
+    gl_ClipDistance[0] = c.w + c.x;
+    gl_ClipDistance[1] = c.w - c.x;
+    gl_ClipDistance[2] = c.w + c.y;
+    gl_ClipDistance[3] = c.w - c.y;
+    gl_Position = vec4(c.x * tile_place.x + tile_place.z * c.w, c.y * tile_place.y + tile_place.w * c.w, c.z, c.w);
+}
+"""
+_ATLAS_FS = """#version 330 core
+void main() {}
+"""
+
+
+class _DepthAtlas:
+    """GL objects of the batched depth pass, living in a :class:`Renderer`'s context: the shader, one
+    depth-only framebuffer (24-bit, as pyrender's) grown on demand, one vertex array per cached mesh and a
+    per-instance buffer shared by them. A depth-only target lets llvmpipe skip fragment shading (a first
+    version writing camera z to an R32F target was no faster than the per-RoI loop on 15.7k-face meshes)."""
+
+    def __init__(self, znear: float, zfar: float) -> None:
+        from OpenGL import GL
+        from OpenGL.GL import shaders
+
+        self.GL, self.znear, self.zfar = GL, float(znear), float(zfar)
+        self.program = shaders.compileProgram(shaders.compileShader(_ATLAS_VS, GL.GL_VERTEX_SHADER),
+                                              shaders.compileShader(_ATLAS_FS, GL.GL_FRAGMENT_SHADER),
+                                              validate=False)
+        self.max_side = int(min(GL.glGetIntegerv(GL.GL_MAX_RENDERBUFFER_SIZE),
+                                *np.ravel(GL.glGetIntegerv(GL.GL_MAX_VIEWPORT_DIMS))))
+        self.instances = GL.glGenBuffers(1)
+        self.fbo = self.depth = None
+        self.size = (0, 0)
+        self.meshes: OrderedDict[str, tuple] = OrderedDict()  # digest → (vao, vertex buffer, index buffer, count)
+
+    def _framebuffer(self, width: int, height: int) -> None:
+        GL = self.GL
+        if self.fbo is not None and width <= self.size[0] and height <= self.size[1]:
+            GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo)
+            return
+        width, height = max(width, self.size[0]), max(height, self.size[1])
+        if self.fbo is not None:
+            GL.glDeleteFramebuffers(1, [self.fbo])
+            GL.glDeleteRenderbuffers(1, [self.depth])
+        self.fbo = GL.glGenFramebuffers(1)
+        self.depth = GL.glGenRenderbuffers(1)
+        GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, self.depth)
+        GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, GL.GL_DEPTH_COMPONENT24, width, height)
+        GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, 0)
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo)
+        GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_DEPTH_ATTACHMENT, GL.GL_RENDERBUFFER, self.depth)
+        GL.glDrawBuffer(GL.GL_NONE)
+        GL.glReadBuffer(GL.GL_NONE)
+        status = GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER)
+        if status != GL.GL_FRAMEBUFFER_COMPLETE:
+            GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
+            raise RuntimeError(f"batched depth framebuffer {width}x{height} incomplete (GL status {status:#x})")
+        self.size = (width, height)
+
+    def _mesh(self, model: ObjectModel, max_meshes: int):
+        entry = self.meshes.get(model.digest)
+        if entry is not None:
+            self.meshes.move_to_end(model.digest)
+            return entry
+        GL = self.GL
+        vertices = np.ascontiguousarray(model.mesh.vertices, dtype=np.float32)
+        faces = np.ascontiguousarray(model.mesh.faces, dtype=np.uint32)
+        vao = GL.glGenVertexArrays(1)
+        vbo, ebo = GL.glGenBuffers(2)
+        GL.glBindVertexArray(vao)
+        GL.glBindBuffer(GL.GL_ARRAY_BUFFER, vbo)
+        GL.glBufferData(GL.GL_ARRAY_BUFFER, vertices.nbytes, vertices, GL.GL_STATIC_DRAW)
+        GL.glEnableVertexAttribArray(0)
+        GL.glVertexAttribPointer(0, 3, GL.GL_FLOAT, GL.GL_FALSE, 12, ctypes.c_void_p(0))
+        GL.glBindBuffer(GL.GL_ARRAY_BUFFER, self.instances)
+        for k in range(5):  # locations 1–4: the matrix columns, 5: the placement; 20 floats per instance
+            GL.glEnableVertexAttribArray(1 + k)
+            GL.glVertexAttribPointer(1 + k, 4, GL.GL_FLOAT, GL.GL_FALSE, 80, ctypes.c_void_p(16 * k))
+            GL.glVertexAttribDivisor(1 + k, 1)
+        GL.glBindBuffer(GL.GL_ELEMENT_ARRAY_BUFFER, ebo)
+        GL.glBufferData(GL.GL_ELEMENT_ARRAY_BUFFER, faces.nbytes, faces, GL.GL_STATIC_DRAW)
+        GL.glBindVertexArray(0)
+        GL.glBindBuffer(GL.GL_ARRAY_BUFFER, 0)
+        entry = (vao, vbo, ebo, faces.size)
+        self.meshes[model.digest] = entry
+        if len(self.meshes) > max_meshes:
+            _, (old_vao, old_vbo, old_ebo, _) = self.meshes.popitem(last=False)
+            GL.glDeleteVertexArrays(1, [old_vao])
+            GL.glDeleteBuffers(2, [old_vbo, old_ebo])
+        return entry
+
+    def tile_clip(self, poses: np.ndarray, fxy: np.ndarray, cxy: np.ndarray, width: int, height: int) -> np.ndarray:
+        """Object → tile clip space: x, y in [-1, 1] over the tile's pixel edges (pixel centre i at
+        ``(2i + 1) / size − 1``, row 0 at the bottom of the GL tile so rows read back top-first), z over
+        [znear, zfar] → [-1, 1], w = camera z. Shape: poses (N, 4, 4), fxy (N, 2), cxy (N, 2) → (N, 4, 4)"""
+        n, f = self.znear, self.zfar
+        P = np.zeros((len(poses), 4, 4))
+        P[:, 0, 0] = 2.0 * fxy[:, 0] / width
+        P[:, 0, 2] = 2.0 * (cxy[:, 0] + 0.5) / width - 1.0
+        P[:, 1, 1] = 2.0 * fxy[:, 1] / height
+        P[:, 1, 2] = 2.0 * (cxy[:, 1] + 0.5) / height - 1.0
+        P[:, 2, 2], P[:, 2, 3] = (f + n) / (f - n), -2.0 * f * n / (f - n)
+        P[:, 3, 2] = 1.0
+        return P @ poses
+
+    def render(self, model: ObjectModel, poses: np.ndarray, fxy: np.ndarray, cxy: np.ndarray, width: int,
+               height: int, max_meshes: int) -> np.ndarray:
+        """Depth of ``model`` at ``poses`` under per-pose focal lengths and principal points, one instanced
+        draw per atlas (capacity ``(max_side // width) * (max_side // height)`` tiles).
+
+        Shape: poses (N, 4, 4), fxy (N, 2), cxy (N, 2) → (N, height, width) float32 metres, 0 where empty
+        """
+        GL = self.GL
+        N = len(poses)
+        out = np.zeros((N, height, width), dtype=np.float32)
+        per_side = (self.max_side // width, self.max_side // height)
+        capacity = per_side[0] * per_side[1]
+        vao, _, _, count = self._mesh(model, max_meshes)
+        clip = self.tile_clip(poses, fxy, cxy, width, height)
+        try:
+            GL.glUseProgram(self.program)
+            GL.glBindVertexArray(vao)
+            GL.glEnable(GL.GL_DEPTH_TEST)
+            GL.glDepthFunc(GL.GL_LESS)
+            GL.glDepthMask(GL.GL_TRUE)
+            GL.glDisable(GL.GL_CULL_FACE)
+            GL.glDisable(GL.GL_BLEND)
+            for k in range(4):
+                GL.glEnable(GL.GL_CLIP_DISTANCE0 + k)
+            for start in range(0, N, capacity):  # one draw call per atlas (one atlas unless N tiles exceed it)
+                m = min(capacity, N - start)
+                cols = min(int(np.ceil(np.sqrt(m))), per_side[0])
+                rows = -(-m // cols)
+                i = np.arange(m)
+                place = np.empty((m, 4))
+                place[:, 0], place[:, 1] = 1.0 / cols, 1.0 / rows
+                place[:, 2] = (2.0 * (i % cols) + 1.0) / cols - 1.0
+                place[:, 3] = (2.0 * (i // cols) + 1.0) / rows - 1.0
+                data = np.concatenate((clip[start:start + m].transpose(0, 2, 1).reshape(m, 16), place), axis=1)
+                data = np.ascontiguousarray(data, dtype=np.float32)
+                GL.glBindBuffer(GL.GL_ARRAY_BUFFER, self.instances)
+                GL.glBufferData(GL.GL_ARRAY_BUFFER, data.nbytes, data, GL.GL_STREAM_DRAW)
+                W, H = cols * width, rows * height
+                self._framebuffer(W, H)
+                GL.glViewport(0, 0, W, H)
+                GL.glClearColor(0.0, 0.0, 0.0, 0.0)
+                GL.glClearDepth(1.0)
+                GL.glClear(GL.GL_DEPTH_BUFFER_BIT)
+                GL.glDrawElementsInstanced(GL.GL_TRIANGLES, count, GL.GL_UNSIGNED_INT, ctypes.c_void_p(0), m)
+                GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 4)
+                buf = GL.glReadPixels(0, 0, W, H, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT)
+                atlas = np.frombuffer(buf, dtype=np.float32).reshape(rows, height, cols, width)
+                out[start:start + m] = atlas.transpose(0, 2, 1, 3).reshape(rows * cols, height, width)[:m]
+        finally:
+            for k in range(4):
+                GL.glDisable(GL.GL_CLIP_DISTANCE0 + k)
+            GL.glBindVertexArray(0)
+            GL.glBindBuffer(GL.GL_ARRAY_BUFFER, 0)
+            GL.glUseProgram(0)
+            GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, 0)
+        return self.linear_depth(out)
+
+    def linear_depth(self, window: np.ndarray) -> np.ndarray:
+        """Window depth in [0, 1] → camera z in metres (0 where nothing was drawn), in place, computed as
+        pyrender computes its depth so that both agree to the last bits."""
+        n, f = self.znear, self.zfar
+        empty = window == 1.0
+        ndc = 2.0 * window - 1.0
+        z = np.divide(2.0 * n * f, (f + n) - ndc * (f - n), out=window, dtype=np.float32)
+        z[empty] = 0.0
+        return z
+
+    def delete(self) -> None:
+        GL = self.GL
+        for vao, vbo, ebo, _ in self.meshes.values():
+            GL.glDeleteVertexArrays(1, [vao])
+            GL.glDeleteBuffers(2, [vbo, ebo])
+        self.meshes.clear()
+        GL.glDeleteBuffers(1, [self.instances])
+        if self.fbo is not None:
+            GL.glDeleteFramebuffers(1, [self.fbo])
+            GL.glDeleteRenderbuffers(1, [self.depth])
+        GL.glDeleteProgram(self.program)
+
+
 #: Every open renderer, closed at interpreter exit while the GL modules still exist (a ``__del__`` during
 #: finalisation would print an EGL traceback).
 _LIVE: "weakref.WeakSet[Renderer]" = weakref.WeakSet()
@@ -247,6 +446,8 @@ class Renderer:
         self._lights: dict[str, list] = {"point": [], "directional": []}
         self._max_meshes = int(max_meshes)
         self._flags = pyrender.RenderFlags
+        self._znear, self._zfar = float(znear), float(zfar)
+        self._atlas: _DepthAtlas | None = None  # the batched depth pass, built on first use
         _LIVE.add(self)
 
     def __reduce__(self):
@@ -259,6 +460,9 @@ class Renderer:
             return
         platform = gl._platform
         platform.make_current()
+        if self._atlas is not None:
+            self._atlas.delete()
+            self._atlas = None
         gl._renderer.delete()
         if hasattr(platform, "_egl_context"):
             # pyrender's delete() calls eglTerminate, which kills every context on the shared EGL display.
@@ -435,6 +639,50 @@ class Renderer:
             if color is not None:
                 color[b] = out.color
         return RenderResult(color, depth)
+
+    def render_depth_batch(
+        self,
+        model: ObjectModel,
+        poses: np.ndarray,
+        intrinsics: Sequence[Intrinsics] | Intrinsics,
+    ) -> np.ndarray:
+        """Depth of one object at N poses, each under its own intrinsics, in ONE instanced draw call (an
+        atlas of N tiles; see the module docstring). Equals ``render([(model, poses[i])], intrinsics[i],
+        depth_only=True).depth`` for every i, to float rounding (silhouette pixels may rarely differ).
+
+        Args:
+            model: the object.
+            poses: object-to-camera transforms ``T_cam_obj``.
+            intrinsics: one per pose (all of one size, e.g. ``K.crop(box_i, S)``), or one for all.
+
+        Returns:
+            Depth in metres along the optical axis, 0 where empty.
+
+        Shape: poses (N, 4, 4) → (N, H, W) float32
+        """
+        if self._gl is None:
+            raise RuntimeError("Renderer was closed")
+        poses = np.asarray(poses, dtype=np.float64)
+        if poses.ndim != 3 or poses.shape[1:] != (4, 4) or not np.isfinite(poses).all():
+            raise ValueError(f"poses must be finite T_cam_obj matrices of shape (N, 4, 4), got {poses.shape}")
+        if isinstance(intrinsics, Intrinsics):
+            if len(poses) == 0:
+                return np.zeros((0, intrinsics.height, intrinsics.width), dtype=np.float32)
+            intrinsics = [intrinsics] * len(poses)
+        if len(intrinsics) != len(poses) or len(poses) == 0:
+            raise ValueError(f"need one Intrinsics per pose and at least one pose, got {len(intrinsics)} "
+                             f"intrinsics for {len(poses)} poses")
+        sizes = {(int(K.width), int(K.height)) for K in intrinsics}
+        if len(sizes) != 1:
+            raise ValueError(f"render_depth_batch needs intrinsics of one image size, got {sorted(sizes)}")
+        (width, height), = sizes
+        params = np.array([(K.fx, K.fy, K.cx, K.cy) for K in intrinsics], dtype=np.float64)
+        self._gl._platform.make_current()
+        if self._atlas is None:
+            self._atlas = _DepthAtlas(self._znear, self._zfar)
+        if width > self._atlas.max_side or height > self._atlas.max_side:
+            raise ValueError(f"tile {width}x{height} exceeds the GL limit of {self._atlas.max_side} pixels")
+        return self._atlas.render(model, poses, params[:, :2], params[:, 2:], width, height, self._max_meshes)
 
 
 # -- command line ---------------------------------------------------------------------------------------

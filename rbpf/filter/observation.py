@@ -231,21 +231,34 @@ class FusedEncoder:
 class MeshDepthRenderer:
     """Depth of an object model at particle poses, one RoI each, via a reused :class:`rbpf.render.Renderer`.
 
+    All N RoIs are drawn in one instanced call into an atlas of N tiles
+    (:meth:`rbpf.render.Renderer.render_depth_batch`); ``batched=False`` renders them one
+    ``Renderer.render`` call at a time instead (the reference the batched path is tested against, and the
+    "old" timing of the benchmark).
+
     Args:
         renderer: the (reused) renderer.
         model: the :class:`rbpf.objects.ObjectModel` being tracked.
+        batched: one draw call for all RoIs (default) or one render call per RoI.
     """
 
-    def __init__(self, renderer, model) -> None:
-        self.renderer, self.model = renderer, model
+    def __init__(self, renderer, model, batched: bool = True) -> None:
+        self.renderer, self.model, self.batched = renderer, model, bool(batched)
 
     def __call__(self, R: Tensor, t: Tensor, intrinsics: list[Intrinsics]) -> Tensor:
         """Render depth at ``(R_i, t_i)`` under ``intrinsics[i]`` (e.g. ``K.crop(box_i, S)``).
 
         Shape: R (N, 3, 3), t (N, 3) → (N, h, w) float32 metres on ``t``'s device
         """
+        if R.ndim != 3 or R.shape[1:] != (3, 3) or t.shape != (R.shape[0], 3) or len(intrinsics) != R.shape[0]:
+            raise ValueError(f"MeshDepthRenderer needs R (N, 3, 3), t (N, 3) and N intrinsics, got R "
+                             f"{tuple(R.shape)}, t {tuple(t.shape)} and {len(intrinsics)} intrinsics")
         T = np.tile(np.eye(4), (len(intrinsics), 1, 1))
         T[:, :3, :3] = R.detach().double().cpu().numpy()
         T[:, :3, 3] = t.detach().double().cpu().numpy()
-        depth = [self.renderer.render([(self.model, T[i])], K, depth_only=True).depth for i, K in enumerate(intrinsics)]
-        return torch.from_numpy(np.stack(depth)).to(t.device)
+        if self.batched:
+            depth = self.renderer.render_depth_batch(self.model, T, intrinsics)
+        else:
+            depth = np.stack([self.renderer.render([(self.model, T[i])], K, depth_only=True).depth
+                              for i, K in enumerate(intrinsics)])
+        return torch.from_numpy(depth).to(t.device)
