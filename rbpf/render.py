@@ -288,8 +288,10 @@ class _DepthAtlas:
             self.meshes.move_to_end(model.digest)
             return entry
         GL = self.GL
-        vertices = np.ascontiguousarray(model.mesh.vertices, dtype=np.float32)
-        faces = np.ascontiguousarray(model.mesh.faces, dtype=np.uint32)
+        # depth needs positions only: vertices duplicated for normals / UV seams are merged (same triangles)
+        vertices, inverse = np.unique(np.asarray(model.mesh.vertices, dtype=np.float32), axis=0, return_inverse=True)
+        vertices = np.ascontiguousarray(vertices)
+        faces = np.ascontiguousarray(inverse.reshape(-1)[np.asarray(model.mesh.faces)], dtype=np.uint32)
         vao = GL.glGenVertexArrays(1)
         vbo, ebo = GL.glGenBuffers(2)
         GL.glBindVertexArray(vao)
