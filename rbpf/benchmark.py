@@ -9,7 +9,10 @@ random weights keep nearly all particles distinct after resampling and their dis
 azimuths, the worst case for the blur). The blur is therefore also timed on its own, as the filter calls it,
 for N distributions dense at random (that worst case, ``blur_dense_ms``) and N distributions of realistic
 support (each zero beyond 30° of its mode, modes within 10° of one rotation, as after a few frames of
-tracking, when far bins have underflowed to 0: ``blur_sparse_ms``; 60°: ``blur_sparse_60_ms``). Writes
+tracking, when far bins have underflowed to 0: ``blur_sparse_ms``; 60°: ``blur_sparse_60_ms``). The RGB-D
+depth render is timed on its own too (``depth_render``: N RoIs of 64², one pyrender call each — the old path —
+vs one batched atlas draw, for the default object and, when ``../shared/assets`` holds it, the 15.7k-face
+banana), and the RGB-D frame is also run with the old per-RoI render (setting ``full-loop``). Writes
 ``outputs/bench/filter.json`` with a description of the machine and prints a markdown table.
 """
 
@@ -53,6 +56,39 @@ def _frames(n: int, with_depth: bool) -> list[Frame]:
     K = Intrinsics(1066.8, 1067.5, 313.0, 241.3, 640, 480)
     depth = np.full((480, 640), 0.8, np.float32) if with_depth else None
     return [Frame((rng.random((480, 640, 3)) * 255).astype(np.uint8), K, depth) for _ in range(n)]
+
+
+def depth_render_timing(renderer, model, n: int, size: int = 64, repeats: int = 5, seed: int = 0) -> dict:
+    """Depth of ``n`` particle-like RoIs (random rotations at 0.6–1.0 m, RoI boxes 0.7–1.3× the object's
+    projected size, ``size`` ² pixels) rendered the old way (one ``Renderer.render`` per RoI) and the new way
+    (one :meth:`rbpf.render.Renderer.render_depth_batch` draw), interleaved; median and minimum ms of each."""
+    from rbpf.render import view_poses
+
+    rng = np.random.default_rng(seed)
+    K = Intrinsics(1066.8, 1067.5, 313.0, 241.3, 640, 480)
+    T = view_poses(model, n, Intrinsics(76.8, 76.8, 31.5, 31.5, 64, 64), seed=seed + 1)
+    T[:, :2, 3] += rng.normal(0, 0.02, (n, 2))
+    T[:, 2, 3] = rng.uniform(0.6, 1.0, n)
+    intrinsics = []
+    for t in T[:, :3, 3]:
+        u, v = K.fx * t[0] / t[2] + K.cx, K.fy * t[1] / t[2] + K.cy
+        side = K.fx * model.diameter / t[2] * rng.uniform(0.7, 1.3)
+        intrinsics.append(K.crop([u - side / 2, v - side / 2, u + side / 2, v + side / 2], size))
+    loop = MeshDepthRenderer(renderer, model, batched=False)
+    batched = MeshDepthRenderer(renderer, model)
+    R, t = torch.from_numpy(T[:, :3, :3]), torch.from_numpy(T[:, :3, 3])
+    old, new = [], []
+    for fn in (loop, batched):
+        fn(R, t, intrinsics)  # warm-up (mesh upload, framebuffer)
+    for _ in range(repeats):
+        for fn, times in ((loop, old), (batched, new)):
+            t0 = time.perf_counter()
+            fn(R, t, intrinsics)
+            times.append(time.perf_counter() - t0)
+    return {"object": model.name, "faces": int(len(model.mesh.faces)), "rois": n, "size": size,
+            "old_per_roi_ms": round(float(np.median(old)) * 1e3, 1), "new_batched_ms": round(float(np.median(new)) * 1e3, 1),
+            "old_min_ms": round(min(old) * 1e3, 1), "new_min_ms": round(min(new) * 1e3, 1),
+            "speedup": round(float(np.median(old) / np.median(new)), 2)}
 
 
 def run_one(encoder, codebook, n: int, variant: str, bf16: bool, frames: list[Frame], device: str,
@@ -212,6 +248,11 @@ def markdown(report: dict) -> str:
         lines += [f"| {b['distributions']} | {b['blur_dense_ms']} | {b['blur_sparse_ms']} "
                   f"({100 * b['sparse_zero_share']:.1f} %) | {b['blur_sparse_60_ms']} "
                   f"({100 * b['sparse_60_zero_share']:.1f} %) |" for b in report["blur"]]
+    if report.get("depth_render"):
+        lines += ["", "| depth render alone: object (faces) | RoIs | old: one pyrender call per RoI, ms | "
+                  "new: one batched draw, ms | speedup |", "|---|---|---|---|---|"]
+        lines += [f"| {d['object']} ({d['faces']}) | {d['rois']} | {d['old_per_roi_ms']} | {d['new_batched_ms']} | "
+                  f"{d['speedup']}× |" for d in report["depth_render"]]
     if report.get("memory"):
         lines += ["", "| memory run | particles × bins | frames | peak above model MB | growth % |", "|---|---|---|---|---|"]
         lines += [f"| {k} | {v['particles']} × {v['bins']} | {v['frames']} | {v['peak_above_model_mb']} | "
@@ -266,18 +307,32 @@ def main(argv=None) -> dict:
               f"{m['peak_above_model_mb']} MB above the model, growth {m['growth_pct']} %", flush=True)
     if args.memory_only:
         variants, particles = [], []
+    depth_render = []
     for variant in variants:
         depth_renderer = None
         if variant == "rgbd":
-            from rbpf.objects import default_object
+            from rbpf.objects import REPO_ROOT, ObjectModel, default_object
             from rbpf.render import Renderer
 
             renderer = renderer or Renderer(64, 64)
             depth_renderer = MeshDepthRenderer(renderer, default_object())
+            models = [default_object()]
+            banana = REPO_ROOT.parent / "shared/assets/ycb_models/011_banana/textured_simple_reoriented.obj"
+            if banana.is_file():
+                models.append(ObjectModel.load(banana))
+            for model in models:
+                for n in particles:
+                    depth_render.append(depth_render_timing(renderer, model, n))
+                    d = depth_render[-1]
+                    print(f"depth render {d['object']} ({d['faces']} faces), {n} RoIs: old {d['old_per_roi_ms']} ms, "
+                          f"new {d['new_batched_ms']} ms ({d['speedup']}x)", flush=True)
         frames = _frames(timed + 2, variant == "rgbd")
         for n in particles:
             for bf16 in (False, True):
                 record(run_one(encoder, codebook, n, variant, bf16, frames, args.device, depth_renderer))
+            if variant == "rgbd":  # the same frame with the old per-RoI depth render, for comparison
+                record(run_one(encoder, codebook, n, variant, True, frames, args.device,
+                               MeshDepthRenderer(renderer, default_object(), batched=False), setting="full-loop"))
     # the cpu preset: 64² network (64, 128, 128, 256), code 128, 10° grid
     frames = _frames(timed + 2, False)
     for bf16 in (False, True) if not args.memory_only else ():
@@ -289,7 +344,9 @@ def main(argv=None) -> dict:
     report = {"machine": machine(), "grid": grid.to_dict(), "network": "AutoEncoder(128, (128,256,256,512), 128), "
               "random weights (timing only)", "codebook": "random unit codes, 191,808 bins",
               "cpu_preset": "AutoEncoder(64, (64,128,128,256), 128), 10° grid (24,624 bins)",
-              "timed_frames": timed, "encoder_floor": floor, "results": results, "blur": blur, "memory": memory}
+              "timed_frames": timed, "encoder_floor": floor, "results": results, "blur": blur,
+              "depth_render": depth_render, "memory": memory,
+              "note": "timed on a shared machine (other jobs running): figures vary by tens of percent run to run"}
     report["markdown"] = markdown(report)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
