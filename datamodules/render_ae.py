@@ -52,6 +52,9 @@ class AugmentConfig:
 
     Args:
         shift_px: max crop shift in pixels at 128² (scaled with the image size).
+        reshift: draw each sample's shift anew every time it is composed (the rendered view translated by whole
+            pixels; a pooled view then appears at a new offset in every batch, not at the one it was rendered
+            with). The rendered shift and a whole-pixel translation are the same image for a pinhole camera.
         scale_range: crop zoom range.
         n_distractors: occluder sprites pasted per sample.
         n_clutter: with probability ``clutter_prob``, up to this many more sprites pasted *behind* the object
@@ -73,6 +76,7 @@ class AugmentConfig:
     """
 
     shift_px: float = 5.0
+    reshift: bool = False
     scale_range: tuple = (0.975, 1.025)
     n_distractors: int = 3
     n_clutter: int = 0
@@ -312,6 +316,23 @@ def _paste(canvas: Tensor, cover: Tensor, image: Tensor, mask: Tensor, dx: int, 
     cover[dst] |= m
 
 
+def _translate(images: Tensor, masks: Tensor, offsets: np.ndarray) -> tuple[Tensor, Tensor]:
+    """Each image and mask translated by its whole-pixel offset ``(dx, dy)``, zero-filled.
+
+    Shape: images (B, 3, S, S); masks (B, S, S); offsets (B, 2) int → same shapes
+    """
+    out_i, out_m = torch.zeros_like(images), torch.zeros_like(masks)
+    S = images.shape[-1]
+    for b, (dx, dy) in enumerate(offsets.tolist()):
+        if abs(dx) >= S or abs(dy) >= S:
+            continue
+        dst = (slice(max(dy, 0), S + min(dy, 0)), slice(max(dx, 0), S + min(dx, 0)))
+        src = (slice(max(-dy, 0), S - max(dy, 0)), slice(max(-dx, 0), S - max(dx, 0)))
+        out_i[(b, slice(None), *dst)] = images[(b, slice(None), *src)]
+        out_m[(b, *dst)] = masks[(b, *src)]
+    return out_i, out_m
+
+
 def _retexture(images: np.ndarray, masks: np.ndarray, families: tuple, rng: np.random.Generator,
                prob: float) -> None:
     """Replace the colours of a share ``prob`` of the sprites by a procedural pattern, keeping their shading
@@ -349,7 +370,13 @@ def compose(views: RenderedViews, sprites: Sprites, backgrounds: BackgroundSourc
     """
     B, S = len(views), views.image.shape[1]
     obj, target = to_tensor_images(views.image), to_tensor_images(views.target)
-    mask = torch.from_numpy(views.mask)
+    mask, shift = torch.from_numpy(views.mask), torch.from_numpy(views.shift)
+    if aug.reshift and aug.shift_px > 0 and B:
+        shift_max = aug.shift_px * S / 128.0
+        # the crop moved by +shift shows the object moved by -shift: translate by old - new
+        move = np.rint(views.shift - rng.uniform(-shift_max, shift_max, (B, 2))).astype(int)
+        obj, mask = _translate(obj, mask, move)
+        shift = shift - torch.from_numpy(move)
     bg = np.zeros((B, S, S, 3), np.uint8)
     for b in range(B):
         if backgrounds is not None and rng.random() < aug.background_prob:
@@ -382,7 +409,7 @@ def compose(views: RenderedViews, sprites: Sprites, backgrounds: BackgroundSourc
     return ComposedBatch(
         input=batch_augment(canvas, aug, int(rng.integers(2**62))), composite=canvas, target=target,
         background=background, rotation=torch.from_numpy(views.rotation), object_mask=mask,
-        occluder_mask=cover, shift=torch.from_numpy(views.shift), scale=torch.from_numpy(views.scale))
+        occluder_mask=cover, shift=shift, scale=torch.from_numpy(views.scale))
 
 
 @lru_cache(maxsize=8)

@@ -71,6 +71,31 @@ def test_jitter_moves_the_object_as_the_intrinsics_say(composed):
     assert max(moved) > 1.0
 
 
+def test_reshift_moves_each_pooled_view_anew_as_its_recorded_shift_says():
+    """``reshift``: a rendered view is translated by whole pixels at every composition; the recorded shift stays
+    the crop's (the object's centroid obeys the same affine map as a rendered shift) and changes between two
+    compositions of the same views."""
+    from datamodules.render_ae import compose
+
+    obj = default_object()
+    aug = AugmentConfig(distractor_pool=8, reshift=True, n_distractors=0)
+    pr, rng = AEPairStream(obj, CanonicalView.for_object(obj, S), aug, None, 4, seed=5).pair_renderer(0)
+    views = pr.render_views(rng, 12)
+    T = np.tile(np.eye(4), (12, 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = views.rotation, pr.view.t0
+    target_depth = pr.renderer.render_many(obj, T, pr.view.intrinsics, depth_only=True).depth
+    c, shift_max = (S - 1) / 2, 5 * S / 128
+    first, second = (compose(views, pr.render_sprites(rng, 0), None, aug, np.random.default_rng(k)) for k in (1, 2))
+    for batch in (first, second):
+        for b in range(12):
+            shift, scale = batch.shift[b].numpy(), float(views.scale[b])
+            ct, ci = _centroid(target_depth[b] > 0), _centroid(batch.object_mask[b].numpy())
+            assert np.abs(ci - (scale * (ct - c) + c - scale * shift)).max() < 0.75
+            assert np.abs(shift).max() <= shift_max + 0.5
+    assert (first.shift - second.shift).abs().max() >= 1.0
+    assert not torch.equal(first.object_mask, second.object_mask)
+
+
 def test_batch_augment_changes_images_and_keeps_global_rng():
     aug = AugmentConfig(jitter_prob=1.0, noise_prob=1.0, blur_prob=1.0)
     x = torch.rand(4, 3, 16, 16) * 0.5 + 0.25

@@ -17,6 +17,7 @@ backgrounds:              # datamodules.backgrounds.BackgroundSource; null → b
   colour_jitter: 0.3
 augment:                  # datamodules.render_ae.AugmentConfig
   shift_px: 5.0           # at 128², scaled with size
+  reshift: false          # redraw each sample's shift whenever it is composed (pooled views move every batch)
   scale_range: [0.975, 1.025]
   n_distractors: 3
   n_clutter: 0               # up to this many sprites behind the object (other objects in the background) …
