@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import OCCLUSION, compose
+from conftest import OCCLUSION, TRAIN_OVERRIDES, compose
 from datamodules.bop import read_estimates
 from trainers.track import track
 
@@ -73,6 +73,26 @@ def test_fixture_encoder_generalises_to_heldout_backgrounds(trained_models):
     assert lookup["heldout"] >= HELDOUT_LOOKUP_FLOOR
     assert lookup["clean"] >= CLEAN_LOOKUP_FLOOR
     assert 0.0 < meta["lost_threshold"] < 1.0 and meta["lost_calibration"]["balanced_error"] <= LOST_CALIBRATION_ERROR
+
+
+def test_lookup_factors_take_one_augmentation_at_a_time(trained_models):
+    """trainers.generalisation.lookup_factors on the fixture encoder: one share per factor, the same rotations for
+    every factor, and lookup with random lights alone as good as on clean views (floor as for clean)."""
+    from rbpf.api import load_models
+    from rbpf.codebook import CanonicalView
+    from trainers.generalisation import lookup_factors
+    from trainers.jobs import build_object
+
+    cfg = compose("train", TRAIN_OVERRIDES + [f"paths.models={trained_models}"])
+    obj = build_object(cfg.object)
+    view = CanonicalView.for_object(obj, int(cfg.model.input_size), cfg.view.focal, float(cfg.view.fill))
+    encoder, book = load_models(trained_models, obj)
+    shares = lookup_factors(cfg, obj, view, encoder, book, n=60)
+    print("\nfixture lookup by factor:", {k: round(v, 3) for k, v in shares.items()})
+    assert list(shares) == ["lights only", "shift (training)", "shift (held-out)", "zoom (held-out)", "occluders",
+                            "colour, blur, noise", "training backgrounds", "held-out backgrounds", "held-out, all"]
+    assert all(0.0 <= v <= 1.0 for v in shares.values())
+    assert shares["lights only"] >= CLEAN_LOOKUP_FLOOR
 
 
 def test_rgb_tracking_beats_the_single_frame_baseline_in_rotation(runs):

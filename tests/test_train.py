@@ -45,6 +45,23 @@ def test_train_key_ignores_logging_but_not_training_numbers():
     assert train_key(base, obj, with_max_steps=False) == train_key(steps, obj, with_max_steps=False)
 
 
+def test_train_key_leaves_out_a_new_augmentation_option_at_its_neutral_value():
+    """``data.augment.reshift=false`` is the stream from before the option existed: models trained then are still
+    reused; ``true`` changes the stream, so the key."""
+    from omegaconf import OmegaConf
+
+    from rbpf.objects import default_object
+    from trainers.train import train_key
+
+    obj = default_object()
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        off, on = (compose("train", overrides=["preset=smoke", f"data.augment.reshift={v}"]) for v in ("false", "true"))
+    before = off.copy()
+    OmegaConf.set_struct(before, False)
+    del before.data.augment["reshift"]
+    assert train_key(off, obj) == train_key(before, obj) != train_key(on, obj)
+
+
 @pytest.mark.slow
 def test_smoke_run_lowers_heldout_loss_and_exports(tmp_path):
     cmd = [sys.executable, "-m", "trainers.train", "preset=smoke", f"paths.outputs={tmp_path}",

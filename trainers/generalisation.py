@@ -5,8 +5,11 @@ single-frame baseline, RGB and RGB-D, and write one table.
 
     python -m trainers.generalisation [--objects default banana foam_brick gelatin_box power_drill mustard fuze]
         [--preset cpu] [--seeds 0] [--train KEY=VALUE ...] [--track KEY=VALUE ...] [--out outputs/bench]
+        [--no-track]
 
-Writes ``<out>/generalisation.json`` and ``<out>/generalisation.md``. Minutes per object with the cpu
+Besides the table, one factor at a time (:func:`lookup_factors`): lookup with every augmentation off but
+random lights, then each augmentation alone — which of shift, zoom, occluders, colour, training or held-out
+backgrounds costs the encoder its lookup. Writes ``<out>/generalisation.json`` and ``<out>/generalisation.md``. Minutes per object with the cpu
 preset (training dominates); not part of ``make test``. Objects of ``conf/object/`` whose mesh is missing
 (../shared absent) are reported as skipped.
 """
@@ -20,9 +23,69 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["main", "run_object", "table"]
+__all__ = ["main", "run_object", "table", "lookup_factors", "factor_table", "ISOLATED"]
 
 VARIANTS = ("single_frame", "rgb", "rgbd")
+
+#: Every augmentation off: a centred crop at the canonical scale, black background, no occluders or clutter,
+#: no colour jitter, blur or noise. The input views keep their random lights.
+ISOLATED = {"shift_px": 0.0, "reshift": False, "scale_range": (1.0, 1.0), "n_distractors": 0, "n_clutter": 0,
+            "background_prob": 0.0, "jitter_prob": 0.0, "noise_prob": 0.0, "blur_prob": 0.0}
+
+
+def lookup_factors(cfg, obj, view, encoder, book, n: int = 200, seed: int = 7) -> dict:
+    """Lookup within ``codebook.eval_threshold_deg`` (symmetry-aware) on ``n`` views with one augmentation at a
+    time on top of :data:`ISOLATED`: the training's shift, the held-out shift and zoom
+    (:data:`trainers.codebook.HELDOUT_AUGMENT`), the training's occluders, its colour / blur / noise, the training
+    backgrounds, the held-out backgrounds; and everything at once (the ``heldout`` set of training's report).
+    Every factor sees the same rotations (one seed), so the shares compare pairwise.
+
+    Returns:
+        ``{factor: share within the threshold}``
+    """
+    import torch
+    from omegaconf import OmegaConf
+
+    from datamodules.backgrounds import BackgroundSource
+    from datamodules.render_ae import AugmentConfig, PairRenderer, fresh_batch
+    from rbpf.codebook import lookup_accuracy
+    from trainers.codebook import HELDOUT_AUGMENT, pair_renderer
+
+    pr, _ = pair_renderer(cfg, obj, view)
+    base = OmegaConf.to_container(cfg.data.augment, resolve=True)
+    held = BackgroundSource.heldout()
+    factors = {
+        "lights only": ({}, None),
+        "shift (training)": ({"shift_px": base["shift_px"]}, None),
+        "shift (held-out)": ({"shift_px": HELDOUT_AUGMENT["shift_px"]}, None),
+        "zoom (held-out)": ({"scale_range": HELDOUT_AUGMENT["scale_range"]}, None),
+        "occluders": ({"n_distractors": base["n_distractors"]}, None),
+        "colour, blur, noise": ({k: base[k] for k in ("jitter_prob", "noise_prob", "blur_prob")}, None),
+        "training backgrounds": ({"background_prob": 1.0}, pr.backgrounds),
+        "held-out backgrounds": ({"background_prob": 1.0}, held),
+        "held-out, all": ({**base, **HELDOUT_AUGMENT, "background_prob": 1.0}, held),
+    }
+    out = {}
+    for name, (over, backgrounds) in factors.items():
+        aug = AugmentConfig(**{**base, **ISOLATED, **over})
+        p = PairRenderer(obj, view, aug, backgrounds, np.random.default_rng(seed))
+        p._renderer = pr.renderer  # one GL context
+        batch = fresh_batch(p, np.random.default_rng(seed + 1), n)
+        r = lookup_accuracy(encoder, book, batch.input, torch.as_tensor(batch.rotation),
+                            float(cfg.codebook.eval_threshold_deg), symmetry=obj.symmetry)
+        out[name] = r["share_within"]
+    return out
+
+
+def _factors_for(cfg) -> dict:
+    from rbpf.api import load_models
+    from rbpf.codebook import CanonicalView
+    from trainers.jobs import build_object
+
+    obj = build_object(cfg.object)
+    view = CanonicalView.for_object(obj, int(cfg.model.input_size), cfg.view.focal, float(cfg.view.fill))
+    encoder, book = load_models(cfg.paths.models, obj)
+    return lookup_factors(cfg, obj, view, encoder, book, int(cfg.codebook.eval_n))
 
 
 def _score_key(symmetric: bool) -> str:
@@ -30,7 +93,7 @@ def _score_key(symmetric: bool) -> str:
 
 
 def run_object(name: str, preset: str, seeds: list[int], train_overrides: list[str], track_overrides: list[str],
-               out: Path) -> dict:
+               out: Path, track_variants=VARIANTS) -> dict:
     """Train (or reuse) and evaluate one object; returns its row of the table."""
     from trainers.demo import compose_config
     from trainers.track import track
@@ -55,7 +118,8 @@ def run_object(name: str, preset: str, seeds: list[int], train_overrides: list[s
     symmetric = cfg.object.symmetry is not None and cfg.object.symmetry.get("kind", "none") != "none"
     row["symmetric"] = bool(symmetric)
     key = _score_key(symmetric)
-    for variant in VARIANTS:
+    row["factors"] = _factors_for(cfg)
+    for variant in track_variants:
         aucs, lost = [], []
         for seed in seeds:
             tcfg = compose_config("track", common + [f"filter={variant}", "data=synthetic", f"data.seed={seed}",
@@ -65,6 +129,8 @@ def run_object(name: str, preset: str, seeds: list[int], train_overrides: list[s
             lost.append(m.get("lost_visible_share"))
         row[f"{variant}_auc"] = float(np.mean(aucs))
         row[f"{variant}_lost"] = float(np.mean([x for x in lost if x is not None])) if any(x is not None for x in lost) else None
+    for variant in set(VARIANTS) - set(track_variants):
+        row[f"{variant}_auc"] = row[f"{variant}_lost"] = None
     row["metric"] = "ADD-S" if symmetric else "ADD"
     return row
 
@@ -94,6 +160,17 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def factor_table(rows: list[dict]) -> str:
+    """Lookup % per object and augmentation factor (:func:`lookup_factors`) in markdown."""
+    rows = [r for r in rows if r.get("factors")]
+    if not rows:
+        return ""
+    names = list(rows[0]["factors"])
+    lines = ["| object | " + " | ".join(names) + " |", "|---|" + "---:|" * len(names)]
+    lines += [f"| {r['object']} | " + " | ".join(_pct(r["factors"].get(k)) for k in names) + " |" for r in rows]
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m trainers.generalisation", description=__doc__.splitlines()[0])
     parser.add_argument("--objects", nargs="+",
@@ -103,14 +180,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--train", nargs="*", default=[], metavar="KEY=VALUE")
     parser.add_argument("--track", nargs="*", default=[], metavar="KEY=VALUE")
     parser.add_argument("--out", default="outputs/bench")
+    parser.add_argument("--no-track", action="store_true", help="lookup and factors only, no tracking")
     args = parser.parse_args(argv)
+    variants = () if args.no_track else VARIANTS
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for name in args.objects:
         print(f"[generalisation] {name}", flush=True)
         try:
-            rows.append(run_object(name, args.preset, args.seeds, args.train, args.track, out))
+            rows.append(run_object(name, args.preset, args.seeds, args.train, args.track, out, variants))
         except FileNotFoundError as exc:
             print(f"[generalisation] {name} skipped: {exc}", flush=True)
             rows.append({"object": name, "skipped": str(exc).splitlines()[0]})
@@ -118,8 +197,10 @@ def main(argv: list[str] | None = None) -> int:
                                                              "train": args.train, "track": args.track,
                                                              "rows": rows}, indent=2))
         (out / "generalisation.md").write_text(
-            f"# Generalisation (preset {args.preset}, sequence seeds {args.seeds})\n\n{table(rows)}\n")
+            f"# Generalisation (preset {args.preset}, sequence seeds {args.seeds})\n\n{table(rows)}\n\n"
+            f"## Lookup within 15° %, one augmentation at a time\n\n{factor_table(rows)}\n")
     print(table(rows))
+    print(factor_table(rows))
     return 0
 
 

@@ -52,6 +52,9 @@ __all__ = ["main", "train", "train_key", "reusable", "build_view", "resolve_topk
 _NON_TRAINING_KEYS = ("enable_progress_bar", "log_every_n_steps", "ckpt_every_n_steps", "val_check_interval")
 #: Data keys that change nothing about the training stream.
 _NON_DATA_KEYS = ("mp_context", "val_batches", "val_seed_offset")
+#: Augmentation options added after models were first trained, at the value that reproduces the stream from
+#: before them: left out of the key there, so those models are still reused.
+_NEUTRAL_AUGMENT = {"reshift": False}
 
 
 def train_key(cfg: DictConfig, obj, with_max_steps: bool = True) -> str:
@@ -63,6 +66,9 @@ def train_key(cfg: DictConfig, obj, with_max_steps: bool = True) -> str:
     if not with_max_steps:
         trainer.pop("max_steps")
     data = {k: v for k, v in c(cfg.data).items() if k not in _NON_DATA_KEYS}
+    if isinstance(data.get("augment"), dict):
+        data["augment"] = {k: v for k, v in data["augment"].items()
+                           if not (k in _NEUTRAL_AUGMENT and v == _NEUTRAL_AUGMENT[k])}
     blob = {"object": obj.digest, "model": c(cfg.model), "data": data, "trainer": trainer, "optim": c(cfg.optim),
             "loss": c(cfg.loss), "view": c(cfg.view), "seed": int(cfg.seed)}
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
