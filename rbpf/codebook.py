@@ -23,7 +23,8 @@ from torch import Tensor
 
 from rbpf.camera import Intrinsics
 from rbpf.io import load_torch, save_torch
-from rbpf.rotations import EulerGrid, geodesic_angle
+from rbpf.metrics import rotation_error_sym
+from rbpf.rotations import EulerGrid
 
 __all__ = [
     "CanonicalView",
@@ -41,7 +42,6 @@ __all__ = [
     "codebook_spread",
     "collapse_warning",
     "calibrate_lost_threshold",
-    "symmetry_rotations",
     "view_boxes",
 ]
 
@@ -296,33 +296,6 @@ def load_or_build(path: str | Path, key: str, build_fn: Callable[[], Codebook], 
     return book
 
 
-def symmetry_rotations(symmetry) -> Tensor | None:
-    """Rotation parts of an object's discrete symmetry transforms (identity first), or None without one.
-
-    Shape: → (K, 3, 3) float64
-    """
-    if symmetry is None or getattr(symmetry, "kind", "none") != "discrete":
-        return None
-    return torch.as_tensor(np.asarray(symmetry.transforms)[:, :3, :3], dtype=torch.float64)
-
-
-def _symmetric_error(R_est: Tensor, R_gt: Tensor, symmetry=None) -> Tensor:
-    """Geodesic error, minimised over the object's symmetries: discrete → ``min_k ∠(R_est, R_gt S_k)``;
-    continuous about axis ``a`` → the angle between ``R_est a`` and ``R_gt a`` (rotation about ``a`` is free).
-
-    Shape: R_est, R_gt (N, 3, 3) → (N,) radians
-    """
-    kind = getattr(symmetry, "kind", "none") if symmetry is not None else "none"
-    if kind == "continuous":
-        a = torch.as_tensor(symmetry.axis, dtype=torch.float64)
-        cos = ((R_est.double() @ a) * (R_gt.double() @ a)).sum(-1).clamp(-1.0, 1.0)
-        return torch.arccos(cos)
-    S = symmetry_rotations(symmetry)
-    if S is None:
-        return geodesic_angle(R_est.double(), R_gt.double())
-    return geodesic_angle(R_est.double()[:, None], R_gt.double()[:, None] @ S[None]).amin(dim=1)
-
-
 @torch.no_grad()
 def best_similarities(encoder, codebook: Codebook, images: Tensor, device="cpu",
                       batch_size: int = 256) -> tuple[Tensor, Tensor]:
@@ -357,7 +330,8 @@ def lookup_accuracy(encoder, codebook: Codebook, images: Tensor, rotations: Tens
     Shape: images (N, 3, S, S) in [0, 1], rotations (N, 3, 3)
     """
     index, sims = best_similarities(encoder, codebook, images, device, batch_size)
-    err = torch.rad2deg(_symmetric_error(codebook.grid.matrices(torch.float64)[index], rotations.double(), symmetry))
+    err = torch.rad2deg(torch.as_tensor(rotation_error_sym(codebook.grid.matrices(torch.float64)[index].numpy(),
+                                                           rotations.double().numpy(), symmetry)))
     return {"n": int(len(err)), "threshold_deg": float(threshold_deg),
             "share_within": float((err <= threshold_deg).double().mean()), "median_error_deg": float(err.median()),
             "median_similarity": float(sims.median()),

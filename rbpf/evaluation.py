@@ -22,7 +22,7 @@ from rbpf.metrics import (
     auc_ycbv,
     gaussian_baseline_distribution,
     rotation_coverage,
-    rotation_error,
+    rotation_error_sym,
     tless_vsd_recall,
     translation_error,
     vsd_sixd17,
@@ -122,7 +122,7 @@ class SequenceEvaluation:
 
 def evaluate_sequence(records: Sequence[FrameRecord], gt_poses: np.ndarray, points: np.ndarray, diameter: float,
                       visib_fract: Sequence[float] | None = None, vsd: np.ndarray | None = None,
-                      spec: CoverageSpec | None = None) -> SequenceEvaluation:
+                      spec: CoverageSpec | None = None, symmetry=None) -> SequenceEvaluation:
     """Score a tracked sequence against its ground truth.
 
     Args:
@@ -133,6 +133,8 @@ def evaluate_sequence(records: Sequence[FrameRecord], gt_poses: np.ndarray, poin
         visib_fract: visible fraction per frame (for the VSD recall's 10 % visibility rule).
         vsd: VSD errors per frame (:func:`vsd_errors`), when depth was available.
         spec: the coverage curves' percentiles and thresholds (those of the records' flags).
+        symmetry: the object's :class:`rbpf.objects.Symmetry`: ``rot_err_deg`` is then the error to the nearest
+            symmetric pose (:func:`rbpf.metrics.rotation_error_sym`).
 
     Returns:
         :class:`SequenceEvaluation` whose ``metrics`` has ``add_auc``, ``adds_auc`` (×100, ≤ 10 cm),
@@ -148,7 +150,7 @@ def evaluate_sequence(records: Sequence[FrameRecord], gt_poses: np.ndarray, poin
     d_add = _distances(records, gt_poses, points, add)
     d_adds = _distances(records, gt_poses, points, adds)
     have = [i for i, r in enumerate(records) if r.R is not None]
-    rot = [math.degrees(rotation_error(records[i].R, gt_poses[i, :3, :3])) for i in have]
+    rot = [math.degrees(rotation_error_sym(records[i].R, gt_poses[i, :3, :3], symmetry)) for i in have]
     trans = [100 * translation_error(records[i].t, gt_poses[i, :3, 3]) for i in have]
     total_time = sum(r.time_s for r in records)
     metrics = {

@@ -25,6 +25,8 @@ __all__ = [
     "add",
     "adds",
     "rotation_error",
+    "rotation_error_sym",
+    "symmetry_rotations",
     "translation_error",
     "auc_ycbv",
     "accuracy_below",
@@ -134,6 +136,37 @@ def rotation_error(R_est, R_gt):
         if R.ndim < 2 or R.shape[-2:] != (3, 3):
             raise ValueError(f"{name} must have shape (..., 3, 3), got {R.shape}")
     return _scalar_or_array(geodesic_angle(torch.from_numpy(R_est), torch.from_numpy(R_gt)).numpy())
+
+
+def symmetry_rotations(symmetry) -> torch.Tensor | None:
+    """Rotation parts of an object's discrete symmetry transforms (identity first), or None without one.
+
+    Shape: → (K, 3, 3) float64
+    """
+    if symmetry is None or getattr(symmetry, "kind", "none") != "discrete":
+        return None
+    return torch.as_tensor(np.asarray(symmetry.transforms)[:, :3, :3], dtype=torch.float64)
+
+
+def rotation_error_sym(R_est, R_gt, symmetry=None):
+    """Geodesic error in radians, minimised over the object's symmetries (:class:`rbpf.objects.Symmetry` or
+    None): discrete → ``min_k ∠(R_est, R_gt S_k)``; continuous about axis ``a`` → the angle between ``R_est a`` and
+    ``R_gt a`` (a rotation about ``a`` is free); none → :func:`rotation_error`.
+
+    Shape: R_est, R_gt (N, 3, 3) or (3, 3) → (N,) or scalar
+    """
+    single = np.ndim(R_est) == 2
+    R_est = torch.as_tensor(_np(R_est, "R_est"), dtype=torch.float64).reshape(-1, 3, 3)
+    R_gt = torch.as_tensor(_np(R_gt, "R_gt"), dtype=torch.float64).reshape(-1, 3, 3)
+    kind = getattr(symmetry, "kind", "none") if symmetry is not None else "none"
+    if kind == "continuous":
+        a = torch.as_tensor(symmetry.axis, dtype=torch.float64)
+        err = torch.arccos(((R_est @ a) * (R_gt @ a)).sum(-1).clamp(-1.0, 1.0))
+    elif (S := symmetry_rotations(symmetry)) is None:
+        err = geodesic_angle(R_est, R_gt)
+    else:
+        err = geodesic_angle(R_est[:, None], R_gt[:, None] @ S[None]).amin(dim=1)
+    return float(err[0]) if single else err.numpy()
 
 
 def translation_error(t_est, t_gt):

@@ -67,6 +67,29 @@ def test_rotation_error():
     np.testing.assert_allclose(M.rotation_error(np.stack([rot_x(1e-7), I3]), I3), [1e-7, 0.0], atol=1e-12)
 
 
+def _rz(deg):
+    a = math.radians(deg)
+    return np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1.0]])
+
+
+def test_rotation_error_sym_hand_values():
+    """An estimate 170° about z from the truth: 170° without symmetry, 10° with the order-2 symmetry about z,
+    0° with a continuous one about z; a 30° tilt about x stays 30° under both."""
+    from rbpf.objects import Symmetry
+
+    two = Symmetry.from_spec({"kind": "discrete", "axis": [0, 0, 1], "order": 2})
+    free = Symmetry.from_spec({"kind": "continuous", "axis": [0, 0, 1]})
+    R_gt, R_est = np.eye(3), _rz(170)
+    assert math.degrees(M.rotation_error_sym(R_est, R_gt)) == pytest.approx(170, abs=1e-9)
+    assert math.degrees(M.rotation_error_sym(R_est, R_gt, two)) == pytest.approx(10, abs=1e-9)
+    assert math.degrees(M.rotation_error_sym(R_est, R_gt, free)) == pytest.approx(0, abs=1e-6)
+    a = math.radians(30)
+    tilt = np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+    batch = M.rotation_error_sym(np.stack([R_est, tilt]), np.stack([R_gt, R_gt]), two)
+    assert np.degrees(batch) == pytest.approx([10, 30], abs=1e-9)
+    assert math.degrees(M.rotation_error_sym(tilt, R_gt, free)) == pytest.approx(30, abs=1e-6)
+
+
 def test_bad_pose_shapes():
     with pytest.raises(ValueError, match="t_est"):
         M.add(CUBE, I3, np.zeros(2), I3, ZERO)

@@ -316,7 +316,8 @@ def _evaluate(cfg, records, gt, visib, views, obj, renderer_fn, spec):
             errors.append(vsd_errors([rec], pose[None], [depth], render_depth, float(cfg.evaluation.vsd_delta),
                                      float(cfg.evaluation.vsd_tau))[0])
         vsd = np.asarray(errors)
-    return evaluate_sequence(records, gt, obj.points, obj.diameter, visib_fract=visib, vsd=vsd, spec=spec)
+    return evaluate_sequence(records, gt, obj.points, obj.diameter, visib_fract=visib, vsd=vsd, spec=spec,
+                             symmetry=obj.symmetry)
 
 
 def _plots(run_dir: Path, variant: str, evaluation, snapshot, codebook) -> None:
