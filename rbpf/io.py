@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["atomic_path", "write_text", "write_json", "save_torch", "load_torch", "CorruptFileError"]
+__all__ = ["atomic_path", "write_text", "write_json", "json_safe", "save_torch", "load_torch", "CorruptFileError"]
 
 
 class CorruptFileError(ValueError):
@@ -78,3 +78,19 @@ def load_torch(path: str | Path, what: str):
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise CorruptFileError(f"{path} is not a readable {what} (truncated or corrupt: {reason}); "
                                "delete it and rebuild it") from None
+
+
+def json_safe(value):
+    """``value`` with numpy scalars made Python numbers and non-finite floats made None (strict JSON), through
+    dicts, lists and tuples."""
+    import math
+
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if hasattr(value, "item") and getattr(value, "ndim", None) == 0:  # numpy / torch scalars
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

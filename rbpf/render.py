@@ -51,6 +51,7 @@ __all__ = [
     "Light",
     "RenderResult",
     "Renderer",
+    "LazyRenderer",
     "CANONICAL_LIGHTS",
     "random_lights",
     "composite",
@@ -688,6 +689,34 @@ class Renderer:
 
 
 # -- command line ---------------------------------------------------------------------------------------
+class LazyRenderer:
+    """One :class:`Renderer` made on the first call and returned by every later one (a new renderer costs
+    ~150 ms, so every part of a run shares one); :meth:`close` closes it when it was made.
+
+    Example::
+
+        renderer_fn = LazyRenderer(128, 128)
+        try:
+            depth = renderer_fn().render([(obj, T)], K, depth_only=True).depth
+        finally:
+            renderer_fn.close()
+    """
+
+    def __init__(self, width: int = 128, height: int = 128) -> None:
+        self.width, self.height = int(width), int(height)
+        self._renderer: Renderer | None = None
+
+    def __call__(self) -> Renderer:
+        if self._renderer is None:
+            self._renderer = Renderer(self.width, self.height)
+        return self._renderer
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
 def _model_from_arg(obj: str, missing_texture: str | None) -> ObjectModel:
     if obj == "default":
         return default_object()

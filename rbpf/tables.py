@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rbpf.io import atomic_path, write_json, write_text
+from rbpf.io import atomic_path, json_safe, write_json, write_text
 from rbpf.metrics import auc_ycbv, tless_vsd_recall
 
 __all__ = ["YCBV_SYMMETRIC_IDS", "object_table", "table_markdown", "write_tables", "plot_object_curves"]
@@ -120,7 +120,7 @@ def write_tables(table: Mapping, out_dir: str | Path, stem: str, title: str = ""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"md": write_text(out_dir / f"{stem}.md", table_markdown(table, title)),
-             "json": write_json(out_dir / f"{stem}.json", _json_safe(dict(table)))}
+             "json": write_json(out_dir / f"{stem}.json", json_safe(dict(table)))}
     with atomic_path(out_dir / f"{stem}.csv") as tmp, tmp.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(_COLUMNS))
         w.writeheader()
@@ -149,11 +149,3 @@ def plot_object_curves(scores: Sequence[Mapping], out_dir: str | Path, stem: str
     return paths
 
 
-def _json_safe(value):
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value

@@ -368,3 +368,16 @@ def test_renderer_left_open_at_exit_prints_nothing():
     if "cannot create an offscreen OpenGL context" in proc.stderr:
         pytest.skip("no offscreen OpenGL here")
     assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_json_safe_writes_strict_json_from_numpy_and_non_finite_values():
+    """No ``NaN`` / ``Infinity`` tokens (invalid JSON for most readers) and no numpy scalars in written metrics."""
+    import json
+
+    from rbpf.io import json_safe
+
+    value = {"auc": np.float32(61.5), "n": np.int64(3), "err": float("nan"), "curve": (1.0, float("inf")),
+             "nested": [{"x": torch.tensor(2.0)}]}
+    safe = json_safe(value)
+    assert safe == {"auc": 61.5, "n": 3, "err": None, "curve": [1.0, None], "nested": [{"x": 2.0}]}
+    assert type(safe["n"]) is int and json.loads(json.dumps(safe, allow_nan=False)) == safe

@@ -43,13 +43,14 @@ from datamodules.bop import BopSequence, bop_box_to_xyxy, bop_object, load_json,
 from datamodules.bop_protocol import (Job, ScoredFrames, bop_results_name, check_bop_results_csv,
                                       scene_instances, split_jobs, write_dataset_csv)
 from rbpf.evaluation import FrameRecord, match_instances, vsd_errors
-from rbpf.io import atomic_path, write_json
+from rbpf.filter import FilterConfig
+from rbpf.io import atomic_path, json_safe, write_json
 from rbpf.metrics import add, adds
 from rbpf.objects import pose_to_mesh_frame
+from rbpf.render import LazyRenderer
 from rbpf.tables import YCBV_SYMMETRIC_IDS, object_table, plot_object_curves, table_markdown, write_tables
 from rbpf.tracking import DetectionBoxes, associate_boxes, run_sequence
 from trainers.jobs import build_object, config_hash, read_manifest, run_task, write_manifest
-from rbpf.filter import FilterConfig
 from trainers.track import build_tracker, filter_settings, load_models
 
 log = logging.getLogger(__name__)
@@ -181,15 +182,7 @@ def track_job(cfg: DictConfig, run_dir: str | Path) -> dict:
                       box=str(cfg.boxes.kind), origin_offset=[float(v) for v in offset] if offset.any() else None)
     tracks = associate_boxes(_candidates(cfg, seq, job), seq.im_ids, job.n_instances, float(cfg.boxes.min_iou),
                              int(cfg.boxes.max_age))
-    renderer = None
-
-    def renderer_fn():
-        nonlocal renderer
-        if renderer is None:
-            from rbpf.render import Renderer
-
-            renderer = Renderer(128, 128)
-        return renderer
+    renderer_fn = LazyRenderer(128, 128)  # made on first use, shared by every part of the run
 
     def mesh_pose(R, t):
         T = np.eye(4)
@@ -219,10 +212,9 @@ def track_job(cfg: DictConfig, run_dir: str | Path) -> dict:
             times.append(tim)
         scores = _score(job, truth, estimates, eval_obj, with_vsd, cfg, renderer_fn)
         _write_tracks(run_dir / "tracks.csv", job, seq.im_ids, estimates, times, scored)
-        write_json(run_dir / "scores.json", _json_safe(scores))
+        write_json(run_dir / "scores.json", json_safe(scores))
     finally:
-        if renderer is not None:
-            renderer.close()
+        renderer_fn.close()
     finite = [s["add"] for s in scores if math.isfinite(s["add"])]
     return {"job": job.name, "n_targets": len(tracks), "n_frames": len(seq), "n_scored_instances": len(scores),
             "n_scored_with_estimate": len(finite)}
@@ -387,20 +379,10 @@ def evaluate(cfg: DictConfig, run_dir: str | Path) -> dict:
         result["n_failed"] = sum(s == "failed" for s in status.values())
     if cfg.action in ("all", "collect"):
         result.update(collect(cfg, jobs, scored))
-    write_json(Path(run_dir) / "summary.json", _json_safe(result))
+    write_json(Path(run_dir) / "summary.json", json_safe(result))
     return result
 
 
-def _json_safe(value):
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, (np.floating, np.integer)):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 @hydra.main(config_path="../conf", config_name="evaluate", version_base="1.3")

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import sys
 from pathlib import Path
 
@@ -43,7 +42,8 @@ from rbpf.api import load_models as _load_models
 from rbpf.evaluation import CoverageSpec, evaluate_sequence, vsd_errors
 from rbpf.filter import FilterConfig, MeshDepthRenderer, NoisyGroundTruthSource, PoseRBPF, SingleFrameSource
 from rbpf.filter.single_frame import SingleFrameEstimator
-from rbpf.io import atomic_path, write_json, write_text
+from rbpf.io import atomic_path, json_safe, write_json, write_text
+from rbpf.render import LazyRenderer
 from rbpf.rotations import egocentric_to_allocentric
 from rbpf.tracking import (DetectionBoxes, DiagnosticsRecorder, DistributionSnapshot, EvaluationRecorder,
                            FirstFrameBox, OverlayRecorder, StandInBoxes, run_sequence)
@@ -190,17 +190,6 @@ def build_tracker(cfg: DictConfig, encoder, codebook, obj, obj_id: int, renderer
     return PoseRBPF(config, encoder, codebook, depth_renderer=depth_renderer, pose_source=pose_source)
 
 
-# -- outputs --------------------------------------------------------------------------------------------
-def _json_safe(value):
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 # -- the run --------------------------------------------------------------------------------------------
 def track(cfg: DictConfig, run_dir: str | Path) -> dict:
     """Track the configured sequence, evaluate it and write every output into ``run_dir``.
@@ -218,15 +207,7 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
     obj = build_object(cfg.object)
     variant = str(cfg.filter.variant)
     encoder, codebook = load_models(cfg, obj, str(cfg.filter.device))
-    renderer = None
-
-    def renderer_fn():
-        nonlocal renderer
-        if renderer is None:
-            from rbpf.render import Renderer
-
-            renderer = Renderer(128, 128)
-        return renderer
+    renderer_fn = LazyRenderer(128, 128)  # made on first use, shared by every part of the run
 
     try:
         needs_render = "SequenceConfig" in str(cfg.data.get("_target_", ""))
@@ -296,11 +277,10 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
         if overlay is not None and overlay.images:
             viz.write_animation(overlay.images, run_dir / "overlay.gif", fps=float(cfg.output.overlay_fps))
         log_to_loggers(make_loggers(cfg, run_dir), cfg, metrics, diagnostics.rows)
-        write_json(run_dir / "metrics.json", _json_safe(metrics))
+        write_json(run_dir / "metrics.json", json_safe(metrics))
         return metrics
     finally:
-        if renderer is not None:
-            renderer.close()
+        renderer_fn.close()
 
 
 def _evaluate(cfg, records, gt, visib, views, obj, renderer_fn, spec):
