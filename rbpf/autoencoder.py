@@ -15,7 +15,7 @@ from torch import Tensor, nn
 
 from rbpf.io import load_torch, save_torch
 
-__all__ = ["AutoEncoder", "topk_l2_loss", "code_consistency_loss", "zoom_images", "topk_for_size", "save_autoencoder", "load_autoencoder", "load_encoder"]
+__all__ = ["AutoEncoder", "BinomialBlur", "topk_l2_loss", "code_consistency_loss", "zoom_images", "topk_for_size", "save_autoencoder", "load_autoencoder", "load_encoder"]
 
 
 class AutoEncoder(nn.Module):
@@ -28,12 +28,15 @@ class AutoEncoder(nn.Module):
         code_dim: size ``D`` of the latent code.
         norm: ``None`` (the paper's network) or ``'batch'``: BatchNorm after every convolution but the last
             decoder layer (trains in far fewer steps; eval mode uses the running statistics).
+        antialias: a fixed 3×3 binomial low-pass before every strided encoder convolution (anti-aliased
+            subsampling, Zhang 2019, "Making convolutional networks shift-invariant again"), so that a code moves
+            less when the crop shifts by a few pixels. False: the paper's network.
 
     Shape: x (B, 3, S, S) in [0, 1] → reconstruction (B, 3, S, S) in [0, 1], code (B, D)
     """
 
     def __init__(self, input_size: int = 128, channels=(128, 256, 256, 512), code_dim: int = 128,
-                 norm: str | None = None) -> None:
+                 norm: str | None = None, antialias: bool = False) -> None:
         super().__init__()
         channels = tuple(int(c) for c in channels)
         if input_size <= 0 or input_size % 16:
@@ -43,11 +46,14 @@ class AutoEncoder(nn.Module):
         if norm not in (None, "batch"):
             raise ValueError(f"AutoEncoder norm must be None or 'batch', got {norm!r}")
         self.input_size, self.channels, self.code_dim, self.norm = int(input_size), channels, int(code_dim), norm
+        self.antialias = bool(antialias)
         self.bottleneck = self.input_size // 16
         flat = channels[-1] * self.bottleneck**2
 
         layers, c_in = [], 3
         for c in channels:
+            if self.antialias:
+                layers.append(BinomialBlur(c_in))
             layers += [nn.Conv2d(c_in, c, 5, stride=2, padding=2), *self._norm(c), nn.ReLU(inplace=True)]
             c_in = c
         self.encoder_conv = nn.Sequential(*layers)
@@ -67,8 +73,11 @@ class AutoEncoder(nn.Module):
 
     def hparams(self) -> dict:
         """The constructor arguments (saved with the weights)."""
-        return {"input_size": self.input_size, "channels": list(self.channels), "code_dim": self.code_dim,
-                "norm": self.norm}
+        out = {"input_size": self.input_size, "channels": list(self.channels), "code_dim": self.code_dim,
+               "norm": self.norm}
+        if self.antialias:  # files of networks without it stay as they were
+            out["antialias"] = True
+        return out
 
     def encode(self, x: Tensor) -> Tensor:
         """Raw (un-normalised) codes. Shape: (B, 3, S, S) → (B, D)"""
@@ -84,6 +93,25 @@ class AutoEncoder(nn.Module):
     def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
         code = self.encode(x)
         return self.decode(code), code
+
+
+class BinomialBlur(nn.Module):
+    """Fixed depthwise ``[1 2 1]ᵀ[1 2 1] / 16`` low-pass, reflect-padded (same size out): the anti-aliasing
+    filter of :class:`AutoEncoder` ``antialias``. No parameters; a constant image stays constant.
+
+    Shape: (B, C, H, W) → (B, C, H, W)
+    """
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        k = torch.tensor([1.0, 2.0, 1.0])
+        self.channels = int(channels)
+        self.register_buffer("kernel", (torch.outer(k, k) / 16).expand(self.channels, 1, 3, 3).clone(),
+                             persistent=False)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = nn.functional.pad(x, (1, 1, 1, 1), mode="reflect")
+        return nn.functional.conv2d(x, self.kernel.to(x.dtype), groups=self.channels)
 
 
 def topk_l2_loss(recon: Tensor, target: Tensor, k: int) -> Tensor:
@@ -198,7 +226,7 @@ def load_autoencoder(checkpoint_path: str | Path, device="cpu") -> AutoEncoder:
     elif "hyper_parameters" in blob and "model" in blob["hyper_parameters"]:
         m = blob["hyper_parameters"]["model"]
         hparams = {"input_size": m["input_size"], "channels": list(m["channels"]), "code_dim": m["code_dim"],
-                   "norm": m.get("norm")}
+                   "norm": m.get("norm"), "antialias": bool(m.get("antialias", False))}
         state = {k[len("model."):]: v for k, v in blob["state_dict"].items() if k.startswith("model.")}
     else:
         raise ValueError(f"{path} is neither a save_autoencoder file nor an AAEModule Lightning checkpoint")

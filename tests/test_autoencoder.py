@@ -98,3 +98,30 @@ def test_batch_norm_variant_round_trips_with_running_statistics(tmp_path):
     assert torch.allclose(loaded.encode(x), model.encode(x), atol=1e-6)
     with pytest.raises(ValueError, match="norm"):
         AutoEncoder(32, (4, 8, 8, 16), norm="layer")
+
+
+def test_binomial_blur_hand_values_and_constants():
+    """[1 2 1]ᵀ[1 2 1] / 16: an impulse spreads into those weights, a constant stays, the size is kept."""
+    from rbpf.autoencoder import BinomialBlur
+
+    x = torch.zeros(1, 2, 5, 5)
+    x[0, 0, 2, 2] = 16.0
+    y = BinomialBlur(2)(x)
+    assert y.shape == x.shape and list(BinomialBlur(2).parameters()) == []
+    assert torch.allclose(y[0, 0, 1:4, 1:4], torch.tensor([[1.0, 2, 1], [2, 4, 2], [1, 2, 1]]))
+    assert y[0, 1].abs().max() == 0 and float(y.sum()) == pytest.approx(16.0)
+    assert torch.allclose(BinomialBlur(3)(torch.full((2, 3, 6, 6), 0.7)), torch.full((2, 3, 6, 6), 0.7))
+
+
+def test_antialiased_encoder_round_trips_and_old_files_load_without_it(tmp_path):
+    from rbpf.autoencoder import BinomialBlur
+
+    torch.manual_seed(0)
+    model = AutoEncoder(32, (4, 8, 8, 16), code_dim=6, norm="batch", antialias=True).eval()
+    assert sum(isinstance(m, BinomialBlur) for m in model.encoder_conv) == 4
+    loaded = load_autoencoder(save_autoencoder(model, tmp_path / "aa.pt"))
+    x = torch.rand(2, 3, 32, 32)
+    assert loaded.antialias and torch.allclose(loaded.encode(x), model.encode(x), atol=1e-6)
+    plain = AutoEncoder(32, (4, 8, 8, 16), code_dim=6).eval()
+    assert "antialias" not in plain.hparams()  # files written before the option read back unchanged
+    assert not load_autoencoder(save_autoencoder(plain, tmp_path / "plain.pt")).antialias

@@ -60,6 +60,10 @@ def test_train_key_leaves_out_a_new_augmentation_option_at_its_neutral_value():
     OmegaConf.set_struct(before, False)
     del before.data.augment["reshift"]
     assert train_key(off, obj) == train_key(before, obj) != train_key(on, obj)
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        plain, aa = (compose("train", overrides=["preset=smoke", f"model.antialias={v}"]) for v in ("false", "true"))
+    del before.model["antialias"]
+    assert train_key(plain, obj) == train_key(before, obj) != train_key(aa, obj)
 
 
 @pytest.mark.slow

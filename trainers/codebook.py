@@ -177,7 +177,7 @@ def bench(cfg: DictConfig, obj, view: CanonicalView, subset: int = 1024) -> dict
            "train_samples_per_s_one_worker": samples}
     d = cfg.data
     nets = {"preset": (AutoEncoder(int(cfg.model.input_size), list(cfg.model.channels), int(cfg.model.code_dim),
-                                   cfg.model.norm),
+                                   cfg.model.norm, bool(cfg.model.get("antialias", False))),
                        int(d.batch_size)),
             "paper_128": (AutoEncoder(128), 16)}
     out["step_time_s"] = {name: {"batch": b, "input_size": m.input_size, "32-true": _step_time(m, b, "32-true"),

@@ -52,9 +52,9 @@ __all__ = ["main", "train", "train_key", "reusable", "build_view", "resolve_topk
 _NON_TRAINING_KEYS = ("enable_progress_bar", "log_every_n_steps", "ckpt_every_n_steps", "val_check_interval")
 #: Data keys that change nothing about the training stream.
 _NON_DATA_KEYS = ("mp_context", "val_batches", "val_seed_offset")
-#: Augmentation options added after models were first trained, at the value that reproduces the stream from
-#: before them: left out of the key there, so those models are still reused.
-_NEUTRAL_AUGMENT = {"reshift": False}
+#: Options added after models were first trained, at the value that reproduces the training from before them:
+#: left out of the key there, so those models are still reused.
+_NEUTRAL = {("data", "augment", "reshift"): False, ("model", "antialias"): False}
 
 
 def train_key(cfg: DictConfig, obj, with_max_steps: bool = True) -> str:
@@ -66,11 +66,14 @@ def train_key(cfg: DictConfig, obj, with_max_steps: bool = True) -> str:
     if not with_max_steps:
         trainer.pop("max_steps")
     data = {k: v for k, v in c(cfg.data).items() if k not in _NON_DATA_KEYS}
-    if isinstance(data.get("augment"), dict):
-        data["augment"] = {k: v for k, v in data["augment"].items()
-                           if not (k in _NEUTRAL_AUGMENT and v == _NEUTRAL_AUGMENT[k])}
     blob = {"object": obj.digest, "model": c(cfg.model), "data": data, "trainer": trainer, "optim": c(cfg.optim),
             "loss": c(cfg.loss), "view": c(cfg.view), "seed": int(cfg.seed)}
+    for (*parents, leaf), neutral in _NEUTRAL.items():
+        node = blob
+        for key in parents:
+            node = node.get(key) if isinstance(node, dict) else None
+        if isinstance(node, dict) and leaf in node and node[leaf] == neutral:
+            del node[leaf]
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -97,7 +100,7 @@ def build_datamodule(cfg: DictConfig, obj, view: CanonicalView) -> RenderAEDataM
 def build_module(cfg: DictConfig, obj) -> AAEModule:
     m, o = cfg.model, cfg.optim
     model = {"input_size": int(m.input_size), "channels": list(m.channels), "code_dim": int(m.code_dim),
-             "norm": m.norm}
+             "norm": m.norm, "antialias": bool(m.get("antialias", False))}
     return AAEModule(model, resolve_topk(cfg, obj), float(o.lr), int(cfg.log.image_every), bool(m.channels_last),
                      o.schedule, int(o.warmup_steps), int(cfg.trainer.max_steps), float(o.min_lr_ratio),
                      train_key(cfg, obj, with_max_steps=False), float(cfg.loss.code_weight),
