@@ -27,8 +27,12 @@ from rbpf.filter import FilterConfig, MeshDepthRenderer, PoseRBPF
 from rbpf.filter.single_frame import SingleFrameEstimator
 from rbpf.frame import Frame
 from rbpf.objects import ObjectModel, default_object, load_object, pose_to_mesh_frame
+from rbpf.render import LazyRenderer
 
-__all__ = ["Tracker", "TrackResult", "load_models"]
+__all__ = ["Tracker", "TrackResult", "load_models", "build_tracker", "SINGLE_FRAME_KEYS"]
+
+#: The :class:`rbpf.filter.FilterConfig` fields the single-frame baseline reads.
+SINGLE_FRAME_KEYS = ("similarity_sigma", "lost_threshold", "box_fill", "bf16_encoder")
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +63,36 @@ def load_models(models_dir: str | Path, obj: ObjectModel, device="cpu") -> tuple
     if warning:
         log.warning(warning)
     return encoder, book
+
+
+def build_tracker(settings, encoder, codebook, obj: ObjectModel, renderer_fn=None, pose_source=None):
+    """The tracker of ``settings["variant"]`` (the one builder of the API, ``trainers.track`` and
+    ``trainers.evaluate``): :class:`rbpf.filter.PoseRBPF` from the :class:`rbpf.filter.FilterConfig` fields in
+    ``settings``, or for ``single_frame`` the :class:`rbpf.filter.single_frame.SingleFrameEstimator` from
+    :data:`SINGLE_FRAME_KEYS` (the dataclass defaults where absent).
+
+    Args:
+        settings: FilterConfig fields (a mapping).
+        obj: the tracked object (``rgbd`` renders its depth).
+        renderer_fn: returns the shared renderer (:class:`rbpf.render.LazyRenderer`); needed by ``rgbd``.
+        pose_source: the external pose source of ``plusplus`` (:mod:`rbpf.filter.sources`).
+
+    Raises:
+        ValueError: a bad setting, ``rgbd`` without a renderer or ``plusplus`` without a pose source.
+    """
+    settings = dict(settings)
+    if settings.get("variant") == "single_frame":
+        defaults = FilterConfig()
+        s = {k: settings.get(k, getattr(defaults, k)) for k in SINGLE_FRAME_KEYS}
+        return SingleFrameEstimator(encoder, codebook, s["similarity_sigma"], s["lost_threshold"], s["box_fill"],
+                                    s["bf16_encoder"], settings.get("device", "cpu"))
+    config = FilterConfig.from_dict(settings)
+    if config.variant == "rgbd" and renderer_fn is None:
+        raise ValueError("variant rgbd renders depth: give renderer_fn (e.g. rbpf.render.LazyRenderer())")
+    if config.variant == "plusplus" and pose_source is None:
+        raise ValueError("variant plusplus needs a pose_source (rbpf.filter.sources)")
+    depth_renderer = MeshDepthRenderer(renderer_fn(), obj) if config.variant == "rgbd" else None
+    return PoseRBPF(config, encoder, codebook, depth_renderer=depth_renderer, pose_source=pose_source)
 
 
 @dataclass
@@ -128,26 +162,18 @@ class Tracker:
         if variant == "plusplus":
             raise ValueError("variant 'plusplus' needs a pose source: build rbpf.filter.PoseRBPF(config, encoder, "
                              "codebook, pose_source=...) directly")
+        if variant == "single_frame":
+            unknown = sorted(set(settings) - set(SINGLE_FRAME_KEYS))
+            if unknown:
+                raise ValueError(f"single_frame settings: unknown keys {unknown}; expected a subset of "
+                                 f"{sorted(SINGLE_FRAME_KEYS)}")
+        else:
+            FilterConfig.from_dict({**settings, "variant": variant, "device": device})  # bad settings fail first
         model = cls._object(obj)
         encoder, book = load_models(models_dir, model, device)
-        if variant == "single_frame":
-            allowed = {"similarity_sigma", "lost_threshold", "box_fill", "bf16_encoder"}
-            unknown = sorted(set(settings) - allowed)
-            if unknown:
-                raise ValueError(f"single_frame settings: unknown keys {unknown}; expected a subset of {sorted(allowed)}")
-            defaults = FilterConfig()
-            s = {k: settings.get(k, getattr(defaults, k)) for k in allowed}
-            tracker = SingleFrameEstimator(encoder, book, s["similarity_sigma"], s["lost_threshold"], s["box_fill"],
-                                           s["bf16_encoder"], device)
-            return cls(tracker, model)
-        config = FilterConfig.from_dict({**settings, "variant": variant, "device": device})
-        renderer = depth_renderer = None
-        if variant == "rgbd":
-            from rbpf.render import Renderer
-
-            renderer = Renderer(config.depth_size, config.depth_size)
-            depth_renderer = MeshDepthRenderer(renderer, model)
-        return cls(PoseRBPF(config, encoder, book, depth_renderer=depth_renderer), model, renderer)
+        renderer = LazyRenderer()
+        tracker = build_tracker({**settings, "variant": variant, "device": device}, encoder, book, model, renderer)
+        return cls(tracker, model, renderer)
 
     @staticmethod
     def _object(obj) -> ObjectModel:
@@ -192,7 +218,6 @@ class Tracker:
         """Release the depth renderer (rgbd)."""
         if self._renderer is not None:
             self._renderer.close()
-            self._renderer = None
 
     def __enter__(self) -> "Tracker":
         return self

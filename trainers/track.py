@@ -38,10 +38,10 @@ from omegaconf import DictConfig, OmegaConf
 from datamodules.bop import BopSequence, write_estimates
 from datamodules.synthetic import SequenceConfig, synthetic_scene
 from rbpf import viz
+from rbpf.api import build_tracker as _build_tracker
 from rbpf.api import load_models as _load_models
 from rbpf.evaluation import CoverageSpec, evaluate_sequence, vsd_errors
-from rbpf.filter import FilterConfig, MeshDepthRenderer, NoisyGroundTruthSource, PoseRBPF, SingleFrameSource
-from rbpf.filter.single_frame import SingleFrameEstimator
+from rbpf.filter import FilterConfig, NoisyGroundTruthSource, SingleFrameSource
 from rbpf.io import atomic_path, json_safe, write_json, write_text
 from rbpf.render import LazyRenderer
 from rbpf.rotations import egocentric_to_allocentric
@@ -165,29 +165,26 @@ def validate(cfg: DictConfig) -> None:
 
 
 def build_tracker(cfg: DictConfig, encoder, codebook, obj, obj_id: int, renderer_fn):
-    """The tracker of ``cfg.filter.variant``: :class:`PoseRBPF` or :class:`SingleFrameEstimator`.
+    """The tracker of ``cfg.filter`` (:func:`rbpf.api.build_tracker`), with the PoseRBPF++ pose source of
+    ``filter.source``.
 
     Args:
         obj_id: the tracked object's id in the dataset (for the ``noisy_gt`` pose source).
         renderer_fn: returns the shared :class:`rbpf.render.Renderer` (created on first use).
     """
     values, source = filter_settings(cfg)
-    if values["variant"] == "single_frame":
-        return SingleFrameEstimator(encoder, codebook, values["similarity_sigma"], values["lost_threshold"],
-                                    values["box_fill"], values["bf16_encoder"], values["device"])
-    config = FilterConfig.from_dict(values)
-    depth_renderer = MeshDepthRenderer(renderer_fn(), obj) if config.variant == "rgbd" else None
     pose_source = None
-    if config.variant == "plusplus":
+    if values["variant"] == "plusplus":
         if source is None or source.get("kind") not in _SOURCE_KINDS:
             raise TrackError(f"filter.source.kind must be one of {_SOURCE_KINDS} for variant plusplus, "
                              f"got {None if source is None else source.get('kind')!r}")
+        config = FilterConfig.from_dict(values)
         if source["kind"] == "noisy_gt":
             pose_source = NoisyGroundTruthSource(obj_id, source["rotation_noise_deg"], source["translation_noise"],
                                                  source["dropout"], source["seed"])
         else:
             pose_source = SingleFrameSource(encoder, codebook, config.box_fill, config.bf16_encoder, config.device)
-    return PoseRBPF(config, encoder, codebook, depth_renderer=depth_renderer, pose_source=pose_source)
+    return _build_tracker(values, encoder, codebook, obj, renderer_fn, pose_source)
 
 
 # -- the run --------------------------------------------------------------------------------------------
