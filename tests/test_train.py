@@ -80,7 +80,7 @@ def test_smoke_run_lowers_heldout_loss_and_exports(tmp_path):
     encoder = load_encoder(models / "encoder.pt")
     assert encoder.input_size == 64
     book = Codebook.load(models / "codebook.pt", expected_key=json.loads(
-        (tmp_path / "bench" / "lookup_default_smoke.json").read_text())["codebook_key"])
+        (models / "lookup.json").read_text())["codebook_key"])
     assert book.grid.step_deg == 30 and book.codes.shape[1] == encoder.code_dim
     # a smoke codebook tells rotations apart: measured 1st-percentile pairwise cosine 0.03 (0.99997 before
     # BatchNorm and the code-consistency loss); the spread and the calibrated threshold travel with it

@@ -1,7 +1,7 @@
 """Hydra entry point for codebooks: build on demand, evaluate rotation lookup, benchmark.
 
     python -m trainers.codebook object=default preset=cpu action=build [rebuild=true] [codebook.grid_step_deg=5]
-    python -m trainers.codebook object=default preset=cpu action=evaluate   # → outputs/bench/lookup_<obj>_<preset>.json
+    python -m trainers.codebook object=default preset=cpu action=evaluate   # → lookup.json beside the codebook
     python -m trainers.codebook object=default preset=cpu action=bench      # → outputs/bench/autoencoder.json
 
 Uses the encoder at ``encoder`` (default ``paths.models/encoder.pt``) and the codebook at ``codebook.path``.
@@ -28,8 +28,9 @@ from rbpf.autoencoder import AutoEncoder, load_encoder, topk_l2_loss
 from rbpf.codebook import (Codebook, CanonicalView, best_similarities, build_codebook, calibrate_lost_threshold,
                            canonical_poses, codebook_key, codebook_spread, collapse_warning, encode_images,
                            load_or_build, lookup_accuracy, to_tensor_images)
-from trainers.jobs import build_object
+from rbpf.io import write_text
 from rbpf.rotations import EulerGrid
+from trainers.jobs import build_object
 
 log = logging.getLogger(__name__)
 
@@ -119,13 +120,13 @@ def evaluate(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEncoder, bo
 
 def evaluate_and_save(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEncoder, book: Codebook,
                       pr: PairRenderer) -> dict:
-    """:func:`evaluate`, written to ``paths.bench/lookup_<object>_<preset>.json`` and into the codebook's
-    meta (``lookup``, ``spread``, ``lost_threshold``: what the tracker uses by default), re-saved at
-    ``codebook.path``."""
+    """:func:`evaluate`, written to ``lookup.json`` beside the codebook (so a training into another models folder
+    never overwrites it) and into the codebook's meta (``lookup``, ``spread``, ``lost_threshold``: what the
+    tracker uses by default), re-saved at ``codebook.path``."""
     result = evaluate(cfg, obj, view, encoder, book, pr)
-    path = Path(cfg.paths.bench) / f"lookup_{obj.name}_{cfg.preset_name}.json"
+    path = Path(cfg.codebook.path).parent / "lookup.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"object": obj.name, "preset": cfg.preset_name, "grid_step_deg": book.grid.step_deg,
+    write_text(path, json.dumps({"object": obj.name, "preset": cfg.preset_name, "grid_step_deg": book.grid.step_deg,
                                 "codebook_key": book.key, **result}, indent=2))
     book.meta.update(lookup={k: result[k] for k in ("clean", "augmented", "heldout")}, spread=result["spread"],
                      lost_threshold=result["lost_threshold"]["lost_threshold"],
