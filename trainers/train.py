@@ -90,23 +90,24 @@ def resolve_topk(cfg: DictConfig, obj) -> int:
 
 
 def build_datamodule(cfg: DictConfig, obj, view: CanonicalView) -> RenderAEDataModule:
-    d = cfg.data
-    backgrounds = None if d.backgrounds is None else OmegaConf.to_container(d.backgrounds, resolve=True)
-    return RenderAEDataModule(obj, view, OmegaConf.to_container(d.augment, resolve=True), backgrounds,
-                              d.batch_size, d.num_workers, int(cfg.seed), d.val_batches, d.val_seed_offset,
-                              d.mp_context, d.pool_size, d.pool_refresh)
+    """The training data: the keys of ``cfg.data`` are :class:`RenderAEDataModule`'s parameters, by name."""
+    return RenderAEDataModule(obj, view, seed=int(cfg.seed), **OmegaConf.to_container(cfg.data, resolve=True))
 
 
 def build_module(cfg: DictConfig, obj) -> AAEModule:
     m, o = cfg.model, cfg.optim
     model = {"input_size": int(m.input_size), "channels": list(m.channels), "code_dim": int(m.code_dim),
              "norm": m.norm, "antialias": bool(m.get("antialias", False))}
-    return AAEModule(model, resolve_topk(cfg, obj), float(o.lr), int(cfg.log.image_every), bool(m.channels_last),
-                     o.schedule, int(o.warmup_steps), int(cfg.trainer.max_steps), float(o.min_lr_ratio),
-                     train_key(cfg, obj, with_max_steps=False), float(cfg.loss.code_weight),
-                     float(cfg.loss.code_temperature),
-                     None if cfg.loss.code_zoom is None else [float(v) for v in cfg.loss.code_zoom],  # plain list:
-                     bool(cfg.loss.code_zoom_input))  # a ListConfig in the hyper-parameters breaks weights-only loads
+    loss = cfg.loss
+    return AAEModule(
+        model, topk=resolve_topk(cfg, obj), lr=float(o.lr), image_every=int(cfg.log.image_every),
+        channels_last=bool(m.channels_last), schedule=o.schedule, warmup_steps=int(o.warmup_steps),
+        total_steps=int(cfg.trainer.max_steps), min_lr_ratio=float(o.min_lr_ratio),
+        resume_key=train_key(cfg, obj, with_max_steps=False), code_weight=float(loss.code_weight),
+        code_temperature=float(loss.code_temperature),
+        # a plain list: a ListConfig in the hyper-parameters breaks weights-only loads
+        code_zoom=None if loss.code_zoom is None else [float(v) for v in loss.code_zoom],
+        code_zoom_input=bool(loss.code_zoom_input))
 
 
 @contextmanager
