@@ -303,14 +303,22 @@ class PairRenderer:
         return tuple(fams) if fams else tuple(FAMILIES)
 
 
+def _overlap(S: int, dx: int, dy: int):
+    """``(dst, src)`` row / column slices of an S × S image moved by whole pixels ``(dx, dy)``, clipped; None
+    when nothing of it stays in the frame."""
+    if abs(dx) >= S or abs(dy) >= S:
+        return None
+    return ((slice(max(dy, 0), S + min(dy, 0)), slice(max(dx, 0), S + min(dx, 0))),
+            (slice(max(-dy, 0), S - max(dy, 0)), slice(max(-dx, 0), S - max(dx, 0))))
+
+
 def _paste(canvas: Tensor, cover: Tensor, image: Tensor, mask: Tensor, dx: int, dy: int) -> None:
     """Paste ``image`` where ``mask`` (shifted by integer ``dx, dy`` pixels, clipped) over ``canvas``; mark
     ``cover``. Shape: canvas, image (3, S, S); cover, mask (S, S)"""
-    S = canvas.shape[-1]
-    if abs(dx) >= S or abs(dy) >= S:
+    overlap = _overlap(canvas.shape[-1], dx, dy)
+    if overlap is None:
         return
-    dst = (slice(max(dy, 0), S + min(dy, 0)), slice(max(dx, 0), S + min(dx, 0)))
-    src = (slice(max(-dy, 0), S - max(dy, 0)), slice(max(-dx, 0), S - max(dx, 0)))
+    dst, src = overlap
     m = mask[src]
     canvas[(slice(None), *dst)] = torch.where(m, image[(slice(None), *src)], canvas[(slice(None), *dst)])
     cover[dst] |= m
@@ -322,12 +330,11 @@ def _translate(images: Tensor, masks: Tensor, offsets: np.ndarray) -> tuple[Tens
     Shape: images (B, 3, S, S); masks (B, S, S); offsets (B, 2) int → same shapes
     """
     out_i, out_m = torch.zeros_like(images), torch.zeros_like(masks)
-    S = images.shape[-1]
     for b, (dx, dy) in enumerate(offsets.tolist()):
-        if abs(dx) >= S or abs(dy) >= S:
+        overlap = _overlap(images.shape[-1], dx, dy)
+        if overlap is None:
             continue
-        dst = (slice(max(dy, 0), S + min(dy, 0)), slice(max(dx, 0), S + min(dx, 0)))
-        src = (slice(max(-dy, 0), S - max(dy, 0)), slice(max(-dx, 0), S - max(dx, 0)))
+        dst, src = overlap
         out_i[(b, slice(None), *dst)] = images[(b, slice(None), *src)]
         out_m[(b, *dst)] = masks[(b, *src)]
     return out_i, out_m

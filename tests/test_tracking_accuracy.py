@@ -79,13 +79,13 @@ def test_lookup_factors_take_one_augmentation_at_a_time(trained_models):
     """trainers.generalisation.lookup_factors on the fixture encoder: one share per factor, the same rotations for
     every factor, and lookup with random lights alone as good as on clean views (floor as for clean)."""
     from rbpf.api import load_models
-    from rbpf.codebook import CanonicalView
     from trainers.generalisation import lookup_factors
     from trainers.jobs import build_object
+    from trainers.train import build_view
 
     cfg = compose("train", TRAIN_OVERRIDES + [f"paths.models={trained_models}"])
     obj = build_object(cfg.object)
-    view = CanonicalView.for_object(obj, int(cfg.model.input_size), cfg.view.focal, float(cfg.view.fill))
+    view = build_view(cfg, obj)
     encoder, book = load_models(trained_models, obj)
     shares = lookup_factors(cfg, obj, view, encoder, book, n=60)
     print("\nfixture lookup by factor:", {k: round(v, 3) for k, v in shares.items()})

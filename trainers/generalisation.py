@@ -79,11 +79,11 @@ def lookup_factors(cfg, obj, view, encoder, book, n: int = 200, seed: int = 7) -
 
 def _factors_for(cfg) -> dict:
     from rbpf.api import load_models
-    from rbpf.codebook import CanonicalView
     from trainers.jobs import build_object
+    from trainers.train import build_view
 
     obj = build_object(cfg.object)
-    view = CanonicalView.for_object(obj, int(cfg.model.input_size), cfg.view.focal, float(cfg.view.fill))
+    view = build_view(cfg, obj)
     encoder, book = load_models(cfg.paths.models, obj)
     return lookup_factors(cfg, obj, view, encoder, book, int(cfg.codebook.eval_n))
 
