@@ -152,7 +152,7 @@ def blur_timing(grid: EulerGrid, n: int, sigma_deg: float = 5.0, device: str = "
     (:func:`sparse_distributions` of radius 30°, and a wider 60°), with the share of exact zeros of those."""
     ops = rotation_blur_operators(grid, sigma_deg, device=device)
     out = torch.empty(n + 1, grid.size, device=device)
-    workspace = (torch.empty((n + 1) * grid.size, device=device), torch.empty((n + 1) * grid.size, device=device))
+    workspace = torch.empty((n + 1) * grid.size, device=device)
 
     def ms(x: Tensor) -> float:
         def blur():
@@ -170,23 +170,36 @@ def blur_timing(grid: EulerGrid, n: int, sigma_deg: float = 5.0, device: str = "
     return report
 
 
-def _rss_mb() -> float:
-    """Resident memory of this process (MB), from /proc (0 where unavailable)."""
+def _rss_mb(field: str = "VmRSS") -> float:
+    """Resident memory of this process (MB), from /proc (0 where unavailable); ``VmHWM``: its high-water mark."""
     try:
         with open("/proc/self/status") as fh:
-            return next(int(line.split()[1]) for line in fh if line.startswith("VmRSS")) / 1024.0
+            return next(int(line.split()[1]) for line in fh if line.startswith(field)) / 1024.0
     except (OSError, StopIteration):
         return 0.0
+
+
+def _reset_peak_rss() -> bool:
+    """Reset the kernel's high-water mark of this process's resident memory to its current value (Linux)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+        return True
+    except OSError:
+        return False
 
 
 def memory_profile(encoder, codebook, n: int, frames: list[Frame], total: int, device: str = "cpu",
                    every: int = 100) -> dict:
     """Resident memory of a filter of ``n`` particles tracking ``total`` frames (``frames`` cycled; the first
     initialises): the peak above what the process held before the filter was built (model and codebook
-    included there), and the growth from the first sample (after ``every`` frames, allocator warm) to the end.
+    included there) — as sampled after each frame, and as the kernel's high-water mark, which also holds the
+    transients within a frame (encoder activations, crops) — and the growth from the first sample (after
+    ``every`` frames, allocator warm) to the end.
     """
     cfg = FilterConfig(num_particles=n, device=device, lost_threshold=-1.0, init_hypotheses=n)
     before = _rss_mb()
+    hwm = _reset_peak_rss()
     f = PoseRBPF(cfg, encoder, codebook)
     f.step(frames[0], [270.0, 190.0, 370.0, 290.0])
     samples, peak = [], 0.0
@@ -198,7 +211,8 @@ def memory_profile(encoder, codebook, n: int, frames: list[Frame], total: int, d
             samples.append((i, round(rss, 1)))
     first, last = samples[0][1], samples[-1][1]
     return {"particles": n, "bins": codebook.grid.size, "frames": total, "rss_before_filter_mb": round(before, 1),
-            "peak_above_model_mb": round(peak - before, 1), "growth_pct": round(100.0 * (last - first) / first, 2),
+            "peak_above_model_mb": round(peak - before, 1),
+            "high_water_above_model_mb": round(_rss_mb("VmHWM") - before, 1) if hwm else None, "growth_pct": round(100.0 * (last - first) / first, 2),
             "samples": samples}
 
 
@@ -254,10 +268,25 @@ def markdown(report: dict) -> str:
         lines += [f"| {d['object']} ({d['faces']}) | {d['rois']} | {d['old_per_roi_ms']} | {d['new_batched_ms']} | "
                   f"{d['speedup']}× |" for d in report["depth_render"]]
     if report.get("memory"):
-        lines += ["", "| memory run | particles × bins | frames | peak above model MB | growth % |", "|---|---|---|---|---|"]
+        lines += ["", "| memory run | particles × bins | frames | peak above model MB (after frames) | "
+                  "high-water mark above model MB | growth % |", "|---|---|---|---|---|---|"]
         lines += [f"| {k} | {v['particles']} × {v['bins']} | {v['frames']} | {v['peak_above_model_mb']} | "
-                  f"{v['growth_pct']} |" for k, v in report["memory"].items()]
+                  f"{v.get('high_water_above_model_mb', '')} | {v['growth_pct']} |" for k, v in report["memory"].items()]
     return "\n".join(lines)
+
+
+def merge_report(report: dict, out: Path, keep: tuple[str, ...]) -> dict:
+    """``report`` with the entries ``keep`` taken from the report already at ``out`` (a partial run replaces
+    only what it measured; a missing or unreadable file keeps nothing)."""
+    if not keep or not out.is_file():
+        return report
+    import json
+
+    try:
+        old = json.loads(out.read_text())
+    except (OSError, ValueError) as e:
+        raise SystemExit(f"{out}: cannot read the report to update ({e}); pass another --out") from None
+    return {**report, **{k: old[k] for k in keep if k in old}}
 
 
 def main(argv=None) -> dict:
@@ -269,8 +298,13 @@ def main(argv=None) -> dict:
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--out", default="outputs/bench/filter.json")
     p.add_argument("--memory-frames", type=int, default=2000, help="frames of the memory-flatness run")
-    p.add_argument("--memory-only", action="store_true", help="only the memory runs (written to the same JSON)")
+    p.add_argument("--memory-only", action="store_true",
+                   help="only the memory runs: they replace the memory figures of an existing --out, the rest is kept")
+    p.add_argument("--no-memory", action="store_true",
+                   help="skip the memory runs: an existing --out keeps its memory figures")
     args = p.parse_args(argv)
+    if args.memory_only and args.no_memory:
+        p.error("--memory-only and --no-memory exclude each other")
     if args.threads:
         torch.set_num_threads(args.threads)
     particles = args.particles or ([100] if args.quick else [50, 100, 200, 400])
@@ -281,7 +315,7 @@ def main(argv=None) -> dict:
     grid = EulerGrid(5.0)
     codes = torch.nn.functional.normalize(torch.randn(grid.size, 128), dim=1)
     codebook = Codebook(codes, grid, CanonicalView(128, 288.0, 0.8), "random-benchmark")
-    floor = encoder_floor(encoder, 100) if args.device == "cpu" else None
+    floor = encoder_floor(encoder, 100) if args.device == "cpu" and not args.memory_only else None
     renderer = None
     results = []
 
@@ -294,7 +328,7 @@ def main(argv=None) -> dict:
     coarse = EulerGrid(10.0)
     small_book = Codebook(torch.nn.functional.normalize(torch.randn(coarse.size, 128), dim=1), coarse,
                           CanonicalView(64, 144.0, 0.8), "random-benchmark-cpu")
-    memory = {
+    memory = {} if args.no_memory else {
         # the paper's state: 200 particles × 191,808 bins (a few frames: the buffers are allocated at once)
         "full_200": memory_profile(encoder, codebook, 200, _frames(4, False), 12 if args.quick else 30,
                                    args.device, every=5),
@@ -347,8 +381,10 @@ def main(argv=None) -> dict:
               "timed_frames": timed, "encoder_floor": floor, "results": results, "blur": blur,
               "depth_render": depth_render, "memory": memory,
               "note": "timed on a shared machine (other jobs running): figures vary by tens of percent run to run"}
-    report["markdown"] = markdown(report)
     out = Path(args.out)
+    report = merge_report(report, out, keep=("memory",) if args.no_memory else
+                     ("encoder_floor", "results", "blur", "depth_render") if args.memory_only else ())
+    report["markdown"] = markdown(report)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json(out, report)
     print(report["markdown"] + f"\nwrote {out}")

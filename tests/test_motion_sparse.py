@@ -37,7 +37,7 @@ def _blur_both(x, ops, monkeypatch, expect_windowed):
     monkeypatch.setattr(motion, "_windowed_blur", lambda *a: windowed(*a) and not calls.append("windowed"))
     U, M = x.shape
     out = torch.full((U + 1, M), float("nan"))[:U]  # stale contents must all be overwritten
-    workspace = (torch.empty((U + 1) * M), torch.empty((U + 1) * M))
+    workspace = torch.empty((U + 1) * M)
     got = rotation_prior_blur(x, ops, out=out, workspace=workspace)
     assert got is out
     assert ("windowed" in calls) == expect_windowed

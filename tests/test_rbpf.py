@@ -190,3 +190,31 @@ def test_fused_encoder_path_equals_the_plain_encoder_in_fp32():
     for a, b in zip(fused, plain):
         assert torch.allclose(a.R, b.R, atol=1e-5) and torch.allclose(a.t, b.t, atol=1e-6)
         assert a.diagnostics["max_similarity"] == pytest.approx(b.diagnostics["max_similarity"], abs=1e-5)
+
+
+@pytest.mark.parametrize("match_dtype", ["bfloat16", "float32"])
+def test_three_state_sized_buffers_and_no_estimate_mid_step(match_dtype):
+    """The filter holds three (N + 1, M) buffers whose roles rotate within a step; between update() and
+    resample() the distributions' buffer holds the posterior, so estimate() refuses; after resample() every
+    live distribution is normalised again."""
+    frames = _frames(5)
+    cfg = FilterConfig(num_particles=12, init_hypotheses=10, lost_threshold=-1.0, match_dtype=match_dtype)
+    ae, cb = _parts()
+    f = PoseRBPF(cfg, ae, cb)
+    f.step(frames[0], BOX)
+
+    def big_buffers():
+        found = {id(v): v for v in vars(f).values() if isinstance(v, torch.Tensor) and v.numel() >= 12 * cb.grid.size}
+        found[id(f.state.distributions)] = f.state.distributions
+        return found
+
+    for fr in frames[1:3]:
+        f.predict()
+        f.update(fr)
+        with pytest.raises(RuntimeError, match="call resample"):
+            f.estimate()
+        f.resample()
+        assert len(big_buffers()) == 3 and all(b.shape == (13, cb.grid.size) for b in big_buffers().values())
+        sums = f.state.unique.sum(1)
+        assert torch.allclose(sums, torch.ones_like(sums), rtol=1e-5)
+        f.estimate()

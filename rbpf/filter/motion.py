@@ -132,7 +132,7 @@ def rotation_blur_operators(grid: EulerGrid, sigma_deg: float, truncate: float =
 
 
 def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor | None = None,
-                        workspace: tuple[Tensor, Tensor] | None = None) -> Tensor:
+                        workspace: Tensor | None = None) -> Tensor:
     """Eq. (rotation prior): 3-D Gaussian blur of each distribution, as three 1-D products (matmuls with the
     small banded matrices of ``ops``: in-plane, elevation across the poles, then azimuth; they commute).
 
@@ -150,8 +150,9 @@ def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor |
     Args:
         distributions: non-negative distributions (any scale).
         ops: from :func:`rotation_blur_operators`.
-        out: optional result buffer (same shape, contiguous).
-        workspace: optional buffers ``(U·M,)`` and ``(U·M,)`` (or larger) of the same dtype, reused across calls.
+        out: optional result buffer (same shape, contiguous; not ``distributions`` itself).
+        workspace: optional buffer of ``U·M`` (or more) elements of the same dtype, reused across calls (the
+            dense products need one intermediate besides ``out``).
 
     Shape: distributions (U, M) → (U, M), M = n_a · n_e · n_g
     """
@@ -161,6 +162,8 @@ def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor |
         raise ValueError(f"distributions have {M} bins, the blur is for a {ops.shape} grid")
     if out is None:
         out = torch.empty_like(distributions)
+    elif U and out.data_ptr() == distributions.data_ptr():
+        raise ValueError("rotation_prior_blur: out must be another buffer than the distributions (not in place)")
     if U == 0:
         return out
     x = distributions.contiguous()
@@ -301,29 +304,29 @@ def _windowed_blur(x: Tensor, ops: BlurOperators, out: Tensor, rows: Tensor, a_h
 
 
 def _dense_blur(distributions: Tensor, ops: BlurOperators, out: Tensor | None = None,
-                workspace: tuple[Tensor, Tensor] | None = None, mass_in: Tensor | None = None) -> Tensor:
+                workspace: Tensor | None = None, mass_in: Tensor | None = None) -> Tensor:
     """:func:`rotation_prior_blur` over every bin (three dense products with the banded matrices); ``mass_in``:
-    the distributions' total masses, if already known.
+    the distributions' total masses, if already known. The in-plane product goes to ``out``, the elevation
+    product to ``workspace``, and the azimuth product back to ``out``: one intermediate of U·M floats.
 
     Shape: distributions (U, M), mass_in (U,) → (U, M)
     """
     n_a, n_e, n_g = ops.shape
     U, M = distributions.shape
-    if workspace is None:
-        workspace = (distributions.new_empty(U * M), distributions.new_empty(U * M))
-    y = workspace[0][: U * M]
+    if out is None:
+        out = torch.empty_like(distributions)
+    if mass_in is None:
+        mass_in = distributions.sum(1)
+    y = out.view(-1)
     torch.mm(distributions.view(-1, n_g), ops.inplane, out=y.view(U * n_a * n_e, n_g))
     src = y.view(U * n_a, n_e, n_g)
-    blurred = workspace[1][: U * M].view(U * n_a, n_e, n_g)
+    blurred = (distributions.new_empty(U * M) if workspace is None else workspace[: U * M]).view(U * n_a, n_e, n_g)
     torch.matmul(ops.elevation, src, out=blurred)
     if ops.pole_rows.numel():  # over a pole the elevation continues on the half-turn-rolled sheet
         band = src.view(U, n_a, n_e, n_g).index_select(2, ops.pole_rows)
         band = torch.roll(band, shifts=(n_a // 2, n_g // 2), dims=(1, 3))
         blurred.index_add_(1, ops.pole_out_rows, torch.matmul(ops.elevation_rolled, band.reshape(U * n_a, -1, n_g)))
-    if out is None:
-        out = torch.empty_like(distributions)
     torch.matmul(ops.azimuth, blurred.view(U, n_a, n_e * n_g), out=out.view(U, n_a, n_e * n_g))
-    mass_in = distributions.sum(1, keepdim=True) if mass_in is None else mass_in[:, None]
     mass_out = out.sum(1, keepdim=True)
-    out.mul_(mass_in / mass_out.clamp_min(torch.finfo(out.dtype).tiny))
+    out.mul_(mass_in[:, None] / mass_out.clamp_min(torch.finfo(out.dtype).tiny))
     return out

@@ -189,6 +189,13 @@ class PoseRBPF:
             e.g. :class:`rbpf.filter.observation.MeshDepthRenderer`.
         pose_source: for ``plusplus``: a :class:`rbpf.filter.sources.PoseSource`.
 
+    Memory: three ``(N + 1, M)`` float32 buffers, whatever the variant — the distributions, the blurred priors,
+    and the likelihoods. Within a step their roles rotate: the blur's intermediate is the likelihood buffer
+    (free in ``predict``); the bfloat16 similarities and then the unnormalised posterior take the distributions'
+    buffer (free from ``update``, once blurred into the priors, until ``resample``), and resampling gathers the
+    new distributions into the likelihood buffer, which then swaps with it. So between ``update`` and
+    ``resample`` the distributions are not readable (``estimate`` refuses).
+
     Note: turns on ``torch.set_flush_denormal(True)`` (process-wide): products of tiny probabilities would
     otherwise run through the CPU's slow denormal path (several times slower blur and update).
     """
@@ -215,10 +222,7 @@ class PoseRBPF:
         self.match_dtype = _DTYPES[config.match_dtype]
         n, m = config.num_particles, self.grid.size
         f32 = dict(dtype=torch.float32, device=self.device)
-        self._likelihood = torch.empty(n, m, **f32)
-        self._similarity = self._likelihood if self.match_dtype == torch.float32 else \
-            torch.empty(n, m, dtype=self.match_dtype, device=self.device)
-        self._posterior = torch.empty(n + 1, m, **f32)
+        self._likelihood = torch.empty(n + 1, m, **f32)
         self._prior = torch.empty(n + 1, m, **f32)
         self._distributions = torch.empty(n + 1, m, **f32)
         self.state: ParticleState | None = None
@@ -226,6 +230,7 @@ class PoseRBPF:
         self._prior_index: Tensor | None = None
         self._prior_rows = 0
         self._mass: Tensor | None = None
+        self._mid_step = False  # between update() and resample(): the distributions' buffer holds the posterior
         self._previous_R: Tensor | None = None
         self._diag: dict = {}
         self._timings: dict = {}
@@ -344,6 +349,7 @@ class PoseRBPF:
         """All particles at ``t`` sharing distribution row 0 (already written), equal weights."""
         n = self.config.num_particles
         dist = self.state.distributions if self.state is not None else self._distributions
+        self._mid_step, self._mass, self._prior_index = False, None, None
         self.state = ParticleState(t.expand(n, 3).clone(), torch.full((n,), 1.0 / n, device=self.device),
                                    dist, torch.zeros(n, dtype=torch.long, device=self.device), 1, t.clone(), t.clone())
 
@@ -362,9 +368,8 @@ class PoseRBPF:
         self._timings = {}
         t0 = time.perf_counter()
         u = st.num_unique
-        # the likelihood and posterior buffers are free until update(): the blur's workspace (saves 2 · N · M floats)
-        rotation_prior_blur(st.unique, self.blur, out=self._prior[:u],
-                            workspace=(self._likelihood.view(-1), self._posterior.view(-1)))
+        # the likelihood buffer is free until update(): the blur's workspace
+        rotation_prior_blur(st.unique, self.blur, out=self._prior[:u], workspace=self._likelihood.view(-1))
         self._prior_index, self._prior_rows = st.index.clone(), u
         t0 = self._tick("blur", t0)
         sigma = torch.tensor(cfg.translation_sigma, device=self.device)
@@ -395,17 +400,23 @@ class PoseRBPF:
         # standardised similarities z = s / (σ√2) straight from the matmul (the scale rides on the N queries)
         k = 1.0 / (cfg.similarity_sigma * math.sqrt(2.0))
         query = torch.nn.functional.normalize(codes.float(), dim=-1).mul_(k).to(self.match_dtype)
-        torch.matmul(query, self.codebook.codes_as(self.match_dtype, self.device), out=self._similarity)
-        lik = self._likelihood
-        if self._similarity is not lik:
-            lik.copy_(self._similarity)
+        n, m = st.num_particles, self.grid.size
+        lik = self._likelihood[:n]
+        # the distributions are blurred into the priors: their buffer holds the similarities, then the posterior
+        scratch = st.distributions
+        self._mid_step = True
+        sims = lik if self.match_dtype == torch.float32 else \
+            scratch.view(self.match_dtype).view(-1)[: n * m].view(n, m)
+        torch.matmul(query, self.codebook.codes_as(self.match_dtype, self.device), out=sims)
+        if sims is not lik:
+            lik.copy_(sims)
         t0 = self._tick("match", t0)
         top_z = lik.amax(dim=1).max()
         top = top_z / k
         best_bin = lik.argmax(dim=1) if any(m.needs_best_bins for m in self.models) else None
         gaussian_likelihood_(lik, top_z)
         rows = self._prior_rows
-        _, mass = rotation_posterior(lik, self._prior[:rows], self._prior_index, self._posterior[: st.num_particles])
+        _, mass = rotation_posterior(lik, self._prior[:rows], self._prior_index, scratch[:n])
         log_w = torch.log(mass.double())
         t0 = self._tick("likelihood", t0)
         for m in self.models:  # rgbd: × the depth likelihood
@@ -431,22 +442,23 @@ class PoseRBPF:
         cfg = self.config
         t0 = time.perf_counter()
         n = st.num_particles
-        post, mass = self._posterior, self._mass
+        post, mass = st.distributions, self._mass  # update() left the unnormalised posterior there
         do = cfg.resample_every_frame or float(effective_sample_size(st.weights)) < cfg.ess_threshold * n
         if do:
             idx = _RESAMPLERS[cfg.resample_method](st.weights, self.generator).to(self.device)
             unique, inverse = torch.unique(idx, return_inverse=True)
             u = unique.numel()
-            rows = st.distributions[:u]
+            rows = self._likelihood[:u]  # free again: the ancestors' posteriors go there, and it takes over
             torch.gather(post, 0, unique[:, None].expand(rows.shape), out=rows).div_(mass[unique, None])
+            st.distributions, self._likelihood = self._likelihood, post
             st.translations = st.translations[idx]
             st.weights = torch.full((n,), 1.0 / n, device=self.device)
             st.index, st.num_unique = inverse, u
         else:
             post[:n].div_(mass[:, None])
             st.index, st.num_unique = torch.arange(n, device=self.device), n
-            st.distributions, self._posterior = post, st.distributions
         self._mass = None
+        self._mid_step = False
         self._tick("resample", t0)
         return do
 
@@ -455,7 +467,7 @@ class PoseRBPF:
         """Mean translation; rotation: summary (max per bin over the distributions) → bins within
         ``neighbourhood_deg`` of the previous estimate (of the argmax on the first frame) → Markley average,
         converted to egocentric with the mean translation's ray. Returns the pose with diagnostics."""
-        st = self._require()
+        st = self._require(readable=True)
         t0 = time.perf_counter()
         t = mean_translation(st.translations, st.weights)
         summary = rotation_summary(st.unique)
@@ -489,7 +501,7 @@ class PoseRBPF:
 
     def rotation_summary(self) -> Tensor | None:
         """Max over the particles' rotation distributions, per bin (None before the first box)."""
-        return None if self.state is None else rotation_summary(self.state.unique)
+        return None if self.state is None else rotation_summary(self._require(readable=True).unique)
 
     def particle_boxes(self, frame: Frame, box=None):
         """The particles' RoIs in ``frame`` (continuous pixels), or None before the first box.
@@ -501,9 +513,13 @@ class PoseRBPF:
         K = frame.intrinsics.tensor(torch.float32, self.device)
         return roi_boxes(self.state.translations, K, self.view.z0, self.view.size, self.view.focal).cpu().numpy()
 
-    def _require(self) -> ParticleState:
+    def _require(self, readable: bool = False) -> ParticleState:
+        """The state; ``readable``: its distributions too (not between ``update`` and ``resample``)."""
         if self.state is None:
             raise RuntimeError("PoseRBPF is not initialised: call initialize(frame, box) or step(frame, box)")
+        if readable and self._mid_step:
+            raise RuntimeError("PoseRBPF.update() left the posterior unnormalised in the distributions' buffer: "
+                               "call resample() before estimate() or rotation_summary()")
         return self.state
 
     def _box(self, box, frame: Frame) -> Tensor:
