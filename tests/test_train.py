@@ -134,9 +134,43 @@ def test_matching_train_key_reuses_encoder_and_codebook(tmp_path, caplog):
     changed = train(_cfg(tmp_path, *common, "optim.lr=1e-3"), run_dir)
     assert changed["reused"] is False and changed["start_step"] == 0 and changed["resumed_from"] is None
     assert changed["train_key"] != first["train_key"] and encoder.stat().st_mtime_ns != stamp[0]
+    # … and the first config's models are not lost: they moved to replaced/<its key>/, whole
+    kept = encoder.parent / "replaced" / first["train_key"][:12]
+    assert sorted(p.name for p in kept.iterdir()) == ["codebook.pt", "encoder.pt", "metrics.json"]
+    assert json.loads((kept / "metrics.json").read_text())["train_key"] == first["train_key"]
     # reuse=false forces training even when everything matches.
     forced = train(_cfg(tmp_path, *common, "optim.lr=1e-3", "reuse=false", "resume=false"), run_dir)
     assert forced["reused"] is False and forced["global_step"] == 4
+
+
+def test_each_job_of_a_training_sweep_has_its_own_models_folder():
+    from trainers.train import job_models_dir
+
+    base = Path("outputs/models/fuze/cpu")
+    # overrides that choose the object, the preset or where things go keep the object's usual folder
+    assert job_models_dir(base, ["object=fuze", "preset=cpu", "hydra/launcher=joblib", "paths.outputs=/x",
+                                 "object.obj_id=3", "logger=tensorboard"]) == base
+    # the others name the job's folder, sorted, whatever their order on the command line
+    assert job_models_dir(base, ["trainer.max_steps=4800", "object=fuze", "optim.lr=0.001"]) == \
+        base / "optim.lr=0.001,trainer.max_steps=4800"
+    assert job_models_dir(base, ["+data.augment.reshift=true", "trainer=gpu"]) == \
+        base / "data.augment.reshift=true,trainer=gpu"
+    assert job_models_dir(base, ["model.channels=[8,16,16,32]", "data.backgrounds.folder=/data/voc/JPEG"]) == \
+        base / "data.backgrounds.folder=_data_voc_JPEG,model.channels=[8,16,16,32]"
+    long = job_models_dir(base, [f"loss.code_zoom=[0.{i},0.9]" for i in range(30)]).name
+    assert len(long) == 113 and long.startswith("loss.code_zoom=[0.0,0.9]")
+
+
+@pytest.mark.slow
+def test_a_sweep_over_a_training_key_keeps_every_job_s_encoder(tmp_path):
+    cmd = [sys.executable, "-m", "trainers.train", "-m", "preset=smoke", f"paths.outputs={tmp_path}",
+           "optim.lr=1e-3,2e-3", "trainer.max_steps=2", "trainer.val_check_interval=2", "codebook.build=false",
+           "data.batch_size=4", f"hydra.sweep.dir={tmp_path / 'sweep'}"]
+    subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True, timeout=600)
+    folders = sorted((tmp_path / "models" / "default" / "smoke").iterdir())
+    assert [f.name.split("optim.lr=")[1].split(",")[0] for f in folders] == ["0.001", "0.002"]
+    keys = {json.loads((f / "metrics.json").read_text())["train_key"] for f in folders}
+    assert len(keys) == 2 and all((f / "encoder.pt").is_file() for f in folders)
 
 
 def test_hyper_parameters_are_plain_python_so_checkpoints_load_weights_only():

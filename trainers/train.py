@@ -11,6 +11,10 @@ same config resumes from ``last.ckpt`` (a checkpoint of another configuration is
 Provenance-keyed reuse: ``encoder.pt`` carries a ``train_key`` (sha256 of the training-relevant resolved
 config, see :func:`train_key`); with ``reuse=true`` a call whose key matches the saved encoder, and whose
 codebook at ``codebook.path`` loads with its provenance key, trains nothing and returns the saved metrics.
+A training with another key does not overwrite the folder's models: once it has finished, they move to
+``paths.models/replaced/<their key>/``. In a multirun, each job trains into its own folder below
+``paths.models``, named after the job's overrides (:func:`job_models_dir`), unless the sweep sets
+``paths.models`` itself.
 """
 
 from __future__ import annotations
@@ -22,7 +26,8 @@ import logging
 import os
 import sys
 import time
-from collections.abc import Iterator
+import shutil
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
@@ -46,7 +51,7 @@ from trainers.jobs import Terminated, build_object, make_loggers, run_task
 log = logging.getLogger(__name__)
 
 __all__ = ["main", "train", "train_key", "reusable", "build_view", "resolve_topk", "build_datamodule",
-           "build_module", "build_callbacks", "validate", "models_lock"]
+           "build_module", "build_callbacks", "validate", "models_lock", "job_models_dir", "archive_replaced"]
 
 #: Trainer keys that change nothing about the trained weights (left out of the train key).
 _NON_TRAINING_KEYS = ("enable_progress_bar", "log_every_n_steps", "ckpt_every_n_steps", "val_check_interval")
@@ -75,6 +80,58 @@ def train_key(cfg: DictConfig, obj, with_max_steps: bool = True) -> str:
         if isinstance(node, dict) and leaf in node and node[leaf] == neutral:
             del node[leaf]
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
+
+
+#: Override groups that choose the object or where results go, not the weights: left out of a sweep job's folder.
+_PLACE_KEYS = ("object", "preset", "preset_name", "paths", "hydra", "reuse", "resume", "ckpt_path", "threads",
+               "logger", "callbacks", "name")
+#: The files of a trained model in ``paths.models``.
+_MODEL_FILES = ("encoder.pt", "codebook.pt", "metrics.json", "lookup.json")
+
+
+def job_models_dir(models: str | Path, overrides: Sequence[str]) -> Path:
+    """The models folder of one job of a training sweep: ``models`` / the job's overrides that can change the
+    weights, sorted and comma-joined (e.g. ``optim.lr=0.001,trainer.max_steps=4800``); ``models`` itself when
+    the job overrides only the object, preset, output places or logging (a sweep over objects keeps each
+    object's usual folder). A name over 120 characters is shortened to its start and a digest.
+
+    Shape: overrides as Hydra lists them (``key=value``, ``+key=value``, ``group/option=value``)
+    """
+    def group(o: str) -> str:
+        return o.lstrip("+~").split("=", 1)[0].split(".", 1)[0].split("/", 1)[0]
+
+    kept = sorted(o.lstrip("+~") for o in overrides if group(o) not in _PLACE_KEYS)
+    if not kept:
+        return Path(models)
+    name = ",".join(kept).replace("/", "_")
+    if len(name) > 120:
+        name = name[:100] + "-" + hashlib.sha256(name.encode()).hexdigest()[:12]
+    return Path(models) / name
+
+
+def archive_replaced(models: Path, key: str) -> Path | None:
+    """Move the model files of ``models`` (:data:`_MODEL_FILES`) out of the way into
+    ``models/replaced/<first 12 characters of their train key>/`` when the encoder there was trained with
+    another key than ``key``; returns that folder (None when there is nothing to move)."""
+    path = models / "encoder.pt"
+    if not path.is_file():
+        return None
+    try:
+        old = str(load_autoencoder(path).extra.get("train_key") or "unkeyed")
+    except ValueError:  # unreadable: kept all the same, under that name
+        old = "unreadable"
+    if old == key:
+        return None
+    dest, n = models / "replaced" / old[:12], 1
+    while dest.exists():
+        n += 1
+        dest = models / "replaced" / f"{old[:12]}-{n}"
+    dest.mkdir(parents=True)
+    for name in _MODEL_FILES:
+        if (models / name).is_file():
+            shutil.move(models / name, dest / name)
+    log.warning("%s held models of another training config (train key %s…): moved to %s", models, old[:12], dest)
+    return dest
 
 
 def build_view(cfg: DictConfig, obj) -> CanonicalView:
@@ -299,6 +356,7 @@ def _export(cfg: DictConfig, obj, view: CanonicalView, module: AAEModule, run_di
     from trainers.codebook import build_and_save, evaluate_and_save
 
     models = Path(cfg.paths.models)
+    archive_replaced(models, key)
     encoder = module.model.float().to(memory_format=torch.contiguous_format).eval()
     extra = {"object": obj.name, "object_digest": obj.digest, "view": asdict(view), "preset": cfg.preset_name,
              "run_dir": str(run_dir), "global_step": int(module.global_step), "train_key": key}
@@ -325,6 +383,8 @@ def _export(cfg: DictConfig, obj, view: CanonicalView, module: AAEModule, run_di
 @hydra.main(config_path="../conf", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     hc = HydraConfig.get()
+    if hc.mode == RunMode.MULTIRUN and not any(o.lstrip("+~").startswith("paths.models=") for o in hc.overrides.task):
+        cfg.paths.models = str(job_models_dir(cfg.paths.models, hc.overrides.task))
     code, metrics = run_task("train", train, cfg, hc.runtime.output_dir, hc.mode == RunMode.MULTIRUN)
     if metrics is None:
         if code:
