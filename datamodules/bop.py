@@ -52,6 +52,7 @@ __all__ = [
     "write_estimates",
     "read_estimates",
     "bop_object",
+    "model_points",
     "DatasetFormatError",
     "require_file",
     "origin_offset_of",
@@ -401,6 +402,28 @@ def bop_object(bop_root: str | Path, obj_id: int, name: str | None = None, model
         log.warning("%s: diameter %.1f mm differs from models_info.json's %.1f mm", mesh, 1000 * model.diameter,
                     1000 * info.diameter)
     return model
+
+
+def model_points(bop_root: str | Path, obj_id: int, models: str = "models") -> np.ndarray:
+    """The points BOP scores ADD / ADD-S with: every vertex of ``<bop_root>/<models>/obj_<obj_id:06d>.ply`` as
+    stored (none merged, as bop_toolkit's ``inout.load_ply`` reads them), in metres.
+
+    Raises:
+        FileNotFoundError / DatasetFormatError: a missing mesh, or one without vertices (one line, naming the file).
+
+    Shape: → (P, 3) float64, object frame of the file
+    """
+    import trimesh
+
+    path = require_file(Path(bop_root) / models / f"obj_{int(obj_id):06d}.ply", f"the mesh of object {obj_id} (BOP, millimetres)")
+    try:
+        mesh = trimesh.load(path, process=False, force="mesh")
+    except Exception as e:  # trimesh raises many kinds on a broken file
+        raise DatasetFormatError(f"{path}: cannot read the model's vertices ({e})") from None
+    points = np.asarray(getattr(mesh, "vertices", ()), dtype=np.float64).reshape(-1, 3)
+    if not len(points) or not np.isfinite(points).all():
+        raise DatasetFormatError(f"{path}: expected finite vertices (x, y, z in millimetres), got {len(points)} rows")
+    return points * 0.001
 
 
 # -- BOP results files ------------------------------------------------------------------------------

@@ -174,3 +174,22 @@ def test_object_of_a_bop_dataset_in_metres_with_its_symmetry(tmp_path):
     assert build_object(cfg.object).digest == bop_object(tmp_path, 2, name="ycbv_obj_2").digest
     with pytest.raises(FileNotFoundError, match="obj_000009.ply"):
         bop_object(tmp_path, 9)
+
+
+def test_model_points_are_every_vertex_of_the_ply_in_metres(tmp_path):
+    """BOP's ADD / ADD-S points: all vertices as stored (a seam's duplicate vertex kept), millimetres → metres."""
+    import trimesh
+
+    from datamodules.bop import DatasetFormatError, model_points
+
+    models = tmp_path / "models"
+    models.mkdir()
+    vertices = np.array([[0, 0, 0], [10, 0, 0], [0, 20, 0], [0, 0, 30], [10, 0, 0]], float)  # the last twice
+    faces = np.array([[0, 1, 2], [0, 2, 3], [3, 2, 4]])
+    trimesh.Trimesh(vertices, faces, process=False).export(models / "obj_000001.ply")
+    assert np.allclose(model_points(tmp_path, 1), vertices / 1000)
+    (models / "obj_000002.ply").write_text("not a ply\n")
+    with pytest.raises(DatasetFormatError, match="obj_000002.ply"):
+        model_points(tmp_path, 2)
+    with pytest.raises(FileNotFoundError, match="obj_000003.ply"):
+        model_points(tmp_path, 3)

@@ -39,7 +39,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from datamodules.bop import BopSequence, bop_box_to_xyxy, bop_object, load_json, read_models_info
+from datamodules.bop import BopSequence, bop_box_to_xyxy, bop_object, load_json, model_points, read_models_info
 from datamodules.bop_protocol import (Job, ScoredFrames, bop_results_name, check_bop_results_csv,
                                       scene_instances, split_jobs, write_dataset_csv)
 from rbpf.evaluation import FrameRecord, match_instances, vsd_errors
@@ -174,6 +174,7 @@ def track_job(cfg: DictConfig, run_dir: str | Path) -> dict:
     obj = build_object(cfg.object)  # the tracker's model (T-LESS: models_cad)
     d = cfg.dataset
     eval_obj = bop_object(d.root, job.obj_id, models=d.eval_models, missing_texture="uniform")  # scoring model
+    points = model_points(d.root, job.obj_id, models=d.eval_models)  # ADD / ADD-S over every vertex, as BOP
     encoder, codebook = load_models(cfg, obj, str(cfg.filter.device))
     scored = scored_frames(cfg)
     with_vsd = vsd_enabled(cfg)
@@ -210,7 +211,7 @@ def track_job(cfg: DictConfig, run_dir: str | Path) -> dict:
                     truth[im_id] = (gts, visib, r.frame.depth if with_vsd else None, r.frame.intrinsics)
             estimates.append(est)
             times.append(tim)
-        scores = _score(job, truth, estimates, eval_obj, with_vsd, cfg, renderer_fn)
+        scores = _score(job, truth, estimates, eval_obj, points, with_vsd, cfg, renderer_fn)
         _write_tracks(run_dir / "tracks.csv", job, seq.im_ids, estimates, times, scored)
         write_json(run_dir / "scores.json", json_safe(scores))
     finally:
@@ -224,21 +225,23 @@ def _split(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return T[:3, :3], T[:3, 3]
 
 
-def _score(job: Job, truth: dict, estimates: list, eval_obj, with_vsd: bool, cfg: DictConfig, renderer_fn) -> list[dict]:
-    """One row per scored ground-truth instance: ADD / ADD-S (inf without an estimate), VSD error (1 without)."""
+def _score(job: Job, truth: dict, estimates: list, eval_obj, points: np.ndarray, with_vsd: bool, cfg: DictConfig,
+           renderer_fn) -> list[dict]:
+    """One row per scored ground-truth instance: ADD / ADD-S over the model's vertices ``points`` (inf without an
+    estimate), VSD error against ``eval_obj``'s rendered depth (1 without)."""
     rows = []
     for im_id in sorted(truth):
         gts, visib, depth, K = truth[im_id]
         per_target = [e.get(im_id) for e in estimates]
-        match = match_instances(per_target, gts, eval_obj.points)
+        match = match_instances(per_target, gts, points)
         for g, (pose, v) in enumerate(zip(gts, visib)):
             i = match[g]
             row = {"scene_id": job.scene_id, "im_id": im_id, "obj_id": job.obj_id, "instance": g, "target": i,
                    "visib_fract": v, "add": float("inf"), "adds": float("inf"), "vsd": None}
             if i is not None:
                 R, t, _ = per_target[i]
-                row["add"] = float(add(eval_obj.points, R, t, pose[:3, :3], pose[:3, 3]))
-                row["adds"] = float(adds(eval_obj.points, R, t, pose[:3, :3], pose[:3, 3]))
+                row["add"] = float(add(points, R, t, pose[:3, :3], pose[:3, 3]))
+                row["adds"] = float(adds(points, R, t, pose[:3, :3], pose[:3, 3]))
             if with_vsd:
                 if depth is None:
                     raise EvaluateError("evaluation.vsd needs depth images (dataset.load_depth=true)")

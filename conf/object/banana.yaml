@@ -6,4 +6,4 @@ missing_texture: error
 uniform_color: [0.7, 0.7, 0.7]
 symmetry: null
 textured: null
-recentre: false      # true: move the mesh origin to its bounding-box centre (poses converted)
+recentre: true       # its origin lies 3.0 cm (15 % of the diameter) from the box centre: rendered about the box centre (poses converted)

@@ -11,4 +11,4 @@ symmetry:
   order: 2
   centre: [-0.0095, -0.0021, 0.0]
 textured: null
-recentre: false      # true: move the mesh origin to its bounding-box centre (poses converted)
+recentre: true       # its origin lies 1.3 cm (12 % of the diameter) from the box centre: rendered about the box centre (poses converted)

@@ -6,4 +6,4 @@ missing_texture: uniform
 uniform_color: [0.85, 0.2, 0.25]
 symmetry: null
 textured: null
-recentre: false      # true: move the mesh origin to its bounding-box centre (poses converted)
+recentre: true       # its origin lies 3.1 cm (27 % of the diameter) from the box centre: rendered about the box centre (poses converted)

@@ -6,4 +6,4 @@ missing_texture: uniform
 uniform_color: [0.95, 0.8, 0.1]
 symmetry: null
 textured: null
-recentre: false      # true: move the mesh origin to its bounding-box centre (poses converted)
+recentre: true       # its origin lies 1.5 cm (8 % of the diameter) from the box centre: rendered about the box centre (poses converted)
