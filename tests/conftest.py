@@ -30,6 +30,8 @@ def compose(config_name: str, overrides: list[str], hydra_config: bool = False):
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
+    import trainers  # noqa: F401  (registers the structured-config schemas conf/ builds on)
+
     with initialize_config_dir(CONF_DIR, version_base="1.3"):
         return hydra_compose(config_name, overrides=overrides, return_hydra_config=hydra_config)
 

@@ -1,6 +1,8 @@
-"""Every config of conf/ composes, and what it sets maps onto the library's dataclasses: a YAML key without
-a field, or a base file whose default disagrees with the dataclass default, fails here (one source of truth:
-the dataclass; the base YAML repeats its defaults only so a reader sees them, and this test keeps them equal)."""
+"""Every config of conf/ composes, and what it sets maps onto the library's dataclasses. One source of truth:
+the dataclass. ``conf/filter`` and ``conf/data/synthetic*`` build on schemas made from FilterConfig and
+SequenceConfig (trainers.schemas), so they hold only what differs, a key without a field fails at composition
+and so does a value of the wrong type; ``conf/data/render_ae.yaml``'s augment node repeats AugmentConfig's
+defaults for the reader, and a test keeps them equal."""
 
 from dataclasses import MISSING, fields
 from pathlib import Path
@@ -39,13 +41,36 @@ def _check_defaults(node: dict, cls, where: str, skip=frozenset()) -> None:
     assert not wrong, f"{where}: YAML default ≠ {cls.__name__} default (yaml, dataclass): {wrong}"
 
 
-def test_base_files_repeat_the_dataclass_defaults_exactly():
-    _check_defaults(OmegaConf.to_container(OmegaConf.load(CONF / "filter" / "rgb.yaml")), FilterConfig,
-                    "conf/filter/rgb.yaml", INTERPOLATED)
-    _check_defaults(OmegaConf.to_container(OmegaConf.load(CONF / "data" / "synthetic.yaml")), SequenceConfig,
-                    "conf/data/synthetic.yaml", INTERPOLATED)
+def test_augment_node_repeats_the_dataclass_defaults_exactly():
     _check_defaults(OmegaConf.to_container(OmegaConf.load(CONF / "data" / "render_ae.yaml"))["augment"], AugmentConfig,
                     "conf/data/render_ae.yaml augment")
+
+
+@pytest.mark.parametrize("cls, group, files", [(FilterConfig, "filter", _names("filter")),
+                                               (SequenceConfig, "data", [d for d in _names("data") if d.startswith("synthetic")])])
+def test_schema_backed_files_hold_only_what_differs_and_the_schema_holds_every_default(cls, group, files):
+    from trainers.schemas import SCHEMAS
+
+    schema = OmegaConf.to_container(OmegaConf.structured(SCHEMAS[("schema", "filter" if group == "filter" else "synthetic")]))
+    known = {f.name: _default(f) for f in fields(cls) if f.init}
+    assert {k: _norm(v) for k, v in schema.items() if k in known} == {k: _norm(v) for k, v in known.items()}
+    for name in files:
+        raw = OmegaConf.to_container(OmegaConf.load(CONF / group / f"{name}.yaml"))
+        raw.pop("defaults", None)
+        named = INTERPOLATED | {"variant"}  # each filter file names its variant, rgb.yaml too
+        repeated = {k: v for k, v in raw.items() if k in known and k not in named and _norm(v) == _norm(known[k])}
+        assert not repeated, f"conf/{group}/{name}.yaml repeats dataclass defaults: {repeated}"
+        assert set(raw) - set(known) <= {"source"}, f"conf/{group}/{name}.yaml: keys without a field"
+
+
+@pytest.mark.parametrize("override, message", [("filter.init_depth_spread=0.25", "init_depth_spread"),
+                                               ("filter.num_particles=many", "num_particles"),
+                                               ("data.n_frames=1.5", "n_frames")])
+def test_a_key_without_a_field_or_a_wrong_type_fails_at_composition(override, message):
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException, match=message):
+        compose("track", [override])
 
 
 def test_the_yaml_check_catches_a_stray_key_and_a_wrong_default():

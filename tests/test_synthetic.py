@@ -161,10 +161,14 @@ def test_yaml_configs_match_code():
     from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
 
+    import trainers  # noqa: F401  (registers the schema synthetic.yaml builds on)
+
     raw = OmegaConf.to_container(OmegaConf.load(CONF / "synthetic.yaml"))
     assert raw.pop("seed") == "${seed}"  # the run's seed (track.yaml), 0 by default
-    assert SequenceConfig.from_mapping(raw) == SequenceConfig()  # 1:1, same defaults
+    assert set(raw) == {"defaults"}  # everything else comes from SequenceConfig itself
     with initialize_config_dir(config_dir=str(CONF.parent), version_base=None):
+        medium = compose(overrides=["+data=synthetic", "+seed=0"]).data
+        assert SequenceConfig.from_mapping(OmegaConf.to_container(medium, resolve=True)) == SequenceConfig()  # 1:1, same defaults
         for name in ("easy", "hard"):
             cfg = compose(overrides=[f"+data=synthetic_{name}", "+seed=0"]).data
             assert instantiate(cfg) == SequenceConfig.from_preset(name)

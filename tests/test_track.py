@@ -31,8 +31,8 @@ def test_every_variant_composes_into_a_valid_filter_config(variant):
     values, source = filter_settings(cfg)
     assert values["variant"] == variant
     base, _ = filter_settings(compose("track", ["filter=rgb", "preset=cpu"]))
-    assert set(values) == set(base)  # every variant inherits the full key set of rgb.yaml
-    assert set(base) == {f.name for f in fields(FilterConfig)}  # rgb.yaml spells out every FilterConfig key
+    assert set(values) == set(base)  # every variant inherits the full key set of rgb.yaml's schema
+    assert set(base) == {f.name for f in fields(FilterConfig)}  # the schema holds every FilterConfig field
     if variant == "single_frame":
         assert {"similarity_sigma", "lost_threshold", "box_fill", "bf16_encoder"} <= set(values)
     else:

@@ -2,9 +2,7 @@
 defaults:
   - synthetic
   - _self_
-speed_min: 0.05
 speed_max: 0.1
-angular_speed_min_deg: 20.0
 angular_speed_max_deg: 40.0
 n_occluders: 0
 full_occlusion: []
