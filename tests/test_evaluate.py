@@ -328,3 +328,34 @@ def test_protocol_files_and_results_names(tmp_path):
         check_bop_results_csv(bad)
     with pytest.raises(ValueError, match="named"):
         check_bop_results_csv(tmp_path / "rbpf_rgb_synth-test.csv")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
+def test_shards_on_a_launcher_then_collect_give_the_sequential_table(bench, full_run, launcher):
+    """Scale-out as the README gives it: a multirun of shards on a Hydra launcher (joblib on one machine;
+    submitit's local executor runs the very code path of ``hydra/launcher=submitit_slurm``), then collect."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    if launcher.startswith("submitit"):
+        pytest.importorskip("hydra_plugins.hydra_submitit_launcher",
+                            reason="the SLURM launcher is the optional extra: pip install -e '.[slurm]'")
+    root = Path(__file__).resolve().parents[1]
+    out = bench["out"] / f"sharded_{launcher}"
+    common = ["preset=smoke", "filter=rgbd", f"dataset.root={bench['root']}", "dataset.name=synth",
+              "object.models=models_cad", f"paths.outputs={bench['out']}", "progress=false", f"output.dir={out}",
+              "evaluation.vsd=true"]
+    sweep = ["shard.index=0,1", "shard.count=2", "action=track", f"hydra/launcher={launcher}",
+             f"hydra.sweep.dir={out / 'sweep'}"]
+    if launcher == "joblib":
+        sweep.append("hydra.launcher.n_jobs=2")
+    for args in (["-m", *common, *sweep], [*common, "action=collect"]):
+        done = subprocess.run([sys.executable, "-m", "trainers.evaluate", *args], cwd=root,
+                              capture_output=True, text=True, timeout=900)
+        assert done.returncode == 0, done.stderr[-2000:]
+    sharded = json.loads((out / "tables.json").read_text())
+    sequential = json.loads((bench["out"] / "full" / "tables.json").read_text())
+    assert sharded["rows"] == sequential["rows"] and sharded["all"] == sequential["all"]
+    assert len(list((out / "jobs").glob("*/scores.json"))) == 6
