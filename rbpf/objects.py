@@ -15,7 +15,7 @@ import colorsys
 import hashlib
 import logging
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -119,7 +119,9 @@ class Symmetry:
     def from_spec(cls, spec: Mapping | None) -> "Symmetry":
         """Build from a config mapping ``{kind, axis, order (discrete), centre (optional)}`` or None.
 
-        ``order: n`` gives the n rotations by ``2πk/n`` about ``axis`` through ``centre``.
+        ``order: n`` gives the n rotations by ``2πk/n`` about ``axis`` through ``centre``. A discrete ``axis``
+        may also be a list of axes: the identity and the rotations about each of them (list every axis of the
+        group: a box with three different sides, ``order: 2`` about its three axes, has 4 transforms).
 
         Raises:
             ValueError: a malformed spec; the one-line message names the key (``symmetry.<key>``).
@@ -137,18 +139,25 @@ class Symmetry:
             return cls()
         if kind not in ("discrete", "continuous"):
             raise ValueError(f"symmetry.kind must be 'none', 'discrete' or 'continuous', got {kind!r}")
-        axis = _vector3(spec.get("axis", (0.0, 0.0, 1.0)), "symmetry.axis", "a non-zero 3-vector")
-        if not np.linalg.norm(axis) > 0:
-            raise ValueError(f"symmetry.axis must be a non-zero 3-vector, got {list(axis)}")
-        axis = axis / np.linalg.norm(axis)
+        raw = spec.get("axis", (0.0, 0.0, 1.0))
+        several = kind == "discrete" and isinstance(raw, Sequence) and len(raw) > 0 and \
+            all(isinstance(a, Sequence) and not isinstance(a, str) for a in raw)
+        axes = []
+        for i, a in enumerate(raw if several else [raw]):
+            key = f"symmetry.axis[{i}]" if several else "symmetry.axis"
+            axis = _vector3(a, key, "a non-zero 3-vector")
+            if not np.linalg.norm(axis) > 0:
+                raise ValueError(f"{key} must be a non-zero 3-vector, got {list(axis)}")
+            axes.append(axis / np.linalg.norm(axis))
         centre = _vector3(spec.get("centre", (0.0, 0.0, 0.0)), "symmetry.centre", "3 numbers (metres)")
         if kind == "continuous":
-            return cls("continuous", np.eye(4)[None], axis, centre)
+            return cls("continuous", np.eye(4)[None], axes[0], centre)
         order = spec.get("order", 2)
         if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 2:
             raise ValueError(f"symmetry.order must be an integer >= 2 for a discrete symmetry, got {order!r}")
-        transforms = np.stack([_rotation_about(axis, 2 * np.pi * k / order, centre) for k in range(order)])
-        return cls("discrete", transforms, None, centre)
+        transforms = [np.eye(4)] + [_rotation_about(axis, 2 * np.pi * k / order, centre) for axis in axes
+                                    for k in range(1, order)]
+        return cls("discrete", np.stack(transforms), None, centre)
 
     def shifted(self, offset: np.ndarray) -> "Symmetry":
         """The same symmetry in the frame whose origin is ``offset`` (``x' = x − c``): ``S' = T(−c) S T(c)``."""

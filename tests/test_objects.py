@@ -107,6 +107,12 @@ def test_symmetry_from_spec():
     np.testing.assert_allclose(sym.transforms[1][:3, :3], [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
     np.testing.assert_allclose(sym.transforms[2] @ [0.01, 0.02, 0.5, 1.0], [0.01, 0.02, 0.5, 1.0], atol=1e-12)
     np.testing.assert_allclose(sym.transforms[2] @ [0.0, 0.0, 0.0, 1.0], [0.02, 0.04, 0.0, 1.0], atol=1e-12)
+    # several axes: the identity and the turns about each (a box: 180° about x, y and z)
+    box = Symmetry.from_spec({"kind": "discrete", "axis": [[2, 0, 0], [0, 1, 0], [0, 0, 1]], "order": 2})
+    np.testing.assert_allclose(box.transforms[:, :3, :3], [np.eye(3), np.diag([1, -1, -1]), np.diag([-1, 1, -1]),
+                                                           np.diag([-1, -1, 1])], atol=1e-12)
+    with pytest.raises(ValueError, match=r"symmetry.axis\[1\] must be a non-zero 3-vector"):
+        Symmetry.from_spec({"kind": "discrete", "axis": [[1, 0, 0], [0, 0]], "order": 2})
     cont = Symmetry.from_spec({"kind": "continuous", "axis": [0, 1, 0]})
     assert cont.kind == "continuous" and np.allclose(cont.axis, [0, 1, 0])
     assert Symmetry.from_spec(None).kind == "none"
@@ -145,7 +151,18 @@ def test_foam_brick_config_symmetry_maps_brick_onto_itself(monkeypatch, tmp_path
     S = model.symmetry.transforms[1]
     tree = cKDTree(model.points)
     assert tree.query(model.points @ S[:3, :3].T + S[:3, 3])[0].mean() < 3e-3
-    assert tree.query(model.points @ S[:3, :3].T)[0].mean() > 5e-3  # the centre matters
+    assert tree.query(model.points @ S[:3, :3].T + S[:3, 3] + [0.01, 0, 0])[0].mean() > 5e-3  # an axis 5 mm off does not
+
+
+@needs_assets
+def test_gelatin_box_config_symmetry_maps_the_untextured_box_onto_itself(monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    model = load_object(_conf("gelatin_box"))  # recentred: the symmetry moves with the mesh
+    assert model.symmetry.kind == "discrete" and len(model.symmetry.transforms) == 4
+    tree = cKDTree(model.points)
+    for S in model.symmetry.transforms[1:]:  # measured 1.7–2.0 mm mean mismatch after each turn
+        assert tree.query(model.points @ S[:3, :3].T + S[:3, 3])[0].mean() < 3e-3
+        assert tree.query(model.points @ S[:3, :3].T + S[:3, 3] + [0.01, 0, 0])[0].mean() > 5e-3  # an axis 5 mm off does not
 
 
 @needs_assets
