@@ -1,8 +1,7 @@
 """Every config of conf/ composes, and what it sets maps onto the library's dataclasses. One source of truth:
 the dataclass. ``conf/filter`` and ``conf/data/synthetic*`` build on schemas made from FilterConfig and
-SequenceConfig (trainers.schemas), so they hold only what differs, a key without a field fails at composition
-and so does a value of the wrong type; ``conf/data/render_ae.yaml``'s augment node repeats AugmentConfig's
-defaults for the reader, and a test keeps them equal."""
+SequenceConfig and ``data.augment`` on AugmentConfig's (trainers.schemas), so they hold only what differs, a key
+without a field fails at composition and so does a value of the wrong type."""
 
 from dataclasses import MISSING, fields
 from pathlib import Path
@@ -41,26 +40,37 @@ def _check_defaults(node: dict, cls, where: str, skip=frozenset()) -> None:
     assert not wrong, f"{where}: YAML default ≠ {cls.__name__} default (yaml, dataclass): {wrong}"
 
 
-def test_augment_node_repeats_the_dataclass_defaults_exactly():
-    _check_defaults(OmegaConf.to_container(OmegaConf.load(CONF / "data" / "render_ae.yaml"))["augment"], AugmentConfig,
-                    "conf/data/render_ae.yaml augment")
+def _node(path: Path, keys: tuple) -> dict:
+    node = OmegaConf.to_container(OmegaConf.load(path))
+    for k in keys:
+        node = node.get(k) or {}
+    return node
 
 
-@pytest.mark.parametrize("cls, group, files", [(FilterConfig, "filter", _names("filter")),
-                                               (SequenceConfig, "data", [d for d in _names("data") if d.startswith("synthetic")])])
-def test_schema_backed_files_hold_only_what_differs_and_the_schema_holds_every_default(cls, group, files):
+SCHEMA_BACKED = [  # (dataclass, its schema, the YAML files and the node in them that it backs)
+    (FilterConfig, "filter", [CONF / "filter" / f"{n}.yaml" for n in _names("filter")], ()),
+    (SequenceConfig, "synthetic", [CONF / "data" / f"{n}.yaml" for n in _names("data") if n.startswith("synthetic")], ()),
+    (AugmentConfig, "augment", [CONF / "data" / "render_ae.yaml"], ("augment",)),
+    (AugmentConfig, "augment", sorted((CONF / "preset" / "train").glob("*.yaml")), ("data", "augment")),
+]
+
+
+@pytest.mark.parametrize("cls, schema_name, files, keys", SCHEMA_BACKED,
+                         ids=["filter", "synthetic", "render_ae", "train presets"])
+def test_schema_backed_files_hold_only_what_differs_and_the_schema_holds_every_default(cls, schema_name, files, keys):
     from trainers.schemas import SCHEMAS
 
-    schema = OmegaConf.to_container(OmegaConf.structured(SCHEMAS[("schema", "filter" if group == "filter" else "synthetic")]))
+    schema = OmegaConf.to_container(OmegaConf.structured(SCHEMAS[("schema", schema_name)]))
     known = {f.name: _default(f) for f in fields(cls) if f.init}
     assert {k: _norm(v) for k, v in schema.items() if k in known} == {k: _norm(v) for k, v in known.items()}
-    for name in files:
-        raw = OmegaConf.to_container(OmegaConf.load(CONF / group / f"{name}.yaml"))
+    for path in files:
+        name, group = path.stem, path.parent.relative_to(CONF)
+        raw = _node(path, keys)
         raw.pop("defaults", None)
         named = INTERPOLATED | {"variant"}  # each filter file names its variant, rgb.yaml too
         repeated = {k: v for k, v in raw.items() if k in known and k not in named and _norm(v) == _norm(known[k])}
         assert not repeated, f"conf/{group}/{name}.yaml repeats dataclass defaults: {repeated}"
-        assert set(raw) - set(known) <= {"source"}, f"conf/{group}/{name}.yaml: keys without a field"
+        assert set(raw) - set(known) <= {"source", "_target_"}, f"conf/{group}/{name}.yaml: keys without a field"
 
 
 @pytest.mark.parametrize("override, message", [("filter.init_depth_spread=0.25", "init_depth_spread"),
@@ -71,6 +81,8 @@ def test_a_key_without_a_field_or_a_wrong_type_fails_at_composition(override, me
 
     with pytest.raises(ConfigCompositionException, match=message):
         compose("track", [override])
+    with pytest.raises(ConfigCompositionException, match="shift_pixels"):
+        compose("train", ["data.augment.shift_pixels=4"])
 
 
 def test_the_yaml_check_catches_a_stray_key_and_a_wrong_default():

@@ -1,7 +1,7 @@
 """Hydra structured configs made from the library's dataclasses: one source for every default.
 
-The library's settings dataclasses (:class:`rbpf.filter.FilterConfig`, :class:`datamodules.synthetic.SequenceConfig`)
-hold every field and its default. :func:`register` stores a schema of each in Hydra's ConfigStore, and the YAML
+The library's settings dataclasses (:class:`rbpf.filter.FilterConfig`, :class:`datamodules.synthetic.SequenceConfig`,
+:class:`datamodules.render_ae.AugmentConfig`) hold every field and its default. :func:`register` stores a schema of each in Hydra's ConfigStore, and the YAML
 files that configure them list it first in their defaults, so a YAML file holds only what differs from the
 dataclass. Every field can then be overridden on the command line without ``+`` (it exists), a key without a
 field fails at composition (the node is a struct), and a value of the wrong type fails there too, in one line
@@ -9,6 +9,7 @@ naming the key.
 
     conf/filter/rgb.yaml:        defaults: [/schema/filter@_here_, _self_]      → FilterConfig (+ the plusplus ``source``)
     conf/data/synthetic.yaml:    defaults: [/schema/synthetic@_here_, _self_]   → SequenceConfig
+    conf/data/render_ae.yaml:    defaults: [/schema/augment@augment, _self_]    → its augment node: AugmentConfig
 
 ``rbpf/`` never imports Hydra: the schemas are made here, from the dataclasses' fields, at import time of
 ``trainers`` (every entry point is ``python -m trainers.…``).
@@ -65,6 +66,7 @@ def schema_of(cls, extra: tuple = (), target: str | None = None) -> type:
 
 
 def _schemas() -> dict[tuple[str, str], type]:
+    from datamodules.render_ae import AugmentConfig
     from datamodules.synthetic import SequenceConfig
     from rbpf.filter import FilterConfig
 
@@ -73,6 +75,7 @@ def _schemas() -> dict[tuple[str, str], type]:
     return {
         ("schema", "filter"): schema_of(FilterConfig, extra=(source,)),
         ("schema", "synthetic"): schema_of(SequenceConfig, target="datamodules.synthetic.SequenceConfig"),
+        ("schema", "augment"): schema_of(AugmentConfig),
     }
 
 

@@ -17,7 +17,6 @@ data:
   augment:
     distractor_pool: 6
     sprite_pool: 32
-    sprite_refresh: 8
 optim:
   lr: 3.0e-3
 log:
