@@ -12,7 +12,9 @@ support (each zero beyond 30° of its mode, modes within 10° of one rotation, a
 tracking, when far bins have underflowed to 0: ``blur_sparse_ms``; 60°: ``blur_sparse_60_ms``). The RGB-D
 depth render is timed on its own too (``depth_render``: N RoIs of 64², one pyrender call each — the old path —
 vs one batched atlas draw, for the default object and, when ``../shared/assets`` holds it, the 15.7k-face
-banana), and the RGB-D frame is also run with the old per-RoI render (setting ``full-loop``). Writes
+banana), and the RGB-D frame is also run with the old per-RoI render (setting ``full-loop``). The RGB frame
+at full settings is also timed from distributions of realistic support (setting ``full-30°``: each timed frame
+starts from 30°-support distributions, as a few frames into tracking, where the blur runs windowed). Writes
 ``outputs/bench/filter.json`` with a description of the machine and prints a markdown table.
 """
 
@@ -92,8 +94,10 @@ def depth_render_timing(renderer, model, n: int, size: int = 64, repeats: int = 
 
 
 def run_one(encoder, codebook, n: int, variant: str, bf16: bool, frames: list[Frame], device: str,
-            depth_renderer=None, setting: str = "full") -> dict:
-    """Track ``frames`` (the first initialises, the second warms up); median stage times of the rest."""
+            depth_renderer=None, setting: str = "full", support_deg: float | None = None) -> dict:
+    """Track ``frames`` (the first initialises, the second warms up); median stage times of the rest. With
+    ``support_deg``, each timed frame starts from distributions of realistic support
+    (:func:`sparse_distributions` of that radius) instead of the near-dense ones random weights leave."""
     cfg = FilterConfig(variant=variant, num_particles=n, device=device, bf16_encoder=bf16,
                        match_dtype="bfloat16" if bf16 else "float32", lost_threshold=-1.0,
                        init_hypotheses=n, depth_size=64)
@@ -102,7 +106,11 @@ def run_one(encoder, codebook, n: int, variant: str, bf16: bool, frames: list[Fr
     f.step(frames[0], box)
     f.step(frames[1])
     stage_runs, walls = {}, []
+    sparse = None if support_deg is None else sparse_distributions(codebook.grid, n, support_deg).to(device)
     for fr in frames[2:]:
+        if sparse is not None:
+            st = f.state
+            st.distributions[: st.num_unique].copy_(sparse[: st.num_unique])
         t0 = time.perf_counter()
         est = f.step(fr)
         walls.append(time.perf_counter() - t0)
@@ -371,6 +379,11 @@ def main(argv=None) -> dict:
     frames = _frames(timed + 2, False)
     for bf16 in (False, True) if not args.memory_only else ():
         record(run_one(small, small_book, 100, "rgb", bf16, frames, args.device, setting="cpu"))
+    # the full settings again with distributions of realistic support (30° around their modes, as a few frames
+    # into tracking): what the support-windowed blur saves in a frame
+    frames = _frames(timed + 2, False)
+    for n in particles:
+        record(run_one(encoder, codebook, n, "rgb", True, frames, args.device, setting="full-30°", support_deg=30.0))
     blur = [blur_timing(grid, n, device=args.device) for n in particles]
     for b in blur:
         print(f"blur alone, {b['distributions']} distributions: dense {b['blur_dense_ms']} ms, 30° support "
