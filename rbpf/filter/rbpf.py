@@ -363,7 +363,7 @@ class PoseRBPF:
     @torch.no_grad()
     def predict(self) -> None:
         """Motion priors: constant-velocity translations; each distinct rotation distribution blurred once."""
-        st = self._require()
+        st = self._require(readable=True)
         cfg = self.config
         self._timings = {}
         t0 = time.perf_counter()
@@ -519,7 +519,7 @@ class PoseRBPF:
             raise RuntimeError("PoseRBPF is not initialised: call initialize(frame, box) or step(frame, box)")
         if readable and self._mid_step:
             raise RuntimeError("PoseRBPF.update() left the posterior unnormalised in the distributions' buffer: "
-                               "call resample() before estimate() or rotation_summary()")
+                               "call resample() before predict(), estimate() or rotation_summary()")
         return self.state
 
     def _box(self, box, frame: Frame) -> Tensor:
