@@ -143,6 +143,26 @@ def test_matching_train_key_reuses_encoder_and_codebook(tmp_path, caplog):
     assert forced["reused"] is False and forced["global_step"] == 4
 
 
+@pytest.mark.slow
+def test_a_new_symmetry_reuses_the_models_but_measures_their_lookup_again(tmp_path):
+    from trainers.train import train
+
+    common = ["codebook.grid_step_deg=45", "trainer.max_steps=2", "trainer.val_check_interval=2",
+              "data.batch_size=4", "codebook.eval_n=8"]
+    first = train(_cfg(tmp_path, *common), tmp_path / "run")
+    book = tmp_path / "models" / "default" / "smoke" / "codebook.pt"
+    assert Codebook.load(book).meta["lookup_symmetry"]["kind"] == "none"
+    turned = ["+object.symmetry={kind: discrete, axis: [0, 0, 1], order: 2}"]
+    again = train(_cfg(tmp_path, *common, *turned), tmp_path / "run")
+    assert again["reused"] is True and again["train_key"] == first["train_key"]
+    meta = Codebook.load(book).meta
+    assert meta["lookup_symmetry"]["kind"] == "discrete" and len(meta["lookup_symmetry"]["transforms"]) == 2
+    assert again["lookup"]["clean"]["n"] == 8
+    # the lookup is current now: a third call reuses it as it is
+    third = train(_cfg(tmp_path, *common, *turned), tmp_path / "run")
+    assert third["reused"] is True and "clean" in third["lookup"]
+
+
 def test_each_job_of_a_training_sweep_has_its_own_models_folder():
     from trainers.train import job_models_dir
 

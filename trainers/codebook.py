@@ -35,7 +35,7 @@ from trainers.jobs import build_object
 log = logging.getLogger(__name__)
 
 __all__ = ["main", "pair_renderer", "build_and_save", "heldout_renderer", "lookup_sets", "evaluate",
-           "evaluate_and_save", "bench", "HELDOUT_AUGMENT"]
+           "evaluate_and_save", "symmetry_tag", "lookup_is_current", "bench", "HELDOUT_AUGMENT"]
 
 
 def pair_renderer(cfg: DictConfig, obj, view: CanonicalView, seed_offset: int = 200_000) -> tuple[PairRenderer, np.random.Generator]:
@@ -118,6 +118,19 @@ def evaluate(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEncoder, bo
     return result
 
 
+def symmetry_tag(symmetry) -> dict:
+    """What a lookup's errors depend on besides the encoder and codebook: the object's symmetry (kind, axis and
+    transforms, rounded to µm / 1e-6), in plain JSON."""
+    axis = None if symmetry.axis is None else [round(float(v), 6) for v in symmetry.axis]
+    return {"kind": symmetry.kind, "axis": axis, "transforms": np.round(symmetry.transforms, 6).tolist()}
+
+
+def lookup_is_current(book: Codebook, obj) -> bool:
+    """Whether the lookup in ``book``'s meta was measured with ``obj``'s current symmetry (the train and codebook
+    keys leave the symmetry out: it changes no weight and no code, only how lookup errors are counted)."""
+    return "lookup" in book.meta and book.meta.get("lookup_symmetry") == symmetry_tag(obj.symmetry)
+
+
 def evaluate_and_save(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEncoder, book: Codebook,
                       pr: PairRenderer) -> dict:
     """:func:`evaluate`, written to ``lookup.json`` beside the codebook (so a training into another models folder
@@ -130,7 +143,8 @@ def evaluate_and_save(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEn
                                 "codebook_key": book.key, **result}, indent=2))
     book.meta.update(lookup={k: result[k] for k in ("clean", "augmented", "heldout")}, spread=result["spread"],
                      lost_threshold=result["lost_threshold"]["lost_threshold"],
-                     lost_calibration=result["lost_threshold"], collapsed=result["collapsed"])
+                     lost_calibration=result["lost_threshold"], collapsed=result["collapsed"],
+                     lookup_symmetry=symmetry_tag(obj.symmetry))
     book.save(cfg.codebook.path)
     return result
 
@@ -213,8 +227,10 @@ def bench(cfg: DictConfig, obj, view: CanonicalView, subset: int = 1024) -> dict
 def main(cfg: DictConfig) -> None:
     if cfg.threads is not None:
         torch.set_num_threads(int(cfg.threads))
+    from trainers.train import build_view
+
     obj = build_object(cfg.object)
-    view = CanonicalView.for_object(obj, int(cfg.model.input_size), cfg.view.focal, float(cfg.view.fill))
+    view = build_view(cfg, obj)
     if cfg.action == "bench":
         log.info("bench\n%s", json.dumps(bench(cfg, obj, view), indent=2))
         return

@@ -291,7 +291,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
         if reused is not None:
             log.info(f"reused {reused['encoder']} and {reused.get('codebook', '(no codebook)')}: "
                   f"train key {key[:12]}… matches; pass reuse=false to retrain")
-            return reused
+            return _with_current_lookup(cfg, obj, view, reused)
     threads = torch.get_num_threads()
     if cfg.threads is not None:
         torch.set_num_threads(int(cfg.threads))
@@ -300,6 +300,28 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
             return _fit_and_export(cfg, obj, view, key, run_dir)
     finally:
         torch.set_num_threads(threads)  # the caller (e.g. the demo's tracking) keeps its threads
+
+
+def _with_current_lookup(cfg: DictConfig, obj, view: CanonicalView, reused: dict) -> dict:
+    """``reused`` with its lookup measured again when the codebook's was counted under another symmetry of the
+    object (a new ``object.symmetry`` changes neither key, so the models are reused but their lookup is stale)."""
+    if not (cfg.codebook.build and cfg.codebook.evaluate and "codebook" in reused):
+        return reused
+    from trainers.codebook import evaluate_and_save, lookup_is_current, pair_renderer
+
+    book = Codebook.load(reused["codebook"])
+    if lookup_is_current(book, obj):
+        return reused
+    log.info("lookup of %s was measured under another symmetry of %s: measuring it again", reused["codebook"],
+             obj.name)
+    pr, _ = pair_renderer(cfg, obj, view)
+    try:
+        lookup = evaluate_and_save(cfg, obj, view, load_autoencoder(reused["encoder"]), book, pr)
+    finally:
+        pr.renderer.close()
+    reused = reused | {"lookup": lookup, "spread": lookup["spread"]}
+    write_json(Path(cfg.paths.models) / "metrics.json", {k: v for k, v in reused.items() if k != "reused"})
+    return reused
 
 
 def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir: Path) -> dict:
