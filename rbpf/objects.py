@@ -120,8 +120,10 @@ class Symmetry:
         """Build from a config mapping ``{kind, axis, order (discrete), centre (optional)}`` or None.
 
         ``order: n`` gives the n rotations by ``2πk/n`` about ``axis`` through ``centre``. A discrete ``axis``
-        may also be a list of axes: the identity and the rotations about each of them (list every axis of the
-        group: a box with three different sides, ``order: 2`` about its three axes, has 4 transforms).
+        may also be a list of axes, with one ``order`` for all or a list of one per axis: the identity and the
+        rotations about each of them (list every axis of the group: a box with three different sides, ``order:
+        2`` about its three axes, has 4 transforms; a square prism, order 4 about its long axis and 2 about
+        four axes across it, 8).
 
         Raises:
             ValueError: a malformed spec; the one-line message names the key (``symmetry.<key>``).
@@ -153,10 +155,13 @@ class Symmetry:
         if kind == "continuous":
             return cls("continuous", np.eye(4)[None], axes[0], centre)
         order = spec.get("order", 2)
-        if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 2:
-            raise ValueError(f"symmetry.order must be an integer >= 2 for a discrete symmetry, got {order!r}")
-        transforms = [np.eye(4)] + [_rotation_about(axis, 2 * np.pi * k / order, centre) for axis in axes
-                                    for k in range(1, order)]
+        orders = list(order) if isinstance(order, Sequence) and not isinstance(order, str) else [order] * len(axes)
+        if len(orders) != len(axes) or any(isinstance(o, bool) or not isinstance(o, (int, np.integer)) or o < 2
+                                           for o in orders):
+            raise ValueError(f"symmetry.order must be an integer >= 2 (or one per axis) for a discrete symmetry, "
+                             f"got {order!r} for {len(axes)} axes")
+        transforms = [np.eye(4)] + [_rotation_about(axis, 2 * np.pi * k / o, centre) for axis, o in zip(axes, orders)
+                                    for k in range(1, o)]
         return cls("discrete", np.stack(transforms), None, centre)
 
     def shifted(self, offset: np.ndarray) -> "Symmetry":

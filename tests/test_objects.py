@@ -111,6 +111,11 @@ def test_symmetry_from_spec():
     box = Symmetry.from_spec({"kind": "discrete", "axis": [[2, 0, 0], [0, 1, 0], [0, 0, 1]], "order": 2})
     np.testing.assert_allclose(box.transforms[:, :3, :3], [np.eye(3), np.diag([1, -1, -1]), np.diag([-1, 1, -1]),
                                                            np.diag([-1, -1, 1])], atol=1e-12)
+    square = Symmetry.from_spec({"kind": "discrete", "axis": [[0, 0, 1], [1, 0, 0], [0, 1, 0], [1, 1, 0], [1, -1, 0]],
+                                 "order": [4, 2, 2, 2, 2]})
+    assert len(square.transforms) == 8  # a square prism: 4 turns about its axis, 4 half-turns across it
+    with pytest.raises(ValueError, match="one per axis"):
+        Symmetry.from_spec({"kind": "discrete", "axis": [[0, 0, 1], [1, 0, 0]], "order": [4]})
     with pytest.raises(ValueError, match=r"symmetry.axis\[1\] must be a non-zero 3-vector"):
         Symmetry.from_spec({"kind": "discrete", "axis": [[1, 0, 0], [0, 0]], "order": 2})
     cont = Symmetry.from_spec({"kind": "continuous", "axis": [0, 1, 0]})
@@ -143,26 +148,38 @@ def test_foam_brick_missing_texture():
     np.testing.assert_array_equal(np.unique(model.mesh.visual.vertex_colors, axis=0), [[255, 0, 0, 255]])
 
 
+def _half_way_mismatch(model, tree) -> float:
+    """Mean surface mismatch after half of the first symmetry turn, about the same axis and centre."""
+    from scipy.spatial.transform import Rotation
+
+    S = model.symmetry.transforms[1]
+    half = Rotation.from_matrix(S[:3, :3]).as_rotvec() / 2
+    R = Rotation.from_rotvec(half).as_matrix()
+    c = np.linalg.lstsq(np.eye(3) - S[:3, :3], S[:3, 3], rcond=None)[0]  # a point on the axis
+    return float(tree.query((model.points - c) @ R.T + c)[0].mean())
+
+
 @needs_assets
 def test_foam_brick_config_symmetry_maps_brick_onto_itself(monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)  # relative config paths resolve against the repo root
-    model = load_object(_conf("foam_brick"))
-    assert model.symmetry.kind == "discrete" and len(model.symmetry.transforms) == 2
-    S = model.symmetry.transforms[1]
+    model = load_object(_conf("foam_brick"))  # recentred: the symmetry moves with the mesh
+    assert model.symmetry.kind == "discrete" and len(model.symmetry.transforms) == 8
     tree = cKDTree(model.points)
-    assert tree.query(model.points @ S[:3, :3].T + S[:3, 3])[0].mean() < 3e-3
-    assert tree.query(model.points @ S[:3, :3].T + S[:3, 3] + [0.01, 0, 0])[0].mean() > 5e-3  # an axis 5 mm off does not
+    for S in model.symmetry.transforms[1:]:  # measured 1.7–2.3 mm mean mismatch after each turn
+        assert tree.query(model.points @ S[:3, :3].T + S[:3, 3])[0].mean() < 3e-3
+    assert _half_way_mismatch(model, tree) > 3.5e-3  # half of the first turn is none (measured 3.8–4.3 mm)
 
 
 @needs_assets
-def test_gelatin_box_config_symmetry_maps_the_untextured_box_onto_itself(monkeypatch, tmp_path):
+@pytest.mark.parametrize("name, n", [("gelatin_box", 4), ("mustard", 2)])
+def test_untextured_box_and_bottle_symmetries_map_the_mesh_onto_itself(monkeypatch, tmp_path, name, n):
     monkeypatch.chdir(tmp_path)
-    model = load_object(_conf("gelatin_box"))  # recentred: the symmetry moves with the mesh
-    assert model.symmetry.kind == "discrete" and len(model.symmetry.transforms) == 4
+    model = load_object(_conf(name))  # recentred: the symmetry moves with the mesh
+    assert model.symmetry.kind == "discrete" and len(model.symmetry.transforms) == n
     tree = cKDTree(model.points)
-    for S in model.symmetry.transforms[1:]:  # measured 1.7–2.0 mm mean mismatch after each turn
+    for S in model.symmetry.transforms[1:]:  # measured 1.7–2.4 mm mean mismatch after each turn
         assert tree.query(model.points @ S[:3, :3].T + S[:3, 3])[0].mean() < 3e-3
-        assert tree.query(model.points @ S[:3, :3].T + S[:3, 3] + [0.01, 0, 0])[0].mean() > 5e-3  # an axis 5 mm off does not
+    assert _half_way_mismatch(model, tree) > 3.5e-3  # half of the first turn is none (measured 3.8–4.3 mm)
 
 
 @needs_assets
