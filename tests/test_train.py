@@ -56,8 +56,7 @@ def test_train_key_leaves_out_a_new_augmentation_option_at_its_neutral_value():
     obj = default_object()
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
         off, on = (compose("train", overrides=["preset=smoke", f"data.augment.reshift={v}"]) for v in ("false", "true"))
-    before = off.copy()
-    OmegaConf.set_struct(before, False)
+    before = OmegaConf.create(OmegaConf.to_container(off))  # untyped: a schema-backed node keeps its keys
     del before.data.augment["reshift"]
     assert train_key(off, obj) == train_key(before, obj) != train_key(on, obj)
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
