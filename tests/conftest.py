@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+import trainers  # noqa: F401  (registers the structured-config schemas conf/ builds on: every compose needs them)
+
 CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 #: The test encoder: the `cpu` preset's recipe (pooled renders, procedural backgrounds, BatchNorm, the
@@ -29,8 +31,6 @@ def compose(config_name: str, overrides: list[str], hydra_config: bool = False):
     """Compose ``conf/<config_name>.yaml`` with overrides (Hydra's compose API, no run folder)."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
-
-    import trainers  # noqa: F401  (registers the structured-config schemas conf/ builds on)
 
     with initialize_config_dir(CONF_DIR, version_base="1.3"):
         return hydra_compose(config_name, overrides=overrides, return_hydra_config=hydra_config)

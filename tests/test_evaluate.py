@@ -330,8 +330,19 @@ def test_protocol_files_and_results_names(tmp_path):
         check_bop_results_csv(tmp_path / "rbpf_rgb_synth-test.csv")
 
 
+def _has(module: str) -> bool:
+    import importlib.util
+
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("launcher", ["joblib", "submitit_local"])
+@pytest.mark.parametrize("launcher", ["joblib", pytest.param("submitit_local", marks=pytest.mark.skipif(
+    not _has("hydra_plugins.hydra_submitit_launcher"),
+    reason="the SLURM launcher is the optional extra: pip install -e '.[slurm]'"))])
 def test_shards_on_a_launcher_then_collect_give_the_sequential_table(bench, full_run, launcher):
     """Scale-out as the README gives it: a multirun of shards on a Hydra launcher (joblib on one machine;
     submitit's local executor runs the very code path of ``hydra/launcher=submitit_slurm``), then collect."""
@@ -339,9 +350,6 @@ def test_shards_on_a_launcher_then_collect_give_the_sequential_table(bench, full
     import sys
     from pathlib import Path
 
-    if launcher.startswith("submitit"):
-        pytest.importorskip("hydra_plugins.hydra_submitit_launcher",
-                            reason="the SLURM launcher is the optional extra: pip install -e '.[slurm]'")
     root = Path(__file__).resolve().parents[1]
     out = bench["out"] / f"sharded_{launcher}"
     common = ["preset=smoke", "filter=rgbd", f"dataset.root={bench['root']}", "dataset.name=synth",

@@ -218,3 +218,25 @@ def test_three_state_sized_buffers_and_no_estimate_mid_step(match_dtype):
         sums = f.state.unique.sum(1)
         assert torch.allclose(sums, torch.ones_like(sums), rtol=1e-5)
         f.estimate()
+
+
+def test_an_update_that_fails_midway_drops_the_state_and_the_next_box_restarts():
+    """rgbd on a frame without depth fails inside update(), after the distributions' buffer was spent: the
+    filter forgets its particles (no stale "call resample()" later) and the next box re-initialises it."""
+    from rbpf.objects import default_object
+    try:
+        from rbpf.render import Renderer
+        renderer = Renderer(16, 16)
+    except RuntimeError as exc:
+        pytest.skip(f"no offscreen OpenGL here: {exc}")
+    ae, cb = _parts()
+    cfg = FilterConfig(variant="rgbd", num_particles=6, init_hypotheses=6, depth_size=16, lost_threshold=-1.0)
+    f = PoseRBPF(cfg, ae, cb, depth_renderer=MeshDepthRenderer(renderer, default_object()))
+    with_depth, without = _frames(3, depth=True), _frames(1)
+    f.step(with_depth[0], BOX)
+    with pytest.raises(ValueError):
+        f.step(without[0])
+    assert f.state is None and f.step(with_depth[1]) is None  # no box: nothing to report, no stale error
+    est = f.step(with_depth[1], BOX)
+    assert est.diagnostics["initialized"] and f.step(with_depth[2]) is not None
+    renderer.close()

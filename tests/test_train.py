@@ -176,6 +176,9 @@ def test_each_job_of_a_training_sweep_has_its_own_models_folder():
         base / "data.augment.reshift=true,trainer=gpu"
     assert job_models_dir(base, ["model.channels=[8,16,16,32]", "data.backgrounds.folder=/data/voc/JPEG"]) == \
         base / "data.backgrounds.folder=_data_voc_JPEG,model.channels=[8,16,16,32]"
+    # another field of the object changes the weights; quotes, spaces and interpolations never reach the name
+    assert job_models_dir(base, ["object=fuze", "object.recentre=false"]) == base / "object.recentre=false"
+    assert job_models_dir(base, ["name='a b'", "seed=${x}"]) == base / "name=_a_b_,seed=__x_"
     long = job_models_dir(base, [f"loss.code_zoom=[0.{i},0.9]" for i in range(30)]).name
     assert len(long) == 113 and long.startswith("loss.code_zoom=[0.0,0.9]")
 
@@ -190,6 +193,17 @@ def test_a_sweep_over_a_training_key_keeps_every_job_s_encoder(tmp_path):
     assert [f.name.split("optim.lr=")[1].split(",")[0] for f in folders] == ["0.001", "0.002"]
     keys = {json.loads((f / "metrics.json").read_text())["train_key"] for f in folders}
     assert len(keys) == 2 and all((f / "encoder.pt").is_file() for f in folders)
+    # each job's manifest fingerprints the config Hydra saved (its own models folder is set after), so
+    # trainers.compare does not take the jobs for stale
+    from omegaconf import OmegaConf
+
+    from trainers.jobs import MANIFEST, config_hash
+
+    manifests = sorted((tmp_path / "sweep").rglob(MANIFEST))
+    assert len(manifests) == 2
+    for manifest in manifests:
+        saved = OmegaConf.load(manifest.parent / ".hydra" / "config.yaml")
+        assert json.loads(manifest.read_text())["config_hash"] == config_hash(saved)
 
 
 def test_hyper_parameters_are_plain_python_so_checkpoints_load_weights_only():

@@ -174,7 +174,9 @@ def track_job(cfg: DictConfig, run_dir: str | Path) -> dict:
     obj = build_object(cfg.object)  # the tracker's model (T-LESS: models_cad)
     d = cfg.dataset
     eval_obj = bop_object(d.root, job.obj_id, models=d.eval_models, missing_texture="uniform")  # scoring model
-    points = model_points(d.root, job.obj_id, models=d.eval_models)  # ADD / ADD-S over every vertex, as BOP
+    # ADD / ADD-S over every vertex of the evaluation model, as bop_toolkit (its ``models_eval`` when the dataset has one)
+    points = model_points(d.root, job.obj_id, models="models_eval" if (Path(d.root) / "models_eval").is_dir()
+                          else d.eval_models)
     encoder, codebook = load_models(cfg, obj, str(cfg.filter.device))
     scored = scored_frames(cfg)
     with_vsd = vsd_enabled(cfg)

@@ -24,6 +24,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import sys
 import time
 import shutil
@@ -82,9 +83,11 @@ def train_key(cfg: DictConfig, obj, with_max_steps: bool = True) -> str:
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
 
 
-#: Override groups that choose the object or where results go, not the weights: left out of a sweep job's folder.
-_PLACE_KEYS = ("object", "preset", "preset_name", "paths", "hydra", "reuse", "resume", "ckpt_path", "threads",
-               "logger", "callbacks", "name")
+#: Overrides that choose the object or where results go, not the weights: left out of a sweep job's folder
+#: (an override of another ``object.<field>``, e.g. ``object.recentre``, changes the weights and stays in).
+_PLACE_KEYS = ("object", "object.obj_id", "object.name")
+_PLACE_GROUPS = ("preset", "preset_name", "paths", "hydra", "reuse", "resume", "ckpt_path", "threads", "logger",
+                 "callbacks")
 #: The files of a trained model in ``paths.models``.
 _MODEL_FILES = ("encoder.pt", "codebook.pt", "metrics.json", "lookup.json")
 
@@ -97,13 +100,14 @@ def job_models_dir(models: str | Path, overrides: Sequence[str]) -> Path:
 
     Shape: overrides as Hydra lists them (``key=value``, ``+key=value``, ``group/option=value``)
     """
-    def group(o: str) -> str:
-        return o.lstrip("+~").split("=", 1)[0].split(".", 1)[0].split("/", 1)[0]
+    def placed(o: str) -> bool:
+        key = o.lstrip("+~").split("=", 1)[0]
+        return key in _PLACE_KEYS or key.split(".", 1)[0].split("/", 1)[0] in _PLACE_GROUPS
 
-    kept = sorted(o.lstrip("+~") for o in overrides if group(o) not in _PLACE_KEYS)
+    kept = sorted(o.lstrip("+~") for o in overrides if not placed(o))
     if not kept:
         return Path(models)
-    name = ",".join(kept).replace("/", "_")
+    name = re.sub(r"[^A-Za-z0-9._=,+\-\[\]]", "_", ",".join(kept))  # no '/', quotes, spaces or '${'
     if len(name) > 120:
         name = name[:100] + "-" + hashlib.sha256(name.encode()).hexdigest()[:12]
     return Path(models) / name
@@ -118,7 +122,7 @@ def archive_replaced(models: Path, key: str) -> Path | None:
         return None
     try:
         old = str(load_autoencoder(path).extra.get("train_key") or "unkeyed")
-    except ValueError:  # unreadable: kept all the same, under that name
+    except Exception:  # unreadable (any way a file can be broken): kept all the same, under that name
         old = "unreadable"
     if old == key:
         return None
@@ -312,11 +316,12 @@ def _with_current_lookup(cfg: DictConfig, obj, view: CanonicalView, reused: dict
     book = Codebook.load(reused["codebook"])
     if lookup_is_current(book, obj):
         return reused
-    log.info("lookup of %s was measured under another symmetry of %s: measuring it again", reused["codebook"],
-             obj.name)
+    log.info("lookup of %s was measured under another symmetry of %s (or before symmetries were recorded): "
+             "measuring it again", reused["codebook"], obj.name)
     pr, _ = pair_renderer(cfg, obj, view)
     try:
-        lookup = evaluate_and_save(cfg, obj, view, load_autoencoder(reused["encoder"]), book, pr)
+        with models_lock(Path(cfg.paths.models)):
+            lookup = evaluate_and_save(cfg, obj, view, load_autoencoder(reused["encoder"]), book, pr)
     finally:
         pr.renderer.close()
     reused = reused | {"lookup": lookup, "spread": lookup["spread"]}
@@ -405,9 +410,18 @@ def _export(cfg: DictConfig, obj, view: CanonicalView, module: AAEModule, run_di
 @hydra.main(config_path="../conf", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     hc = HydraConfig.get()
-    if hc.mode == RunMode.MULTIRUN and not any(o.lstrip("+~").startswith("paths.models=") for o in hc.overrides.task):
-        cfg.paths.models = str(job_models_dir(cfg.paths.models, hc.overrides.task))
-    code, metrics = run_task("train", train, cfg, hc.runtime.output_dir, hc.mode == RunMode.MULTIRUN)
+    multirun = hc.mode == RunMode.MULTIRUN
+    overrides = list(hc.overrides.task)
+
+    def job(cfg: DictConfig, run_dir: Path) -> dict:
+        # after run_task fingerprinted the config as Hydra saved it: a sweep job's own models folder
+        if multirun and not any(o.lstrip("+~").startswith("paths.models=") for o in overrides):
+            folder = job_models_dir(cfg.paths.models, overrides)
+            if folder != Path(cfg.paths.models):
+                cfg.paths.models = str(folder)
+        return train(cfg, run_dir)
+
+    code, metrics = run_task("train", job, cfg, hc.runtime.output_dir, multirun)
     if metrics is None:
         if code:
             sys.exit(code)

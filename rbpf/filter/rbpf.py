@@ -316,7 +316,7 @@ class PoseRBPF:
         lik, _, _, top = rotation_likelihood(sims, cfg.similarity_sigma)  # keeps the raw sims for below
         scores = self._times_models(translation_likelihood(lik).double(), frame, boxes, best_bins, K, t0, hypotheses)
         best = int(scores.argmax())
-        dist = self.state.distributions if self.state is not None else self._distributions
+        dist = self._distributions  # the state's buffer (it rotates with resampling)
         if self.codebook.boxes is None:  # no view boxes: the diameter rule is no better than the hypotheses
             dist[0] = lik[best] / lik[best].sum()
             self._start(hypotheses[best])
@@ -348,7 +348,7 @@ class PoseRBPF:
     def _start(self, t: Tensor) -> None:
         """All particles at ``t`` sharing distribution row 0 (already written), equal weights."""
         n = self.config.num_particles
-        dist = self.state.distributions if self.state is not None else self._distributions
+        dist = self._distributions
         self._mid_step, self._mass, self._prior_index = False, None, None
         self.state = ParticleState(t.expand(n, 3).clone(), torch.full((n,), 1.0 / n, device=self.device),
                                    dist, torch.zeros(n, dtype=torch.long, device=self.device), 1, t.clone(), t.clone())
@@ -400,37 +400,41 @@ class PoseRBPF:
         # standardised similarities z = s / (σ√2) straight from the matmul (the scale rides on the N queries)
         k = 1.0 / (cfg.similarity_sigma * math.sqrt(2.0))
         query = torch.nn.functional.normalize(codes.float(), dim=-1).mul_(k).to(self.match_dtype)
-        n, m = st.num_particles, self.grid.size
+        n, bins = st.num_particles, self.grid.size
         lik = self._likelihood[:n]
         # the distributions are blurred into the priors: their buffer holds the similarities, then the posterior
         scratch = st.distributions
         self._mid_step = True
-        sims = lik if self.match_dtype == torch.float32 else \
-            scratch.view(self.match_dtype).view(-1)[: n * m].view(n, m)
-        torch.matmul(query, self.codebook.codes_as(self.match_dtype, self.device), out=sims)
-        if sims is not lik:
-            lik.copy_(sims)
-        t0 = self._tick("match", t0)
-        top_z = lik.amax(dim=1).max()
-        top = top_z / k
-        best_bin = lik.argmax(dim=1) if any(m.needs_best_bins for m in self.models) else None
-        gaussian_likelihood_(lik, top_z)
-        rows = self._prior_rows
-        _, mass = rotation_posterior(lik, self._prior[:rows], self._prior_index, scratch[:n])
-        log_w = torch.log(mass.double())
-        t0 = self._tick("likelihood", t0)
-        for m in self.models:  # rgbd: × the depth likelihood
-            extra = m.likelihood(self, frame, boxes, best_bin, K, t0)
-            if extra is not None:
-                log_w = log_w + torch.log(extra.double())
-        if not cfg.resample_every_frame:
-            log_w = log_w + torch.log(st.weights.double())
-        st.weights = torch.softmax(log_w, 0).float()
-        self._mass = mass
-        self._prior_index = None
-        self.lost = bool(top < self.lost_threshold)
-        self._diag = {"ess": float(effective_sample_size(st.weights)), "max_similarity": float(top),
-                      "initialized": False}
+        try:
+            sims = lik if self.match_dtype == torch.float32 else \
+                scratch.view(self.match_dtype).view(-1)[: n * bins].view(n, bins)
+            torch.matmul(query, self.codebook.codes_as(self.match_dtype, self.device), out=sims)
+            if sims is not lik:
+                lik.copy_(sims)
+            t0 = self._tick("match", t0)
+            top_z = lik.amax(dim=1).max()
+            top = top_z / k
+            best_bin = lik.argmax(dim=1) if any(m.needs_best_bins for m in self.models) else None
+            gaussian_likelihood_(lik, top_z)
+            rows = self._prior_rows
+            _, mass = rotation_posterior(lik, self._prior[:rows], self._prior_index, scratch[:n])
+            log_w = torch.log(mass.double())
+            t0 = self._tick("likelihood", t0)
+            for m in self.models:  # rgbd: × the depth likelihood
+                extra = m.likelihood(self, frame, boxes, best_bin, K, t0)
+                if extra is not None:
+                    log_w = log_w + torch.log(extra.double())
+            if not cfg.resample_every_frame:
+                log_w = log_w + torch.log(st.weights.double())
+            st.weights = torch.softmax(log_w, 0).float()
+            self._mass = mass
+            self._prior_index = None
+            self.lost = bool(top < self.lost_threshold)
+            self._diag = {"ess": float(effective_sample_size(st.weights)), "max_similarity": float(top),
+                          "initialized": False}
+        except BaseException:  # the distributions' buffer is spent: drop the state, the next box re-initialises
+            self._drop_state()
+            raise
 
     @torch.no_grad()
     def resample(self) -> bool:
@@ -451,6 +455,7 @@ class PoseRBPF:
             rows = self._likelihood[:u]  # free again: the ancestors' posteriors go there, and it takes over
             torch.gather(post, 0, unique[:, None].expand(rows.shape), out=rows).div_(mass[unique, None])
             st.distributions, self._likelihood = self._likelihood, post
+            self._distributions = st.distributions
             st.translations = st.translations[idx]
             st.weights = torch.full((n,), 1.0 / n, device=self.device)
             st.index, st.num_unique = inverse, u
@@ -512,6 +517,11 @@ class PoseRBPF:
             return None
         K = frame.intrinsics.tensor(torch.float32, self.device)
         return roi_boxes(self.state.translations, K, self.view.z0, self.view.size, self.view.focal).cpu().numpy()
+
+    def _drop_state(self) -> None:
+        """Forget the particles (an update that failed midway spent the distributions' buffer): the filter is
+        as before its first box, and the next box re-initialises it."""
+        self.state, self._mid_step, self._mass, self._prior_index, self.lost = None, False, None, None, True
 
     def _require(self, readable: bool = False) -> ParticleState:
         """The state; ``readable``: its distributions too (not between ``update`` and ``resample``)."""
