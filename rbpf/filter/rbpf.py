@@ -194,7 +194,9 @@ class PoseRBPF:
     (free in ``predict``); the bfloat16 similarities and then the unnormalised posterior take the distributions'
     buffer (free from ``update``, once blurred into the priors, until ``resample``), and resampling gathers the
     new distributions into the likelihood buffer, which then swaps with it. So between ``update`` and
-    ``resample`` the distributions are not readable (``estimate`` refuses).
+    ``resample`` the distributions are not readable (``predict`` and ``estimate`` refuse), and an ``update``
+    that fails midway (e.g. ``rgbd`` on a frame without depth) drops the particles: the next box
+    re-initialises the filter.
 
     Note: turns on ``torch.set_flush_denormal(True)`` (process-wide): products of tiny probabilities would
     otherwise run through the CPU's slow denormal path (several times slower blur and update).
