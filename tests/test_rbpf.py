@@ -115,7 +115,8 @@ def test_plusplus_and_resampling_every_frame_off():
     assert torch.allclose(f.state.unique.sum(1), torch.ones(10), rtol=1e-5)
 
 
-def test_rgbd_runs_with_the_mesh_renderer():
+def _rgbd_filter():
+    """A 6-particle rgbd filter on the default object's mesh, and its renderer (skips without offscreen GL)."""
     from rbpf.objects import default_object
     try:
         from rbpf.render import Renderer
@@ -124,7 +125,11 @@ def test_rgbd_runs_with_the_mesh_renderer():
         pytest.skip(f"no offscreen OpenGL here: {exc}")
     ae, cb = _parts()
     cfg = FilterConfig(variant="rgbd", num_particles=6, init_hypotheses=6, depth_size=16, lost_threshold=-1.0)
-    f = PoseRBPF(cfg, ae, cb, depth_renderer=MeshDepthRenderer(renderer, default_object()))
+    return PoseRBPF(cfg, ae, cb, depth_renderer=MeshDepthRenderer(renderer, default_object())), renderer
+
+
+def test_rgbd_runs_with_the_mesh_renderer():
+    f, renderer = _rgbd_filter()
     frames = _frames(2, depth=True)
     f.step(frames[0], BOX)
     est = f.step(frames[1])
@@ -223,15 +228,7 @@ def test_three_state_sized_buffers_and_no_estimate_mid_step(match_dtype):
 def test_an_update_that_fails_midway_drops_the_state_and_the_next_box_restarts():
     """rgbd on a frame without depth fails inside update(), after the distributions' buffer was spent: the
     filter forgets its particles (no stale "call resample()" later) and the next box re-initialises it."""
-    from rbpf.objects import default_object
-    try:
-        from rbpf.render import Renderer
-        renderer = Renderer(16, 16)
-    except RuntimeError as exc:
-        pytest.skip(f"no offscreen OpenGL here: {exc}")
-    ae, cb = _parts()
-    cfg = FilterConfig(variant="rgbd", num_particles=6, init_hypotheses=6, depth_size=16, lost_threshold=-1.0)
-    f = PoseRBPF(cfg, ae, cb, depth_renderer=MeshDepthRenderer(renderer, default_object()))
+    f, renderer = _rgbd_filter()
     with_depth, without = _frames(3, depth=True), _frames(1)
     f.step(with_depth[0], BOX)
     with pytest.raises(ValueError):
