@@ -9,6 +9,7 @@ naming the key.
 
     conf/filter/rgb.yaml:        defaults: [/schema/filter@_here_, _self_]      → FilterConfig (+ the plusplus ``source``)
     conf/data/synthetic.yaml:    defaults: [/schema/synthetic@_here_, _self_]   → SequenceConfig
+    conf/data/synthetic_easy.yaml, _hard.yaml: /schema/synthetic_<name>     → SequenceConfig.from_preset(name)
     conf/data/render_ae.yaml:    defaults: [/schema/augment@augment, _self_]    → its augment node: AugmentConfig
 
 ``rbpf/`` never imports Hydra: the schemas are made here, from the dataclasses' fields, at import time of
@@ -65,22 +66,29 @@ def schema_of(cls, extra: tuple = (), target: str | None = None) -> type:
     return dataclasses.make_dataclass(f"{cls.__name__}Schema", specs + list(extra))
 
 
-def _schemas() -> dict[tuple[str, str], type]:
+def _schemas() -> dict[tuple[str, str], Any]:
     from datamodules.render_ae import AugmentConfig
-    from datamodules.synthetic import SequenceConfig
+    from datamodules.synthetic import PRESETS, SequenceConfig
     from rbpf.filter import FilterConfig
 
     # PoseRBPF++'s pose source rides in the filter node (conf/filter/plusplus.yaml); trainers.track splits it off
     source = ("source", Optional[Any], None)
-    return {
+    synthetic = schema_of(SequenceConfig, target="datamodules.synthetic.SequenceConfig")
+    out: dict[tuple[str, str], Any] = {
         ("schema", "filter"): schema_of(FilterConfig, extra=(source,)),
-        ("schema", "synthetic"): schema_of(SequenceConfig, target="datamodules.synthetic.SequenceConfig"),
+        ("schema", "synthetic"): synthetic,
         ("schema", "augment"): schema_of(AugmentConfig),
     }
+    # the difficulty presets (conf/data/synthetic_<name>.yaml): SequenceConfig.from_preset, the one copy of them
+    for name in PRESETS:
+        if name != "medium":
+            values = dataclasses.asdict(SequenceConfig.from_preset(name))
+            out[("schema", f"synthetic_{name}")] = synthetic(**{k: _plain(v) for k, v in values.items()})
+    return out
 
 
-#: (group, name) → schema, filled by :func:`register`.
-SCHEMAS: dict[tuple[str, str], type] = {}
+#: (group, name) → schema (a dataclass, or an instance of one for a preset), filled by :func:`register`.
+SCHEMAS: dict[tuple[str, str], Any] = {}
 
 
 def register() -> None:

@@ -1,10 +1,7 @@
-# Easy synthetic sequence: slow, no occluders, little depth noise (= PRESETS["easy"] in datamodules/synthetic.py).
+# Easy synthetic sequence: slow, no occluders, little depth noise.
+# Its values are datamodules.synthetic.PRESETS["easy"], the one copy of them (/schema/synthetic_easy, made by
+# trainers.schemas from SequenceConfig.from_preset("easy")); override any field on top, e.g. data.n_frames=90.
 defaults:
-  - synthetic
+  - /schema/synthetic_easy@_here_
   - _self_
-speed_max: 0.1
-angular_speed_max_deg: 40.0
-n_occluders: 0
-full_occlusion: []
-depth_noise_std: 0.001
-depth_dropout: 0.01
+seed: ${seed}
