@@ -21,6 +21,7 @@ starts from 30°-support distributions, as a few frames into tracking, where the
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import time
@@ -288,8 +289,6 @@ def merge_report(report: dict, out: Path, keep: tuple[str, ...]) -> dict:
     only what it measured; a missing or unreadable file keeps nothing)."""
     if not keep or not out.is_file():
         return report
-    import json
-
     try:
         old = json.loads(out.read_text())
     except (OSError, ValueError) as e:

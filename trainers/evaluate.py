@@ -173,13 +173,14 @@ def track_job(cfg: DictConfig, run_dir: str | Path) -> dict:
     torch.manual_seed(int(cfg.seed))
     obj = build_object(cfg.object)  # the tracker's model (T-LESS: models_cad)
     d = cfg.dataset
-    eval_obj = bop_object(d.root, job.obj_id, models=d.eval_models, missing_texture="uniform")  # scoring model
+    with_vsd = vsd_enabled(cfg)
     # ADD / ADD-S over every vertex of the evaluation model, as bop_toolkit (its ``models_eval`` when the dataset has one)
     points = model_points(d.root, job.obj_id, models="models_eval" if (Path(d.root) / "models_eval").is_dir()
                           else d.eval_models)
+    # the renderable scoring model only where VSD renders it (loading samples points and a hull: not for nothing)
+    eval_obj = bop_object(d.root, job.obj_id, models=d.eval_models, missing_texture="uniform") if with_vsd else None
     encoder, codebook = load_models(cfg, obj, str(cfg.filter.device))
     scored = scored_frames(cfg)
-    with_vsd = vsd_enabled(cfg)
     offset = obj.origin_offset
     seq = BopSequence(d.root, d.split, job.scene_id, obj_id=job.obj_id, load_depth=bool(d.load_depth),
                       box=str(cfg.boxes.kind), origin_offset=[float(v) for v in offset] if offset.any() else None)
@@ -230,7 +231,7 @@ def _split(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _score(job: Job, truth: dict, estimates: list, eval_obj, points: np.ndarray, with_vsd: bool, cfg: DictConfig,
            renderer_fn) -> list[dict]:
     """One row per scored ground-truth instance: ADD / ADD-S over the model's vertices ``points`` (inf without an
-    estimate), VSD error against ``eval_obj``'s rendered depth (1 without)."""
+    estimate), VSD error against ``eval_obj``'s rendered depth (1 without; ``eval_obj`` None without VSD)."""
     rows = []
     for im_id in sorted(truth):
         gts, visib, depth, K = truth[im_id]

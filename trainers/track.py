@@ -178,12 +178,12 @@ def build_tracker(cfg: DictConfig, encoder, codebook, obj, obj_id: int, renderer
         if source is None or source.get("kind") not in _SOURCE_KINDS:
             raise TrackError(f"filter.source.kind must be one of {_SOURCE_KINDS} for variant plusplus, "
                              f"got {None if source is None else source.get('kind')!r}")
-        config = FilterConfig.from_dict(values)
         if source["kind"] == "noisy_gt":
             pose_source = NoisyGroundTruthSource(obj_id, source["rotation_noise_deg"], source["translation_noise"],
                                                  source["dropout"], source["seed"])
-        else:
-            pose_source = SingleFrameSource(encoder, codebook, config.box_fill, config.bf16_encoder, config.device)
+        else:  # cfg.filter holds every FilterConfig field (its schema); build_tracker checks them below
+            pose_source = SingleFrameSource(encoder, codebook, values["box_fill"], values["bf16_encoder"],
+                                            values["device"])
     return _build_tracker(values, encoder, codebook, obj, renderer_fn, pose_source)
 
 
