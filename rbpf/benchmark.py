@@ -1,10 +1,11 @@
 """Frame-rate benchmark of the particle filter: ``python -m rbpf.benchmark [--quick]``.
 
 Times every stage (crop, encode, match, likelihood, blur, resample, estimate, depth render) and the frame
-rate for 50/100/200/400 particles, RGB and RGB-D, fp32 vs bf16, at the full 5° grid and the full 128²
+rate for 50/100/200/400 particles, RGB and RGB-D, fp32 vs bf16 (bf16 only on a device that computes it
+natively: :mod:`rbpf.precision`), at the full 5° grid and the full 128²
 auto-encoder, plus the ``cpu`` preset (64² network with channels (64, 128, 128, 256), 10° grid) at 100
-particles, and the encoder's floor (the encoder alone on N RoIs, in TFLOP/s, next to a bf16 GEMM on the same
-machine). Weights and codebook are random (timing only: costs do not depend on the values, except that
+particles, and the encoder's floor (the encoder alone on N RoIs, in TFLOP/s, next to a GEMM of the same
+precision on the same machine). Weights and codebook are random (timing only: costs do not depend on the values, except that
 random weights keep nearly all particles distinct after resampling and their distributions nonzero at most
 azimuths, the worst case for the blur). The blur is therefore also timed on its own, as the filter calls it,
 for N distributions dense at random (that worst case, ``blur_dense_ms``) and N distributions of realistic
@@ -38,6 +39,7 @@ from rbpf.filter import FilterConfig, FusedEncoder, MeshDepthRenderer, PoseRBPF,
     rotation_prior_blur
 from rbpf.frame import Frame
 from rbpf.io import write_json
+from rbpf.precision import compute_dtype, native_bf16
 from rbpf.rotations import EulerGrid, euler_to_matrix
 from rbpf.tracking import STAGES
 
@@ -51,6 +53,7 @@ def machine() -> dict:
     except (OSError, StopIteration):
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "threads": torch.get_num_threads(),
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(), "native_bf16": native_bf16("cpu"),
             "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None}
 
 
@@ -119,7 +122,9 @@ def run_one(encoder, codebook, n: int, variant: str, bf16: bool, frames: list[Fr
             stage_runs.setdefault(k, []).append(v)
     stages = {k: round(float(np.median(stage_runs[k])) * 1e3, 1) for k in STAGES if k in stage_runs}
     frame_s = float(np.median(walls))
-    return {"setting": setting, "particles": n, "variant": variant, "precision": "bf16" if bf16 else "fp32",
+    used = f._fused.dtype if f._fused is not None else compute_dtype(bf16, device)  # bf16 only where native
+    return {"setting": setting, "particles": n, "variant": variant,
+            "precision": "bf16" if used == torch.bfloat16 else "fp32",
             "stages_ms": stages, "frame_ms": round(frame_s * 1e3, 1), "fps": round(1.0 / frame_s, 2),
             "unique": est.diagnostics["unique"]}
 
@@ -226,8 +231,9 @@ def memory_profile(encoder, codebook, n: int, frames: list[Frame], total: int, d
 
 
 def encoder_floor(encoder: nn.Module, n: int, repeats: int = 3) -> dict:
-    """The encoder alone on ``n`` RoIs (eager bf16 autocast vs :class:`FusedEncoder`), in ms and TFLOP/s,
-    next to a 4096³ bf16 GEMM (the machine's practical matrix-multiply ceiling, measured just before)."""
+    """The encoder alone on ``n`` RoIs (eager autocast vs :class:`FusedEncoder`), in ms and TFLOP/s, next to
+    a 4096³ GEMM (the machine's practical matrix-multiply ceiling, measured just before) — in bf16 where the CPU
+    computes it natively, else in float32 (:func:`rbpf.precision.compute_dtype`)."""
     s = encoder.input_size
     flops, side, c_in = 0.0, s, 3
     for conv in (m for m in encoder.encoder_conv if isinstance(m, nn.Conv2d)):
@@ -235,19 +241,20 @@ def encoder_floor(encoder: nn.Module, n: int, repeats: int = 3) -> dict:
         flops += 2.0 * side * side * conv.out_channels * c_in * conv.kernel_size[0] * conv.kernel_size[1]
         c_in = conv.out_channels
     flops = n * (flops + 2.0 * encoder.encoder_fc.in_features * encoder.encoder_fc.out_features)
-    a = torch.randn(4096, 4096).bfloat16()
+    dtype = compute_dtype(True, "cpu")
+    a = torch.randn(4096, 4096).to(dtype)
     gemm = _median_s(lambda: a @ a, repeats)
     x = torch.rand(n, 3, s, s)
-    fused = FusedEncoder(encoder.to(memory_format=torch.channels_last), torch.bfloat16, n)
+    fused = FusedEncoder(encoder.to(memory_format=torch.channels_last), dtype, n)
 
     def autocast():
-        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
             encoder.encode(x.contiguous(memory_format=torch.channels_last))
 
     eager, fast = _median_s(autocast, repeats), _median_s(lambda: fused(x), repeats)
-    return {"rois": n, "gflop": round(flops / 1e9, 1), "autocast_ms": round(eager * 1e3, 1),
-            "fused_ms": round(fast * 1e3, 1), "fused_tflops": round(flops / fast / 1e12, 3),
-            "gemm_4096_bf16_tflops": round(2 * 4096**3 / gemm / 1e12, 3)}
+    return {"rois": n, "dtype": "bf16" if dtype == torch.bfloat16 else "fp32", "gflop": round(flops / 1e9, 1),
+            "autocast_ms": round(eager * 1e3, 1), "fused_ms": round(fast * 1e3, 1),
+            "fused_tflops": round(flops / fast / 1e12, 3), "gemm_4096_tflops": round(2 * 4096**3 / gemm / 1e12, 3)}
 
 
 def markdown(report: dict) -> str:
@@ -256,9 +263,10 @@ def markdown(report: dict) -> str:
     lines = [f"machine: {m['cpu']}, {m['cores']} cores, torch {m['torch']}, {m['threads']} threads"
              + (f", CUDA {m['cuda']}" if m["cuda"] else "")]
     if fl:
-        lines.append(f"encoder floor ({fl['rois']} RoIs, {fl['gflop']} GFLOP): autocast {fl['autocast_ms']} ms, "
-                     f"fused {fl['fused_ms']} ms = {fl['fused_tflops']} TFLOP/s "
-                     f"(bf16 GEMM on this machine: {fl['gemm_4096_bf16_tflops']} TFLOP/s)")
+        dtype = fl.get("dtype", "bf16")
+        lines.append(f"encoder floor ({fl['rois']} RoIs, {fl['gflop']} GFLOP, {dtype}): autocast "
+                     f"{fl['autocast_ms']} ms, fused {fl['fused_ms']} ms = {fl['fused_tflops']} TFLOP/s ({dtype} GEMM "
+                     f"on this machine: {fl.get('gemm_4096_tflops', fl.get('gemm_4096_bf16_tflops'))} TFLOP/s)")
     head = ["setting", "variant", "N", "precision"] + list(STAGES) + ["frame ms", "fps"]
     lines += ["", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in report["results"]:
@@ -317,6 +325,8 @@ def main(argv=None) -> dict:
     particles = args.particles or ([100] if args.quick else [50, 100, 200, 400])
     timed = args.frames or 3
     variants = ["rgb"] if args.quick else ["rgb", "rgbd"]
+    # fp32 and bf16 where the device computes bf16 natively; elsewhere a bf16 run would be fp32 again
+    precisions = (False, True) if native_bf16(args.device) else (False,)
     torch.manual_seed(0)
     encoder = AutoEncoder(128, (128, 256, 256, 512), 128).eval()
     grid = EulerGrid(5.0)
@@ -369,14 +379,14 @@ def main(argv=None) -> dict:
                           f"new {d['new_batched_ms']} ms ({d['speedup']}x)", flush=True)
         frames = _frames(timed + 2, variant == "rgbd")
         for n in particles:
-            for bf16 in (False, True):
+            for bf16 in precisions:
                 record(run_one(encoder, codebook, n, variant, bf16, frames, args.device, depth_renderer))
             if variant == "rgbd":  # the same frame with the old per-RoI depth render, for comparison
                 record(run_one(encoder, codebook, n, variant, True, frames, args.device,
                                MeshDepthRenderer(renderer, default_object(), batched=False), setting="full-loop"))
     # the cpu preset: 64² network (64, 128, 128, 256), code 128, 10° grid
     frames = _frames(timed + 2, False)
-    for bf16 in (False, True) if not args.memory_only else ():
+    for bf16 in precisions if not args.memory_only else ():
         record(run_one(small, small_book, 100, "rgb", bf16, frames, args.device, setting="cpu"))
     # the full settings again with distributions of realistic support (30° around their modes, as a few frames
     # into tracking): what the support-windowed blur saves in a frame

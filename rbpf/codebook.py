@@ -24,6 +24,7 @@ from torch import Tensor
 from rbpf.camera import Intrinsics
 from rbpf.io import load_torch, save_torch
 from rbpf.metrics import rotation_error_sym
+from rbpf.precision import compute_dtype
 from rbpf.rotations import EulerGrid
 
 __all__ = [
@@ -126,13 +127,15 @@ def to_tensor_images(color: np.ndarray) -> Tensor:
 
 @torch.no_grad()
 def encode_images(encoder, images: Tensor, device="cpu", autocast: bool = True) -> Tensor:
-    """Raw codes of images (channels_last; bf16 autocast when ``autocast``) as float32 on ``device``.
+    """Raw codes of images (channels_last; bf16 autocast when ``autocast`` and ``device`` computes bf16 natively,
+    see :func:`rbpf.precision.compute_dtype`) as float32 on ``device``.
 
     Shape: images (B, 3, S, S) in [0, 1] → (B, D)
     """
     device = torch.device(device)
     x = images.to(device).contiguous(memory_format=torch.channels_last)
-    with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
+    with torch.autocast(device.type, dtype=torch.bfloat16,
+                        enabled=compute_dtype(autocast, device) == torch.bfloat16):
         return encoder.encode(x).float()
 
 

@@ -4,6 +4,7 @@ so the tracking tests are reproducible on a fresh clone (they never read outputs
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -14,7 +15,9 @@ CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 #: The test encoder: the `cpu` preset's recipe (pooled renders, procedural backgrounds, BatchNorm, the
 #: code-consistency loss, cosine schedule) for 900 of its 2,400 steps and on the 15° grid, evaluated on 100
-#: held-out views (which also calibrates its failure threshold): ~4 minutes on 2 idle cores.
+#: held-out views (which also calibrates its failure threshold): ~4 minutes on 2 idle cores with AMX bf16,
+#: ~14.5 minutes in float32 on an AVX2-only CPU. ``RBPF_TEST_MODELS=<folder>`` keeps it between sessions (a
+#: developer's shortcut: the folder is reused while its train key matches; CI trains it afresh).
 TRAIN_OVERRIDES = ["object=default", "preset=cpu", "trainer.max_steps=900", "trainer.val_check_interval=900",
                    "trainer.enable_progress_bar=false", "codebook.grid_step_deg=15", "codebook.eval_n=100",
                    "resume=false", "reuse=false"]
@@ -41,8 +44,10 @@ def trained_models(tmp_path_factory) -> Path:
     """Folder with ``encoder.pt`` + ``codebook.pt`` of the default object, trained here by trainers.train."""
     from trainers.train import train
 
-    root = tmp_path_factory.mktemp("models")
-    cfg = compose("train", TRAIN_OVERRIDES + [f"paths.models={root / 'models'}", f"paths.bench={root / 'bench'}"])
+    cache = os.environ.get("RBPF_TEST_MODELS")  # opt-in: a folder kept between sessions, reused by train key
+    root = Path(cache) if cache else tmp_path_factory.mktemp("models")
+    overrides = [o for o in TRAIN_OVERRIDES if not (cache and o == "reuse=false")] + (["reuse=true"] if cache else [])
+    cfg = compose("train", overrides + [f"paths.models={root / 'models'}", f"paths.bench={root / 'bench'}"])
     train(cfg, root / "run")
     models = root / "models"
     assert (models / "encoder.pt").is_file() and (models / "codebook.pt").is_file()

@@ -110,6 +110,7 @@ def test_rotation_posterior_in_place_on_the_likelihood():
 def test_fused_encoder_matches_the_autoencoder():
     from rbpf.autoencoder import AutoEncoder
     from rbpf.filter.observation import FusedEncoder
+    from rbpf.precision import native_bf16
     torch.manual_seed(0)
     ae = AutoEncoder(32, (4, 8, 8, 16), 12).eval()
     if not FusedEncoder.supports(ae, "cpu"):
@@ -119,8 +120,12 @@ def test_fused_encoder_matches_the_autoencoder():
         ref = ae.encode(x)
     exact = FusedEncoder(ae, torch.float32, batch=64)(x)  # packing hint ≠ batch size
     assert exact.dtype == torch.float32 and torch.allclose(exact, ref, atol=1e-5)
-    bf16 = FusedEncoder(ae, torch.bfloat16, batch=5)(x)
-    assert torch.allclose(bf16, ref, atol=2e-2 * float(ref.abs().max()))
+    if native_bf16("cpu"):
+        bf16 = FusedEncoder(ae, torch.bfloat16, batch=5)(x)
+        assert torch.allclose(bf16, ref, atol=2e-2 * float(ref.abs().max()))
+    else:  # an AVX2 CPU: a clear refusal, not oneDNN's error from inside
+        with pytest.raises(ValueError, match="no native bfloat16"):
+            FusedEncoder(ae, torch.bfloat16, batch=5)
     assert not FusedEncoder.supports(torch.nn.Linear(3, 3), "cpu")
     with pytest.raises(ValueError, match="FusedEncoder expects images"):
         FusedEncoder(ae, torch.float32)(torch.rand(2, 3, 16, 16))

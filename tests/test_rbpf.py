@@ -198,31 +198,63 @@ def test_fused_encoder_path_equals_the_plain_encoder_in_fp32():
 
 
 @pytest.mark.parametrize("match_dtype", ["bfloat16", "float32"])
-def test_three_state_sized_buffers_and_no_estimate_mid_step(match_dtype):
-    """The filter holds three (N + 1, M) buffers whose roles rotate within a step; between update() and
-    resample() the distributions' buffer holds the posterior, so estimate() refuses; after resample() every
-    live distribution is normalised again."""
+def test_two_state_sized_buffers_and_no_estimate_mid_step(match_dtype):
+    """The filter holds two (N + 1, M) buffers and a workspace smaller than the two; from predict() to
+    resample() the distributions' buffer is spent (the blur's intermediate, then the posterior), so
+    estimate() and predict() refuse; after resample() every live distribution is normalised again."""
     frames = _frames(5)
     cfg = FilterConfig(num_particles=12, init_hypotheses=10, lost_threshold=-1.0, match_dtype=match_dtype)
     ae, cb = _parts()
     f = PoseRBPF(cfg, ae, cb)
     f.step(frames[0], BOX)
 
-    def big_buffers():
-        found = {id(v): v for v in vars(f).values() if isinstance(v, torch.Tensor) and v.numel() >= 12 * cb.grid.size}
+    def buffers():
+        found = {id(v): v for v in vars(f).values() if isinstance(v, torch.Tensor) and v.numel() >= cb.grid.size
+                 and (v.ndim == 1 or v.shape[-1] == cb.grid.size)}  # not the grid's quaternions, matrices
         found[id(f.state.distributions)] = f.state.distributions
         return found
 
     for fr in frames[1:3]:
         f.predict()
+        for spent in (f.estimate, f.predict):
+            with pytest.raises(RuntimeError, match="call update"):
+                spent()
         f.update(fr)
-        with pytest.raises(RuntimeError, match="call resample"):
+        with pytest.raises(RuntimeError, match="resample"):
             f.estimate()
         f.resample()
-        assert len(big_buffers()) == 3 and all(b.shape == (13, cb.grid.size) for b in big_buffers().values())
+        state_sized = [b for b in buffers().values() if b.shape == (13, cb.grid.size)]
+        assert len(state_sized) == 2 and len(buffers()) == 3
+        assert sum(b.numel() for b in buffers().values()) <= 3 * 13 * cb.grid.size
         sums = f.state.unique.sum(1)
         assert torch.allclose(sums, torch.ones_like(sums), rtol=1e-5)
         f.estimate()
+
+
+@pytest.mark.parametrize("match_dtype", ["bfloat16", "float32"])
+def test_a_small_workspace_and_encoder_batch_give_the_same_track(monkeypatch, match_dtype):
+    """The bfloat16 matmul a slice of bins at a time, the priors gathered a few particles at a time and the
+    RoIs encoded a few at a time give the estimates of one-pass computation (the same values per bin)."""
+    import rbpf.filter.rbpf as module
+
+    frames = _frames(6)
+    ae, cb = _parts()
+
+    def track(chunk, batch):
+        monkeypatch.setattr(module, "_CHUNK_ELEMENTS", chunk)
+        cfg = FilterConfig(num_particles=12, init_hypotheses=10, lost_threshold=-1.0, match_dtype=match_dtype,
+                           encoder_batch=batch)
+        f = PoseRBPF(cfg, ae, cb)
+        out = [f.step(fr, BOX if i == 0 else None) for i, fr in enumerate(frames)]
+        return out, f
+
+    whole, f_whole = track(1 << 30, 64)
+    parts, f_parts = track(3 * cb.grid.size + 7, 5)  # 3 particles or ~6 / 12 bins' slices at a time
+    assert f_parts._work.numel() < 13 * cb.grid.size <= f_whole._work.numel()
+    for a, b in zip(whole, parts):
+        assert torch.allclose(a.R, b.R, atol=1e-5) and torch.allclose(a.t, b.t, atol=1e-6)
+        assert a.diagnostics["max_similarity"] == pytest.approx(b.diagnostics["max_similarity"], abs=1e-5)
+    assert torch.allclose(f_whole.state.unique, f_parts.state.unique, rtol=1e-4, atol=1e-9)
 
 
 def test_an_update_that_fails_midway_drops_the_state_and_the_next_box_restarts():

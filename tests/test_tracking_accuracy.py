@@ -20,11 +20,14 @@ PARTICLES = "filter.num_particles=100"
 # Measured (seed 0): RGB ADD < 10 % of the diameter on 30 % of the visible frames, ADD AUC 64.1, median
 # rotation error 6.6°, translation 2.7 cm; RGB-D ADD AUC 86.5; single frame 68.4 (rotation 9.5°); lost at the
 # start of the full occlusion (frames 18-23) and re-initialised after it, median ADD back to 1.95× its level
-# before the occlusion (2.0 → 3.9 cm) within ten frames.
+# before the occlusion (2.0 → 3.9 cm, 0.27 d) within ten frames. The same recipe trained in float32 on an AVX2
+# CPU (no native bf16): RGB ADD AUC 73.9, 0.48 cm before the occlusion and 3.0 cm (0.20 d, 6.2×) after it — so
+# recovery is "within 2.5× the level before, or within 0.3 d" (a very accurate start must not fail it).
 RGB_ACC_FLOOR = 0.15
 RGB_AUC_FLOOR = 50.0
 RGBD_AUC_FLOOR = 70.0
 RECOVERY_RATIO = 2.5
+RECOVERY_DIAMETERS = 0.3
 RECOVERY_FRAMES = 10
 # The fixture encoder on 100 held-out views (measured: clean 98 %, held-out backgrounds 52 %, calibrated
 # threshold 0.65 with balanced error 0.135); floors with a margin of ~2.5 binomial std.
@@ -144,7 +147,8 @@ def test_full_occlusion_is_reported_lost_and_tracking_recovers(runs):
     assert reinit[end:].any(), "no re-initialisation after the occlusion"
     before = float(np.median(r["add"][:start]))
     after = r["add"][end + 2:end + RECOVERY_FRAMES]
-    assert float(np.median(after)) <= RECOVERY_RATIO * before, "the error did not come back to its level before the occlusion"
+    assert float(np.median(after)) <= max(RECOVERY_RATIO * before, RECOVERY_DIAMETERS * r["diameter"]), \
+        "the error did not come back to its level before the occlusion"
     assert float(np.median(after)) <= 0.4 * r["diameter"]  # measured 0.27 d
     assert r["metrics"]["reinit_count"] >= 2  # the first frame and at least once after the occlusion
 

@@ -46,6 +46,7 @@ from rbpf.autoencoder import load_autoencoder, save_autoencoder, topk_for_size
 from rbpf.codebook import CanonicalView, Codebook, codebook_key, codebook_spread, collapse_warning
 from rbpf.io import load_torch, write_json
 from rbpf.rotations import EulerGrid
+from rbpf.precision import training_precision
 from trainers.autoencoder import AAEModule
 from trainers.jobs import Terminated, build_object, make_loggers, run_task
 
@@ -287,6 +288,8 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     ``paths.models/metrics.json``); ``reused`` tells whether training was skipped."""
     run_dir = Path(run_dir)
     validate(cfg)
+    # bf16 on a CPU that emulates it is 27x slower per step: 32-true there (the key says which was used)
+    cfg.trainer.precision = training_precision(cfg.trainer.precision, cfg.trainer.get("accelerator", "cpu"))
     obj = build_object(cfg.object)
     view = build_view(cfg, obj)
     key = train_key(cfg, obj)

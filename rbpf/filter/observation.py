@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from rbpf.camera import Intrinsics
+from rbpf.precision import native_bf16
 
 __all__ = ["roi_affine", "crop_rois", "image_tensor", "rotation_likelihood", "gaussian_likelihood_",
            "translation_likelihood", "rotation_posterior", "depth_likelihood", "FusedEncoder", "MeshDepthRenderer",
@@ -123,7 +124,8 @@ def translation_likelihood(likelihood: Tensor) -> Tensor:
     return likelihood.sum(dim=1)
 
 
-def rotation_posterior(likelihood: Tensor, prior: Tensor, prior_index: Tensor, out: Tensor):
+def rotation_posterior(likelihood: Tensor, prior: Tensor, prior_index: Tensor, out: Tensor,
+                       workspace: Tensor | None = None):
     """Eq. (rotation update): ``P(R | T^i, Z_1:k) ∝ P(R | T^i, Z_k) · P(R | R_{k-1})`` per bin, and its sum
     ``Σ_R`` — the factor of the translation posterior (the particle's weight).
 
@@ -132,20 +134,31 @@ def rotation_posterior(likelihood: Tensor, prior: Tensor, prior_index: Tensor, o
         prior: the blurred priors of the distinct distributions (normalised rows).
         prior_index: row of ``prior`` that each particle carries.
         out: result buffer ``(N, M)`` (unnormalised posterior; may be ``likelihood`` itself).
+        workspace: with ``out is likelihood``: a float buffer of at least M elements that the priors are
+            gathered into, as many particles at a time as it holds (else one ``(N, M)`` temporary).
 
     Returns:
         ``(posterior, mass)`` with ``mass = posterior.sum(1)`` (> 0: likelihoods have a positive floor).
 
     Shape: likelihood (N, M), prior (U, M), prior_index (N,) → (N, M), (N,)
     """
-    if out is likelihood:
-        out.mul_(prior[prior_index])
-    else:
-        # gather straight into the (reused) result buffer, then multiply in place: no (N, M) temporary.
-        # torch.gather over an expanded index is one parallel loop (index_select copies row by row, which
-        # stalls badly when the CPU is shared)
+    n, m = likelihood.shape
+    # torch.gather over an expanded index is one parallel loop (index_select copies row by row, which stalls
+    # badly when the CPU is shared)
+    if out is not likelihood:  # gather straight into the (reused) result buffer, then multiply in place
         torch.gather(prior, 0, prior_index[:, None].expand(out.shape), out=out)
-        out.mul_(likelihood)
+        return out.mul_(likelihood), out.sum(dim=1)
+    if workspace is None:
+        return out.mul_(prior[prior_index]), out.sum(dim=1)
+    step = workspace.numel() // m
+    if step < 1:
+        raise ValueError(f"rotation_posterior: the workspace holds {workspace.numel()} elements, fewer than one "
+                         f"distribution ({m})")
+    for a in range(0, n, step):
+        b = min(a + step, n)
+        gathered = workspace[: (b - a) * m].view(b - a, m)
+        torch.gather(prior, 0, prior_index[a:b, None].expand(b - a, m), out=gathered)
+        out[a:b].mul_(gathered)
     return out, out.sum(dim=1)
 
 
@@ -193,6 +206,9 @@ class FusedEncoder:
     def __init__(self, encoder, dtype: torch.dtype = torch.bfloat16, batch: int = 100) -> None:
         if not self.supports(encoder, torch.device("cpu")):
             raise ValueError("FusedEncoder needs an AutoEncoder (Conv2d + ReLU encoder) and oneDNN on CPU")
+        if dtype == torch.bfloat16 and not native_bf16("cpu"):
+            raise ValueError("FusedEncoder: this CPU has no native bfloat16 (oneDNN needs AVX-512 or AMX); use "
+                             "float32 (rbpf.precision.compute_dtype picks it)")
         self.dtype, self.size = dtype, int(encoder.input_size)
         self.layers = []
         side = self.size

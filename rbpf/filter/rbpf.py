@@ -37,6 +37,7 @@ from rbpf.filter.resample import effective_sample_size, stratified_resample, sys
 from rbpf.filter.sources import box_depth_range, matched_box_translation
 from rbpf.filter.state import ParticleState
 from rbpf.filter.variants import observation_models
+from rbpf.precision import compute_dtype
 
 
 __all__ = ["FilterConfig", "PoseRBPF", "VARIANTS", "resolve_lost_threshold", "FALLBACK_LOST_THRESHOLD"]
@@ -44,6 +45,9 @@ __all__ = ["FilterConfig", "PoseRBPF", "VARIANTS", "resolve_lost_threshold", "FA
 VARIANTS = ("rgb", "rgbd", "plusplus", "gt_box")
 _RESAMPLERS = {"systematic": systematic_resample, "stratified": stratified_resample}
 _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+#: float32 elements of the filter's workspace (16 MB): the bfloat16 matmul's slice of bins, the posterior's
+#: gathered priors, a slice of particles at a time
+_CHUNK_ELEMENTS = 1 << 22
 
 
 @dataclass
@@ -54,7 +58,7 @@ class FilterConfig:
     ``translation_sigma`` m per axis, ``rotation_sigma_deg``, ``blur_truncate`` in σ); observation
     (``similarity_sigma``, ``bf16_encoder``, ``channels_last``, ``fused_encoder``: on CPU run an
     :class:`~rbpf.autoencoder.AutoEncoder` through :class:`~rbpf.filter.observation.FusedEncoder`,
-    ``match_dtype``); resampling
+    ``encoder_batch``: the most RoIs cropped and encoded at once, ``match_dtype``); resampling
     (``resample_method``, ``resample_every_frame``, ``ess_threshold`` · N); estimate and failure
     (``neighbourhood_deg``, ``lost_threshold`` on the max similarity, None → the object-specific threshold
     calibrated at training time and stored with the codebook); initialisation (``init_hypotheses``;
@@ -78,6 +82,7 @@ class FilterConfig:
     bf16_encoder: bool = True
     channels_last: bool = True
     fused_encoder: bool = True
+    encoder_batch: int = 32
     match_dtype: str = "float32"
     resample_method: str = "systematic"
     resample_every_frame: bool = True
@@ -125,6 +130,7 @@ class FilterConfig:
             (0.0 <= self.plusplus_fraction <= 1.0, "plusplus_fraction must be in [0, 1]"),
             (0.0 <= self.ess_threshold <= 1.0, "ess_threshold must be in [0, 1]"),
             (self.init_hypotheses >= 1 and self.depth_size >= 1, "init_hypotheses and depth_size must be >= 1"),
+            (self.encoder_batch >= 1, "encoder_batch must be >= 1 (RoIs encoded at once)"),
             (0.0 < self.box_fill <= 1.0, "box_fill must be in (0, 1]"),
             (self.neighbourhood_deg > 0, "neighbourhood_deg must be > 0"),
         ]
@@ -189,12 +195,14 @@ class PoseRBPF:
             e.g. :class:`rbpf.filter.observation.MeshDepthRenderer`.
         pose_source: for ``plusplus``: a :class:`rbpf.filter.sources.PoseSource`.
 
-    Memory: three ``(N + 1, M)`` float32 buffers, whatever the variant — the distributions, the blurred priors,
-    and the likelihoods. Within a step their roles rotate: the blur's intermediate is the likelihood buffer
-    (free in ``predict``); the bfloat16 similarities and then the unnormalised posterior take the distributions'
-    buffer (free from ``update``, once blurred into the priors, until ``resample``), and resampling gathers the
-    new distributions into the likelihood buffer, which then swaps with it. So between ``update`` and
-    ``resample`` the distributions are not readable (``predict`` and ``estimate`` refuse), and an ``update``
+    Memory: two ``(N + 1, M)`` float32 buffers, whatever the variant — the distributions and the blurred
+    priors — and a workspace of at most ``_CHUNK_ELEMENTS`` floats. Within a step the distributions' buffer
+    is spent: ``predict`` uses it as the blur's intermediate (its rows are blurred into the priors first), and
+    ``update`` writes the similarities, the likelihoods and then the unnormalised posterior into it (the
+    bfloat16 matmul and the gather of the priors go through the workspace, a slice of bins or of particles at
+    a time); ``resample`` gathers the ancestors' posteriors into the priors' buffer, which then swaps with
+    it. The encoder sees at most ``encoder_batch`` RoIs at once. So from ``predict`` to ``resample`` the
+    distributions are not readable (``predict``, ``estimate`` and ``rotation_summary`` refuse), and a step
     that fails midway (e.g. ``rgbd`` on a frame without depth) drops the particles: the next box
     re-initialises the filter.
 
@@ -210,8 +218,8 @@ class PoseRBPF:
         self.encoder = encoder.to(self.device).eval()
         if config.channels_last:
             self.encoder = self.encoder.to(memory_format=torch.channels_last)
-        self._fused = FusedEncoder(self.encoder, torch.bfloat16 if config.bf16_encoder else torch.float32,
-                                   config.num_particles) \
+        self._fused = FusedEncoder(self.encoder, compute_dtype(config.bf16_encoder, self.device),
+                                   config.encoder_batch) \
             if config.fused_encoder and FusedEncoder.supports(self.encoder, self.device) else None
         self.depth_renderer, self.pose_source = depth_renderer, pose_source
         self.grid, self.view = codebook.grid, codebook.view
@@ -221,18 +229,18 @@ class PoseRBPF:
                                             device=self.device)
         self.quaternions = self.grid.quaternions(torch.float32, self.device)
         self.rotations = self.grid.matrices(torch.float32, self.device)
-        self.match_dtype = _DTYPES[config.match_dtype]
+        self.match_dtype = compute_dtype(_DTYPES[config.match_dtype] == torch.bfloat16, self.device)
         n, m = config.num_particles, self.grid.size
         f32 = dict(dtype=torch.float32, device=self.device)
-        self._likelihood = torch.empty(n + 1, m, **f32)
-        self._prior = torch.empty(n + 1, m, **f32)
         self._distributions = torch.empty(n + 1, m, **f32)
+        self._prior = torch.empty(n + 1, m, **f32)
+        self._work = torch.empty(max(m, min((n + 1) * m, _CHUNK_ELEMENTS)), **f32)  # see "Memory" above
         self.state: ParticleState | None = None
         self.lost = False
         self._prior_index: Tensor | None = None
         self._prior_rows = 0
         self._mass: Tensor | None = None
-        self._mid_step = False  # between update() and resample(): the distributions' buffer holds the posterior
+        self._mid_step = False  # from predict() to resample(): the distributions' buffer is spent
         self._previous_R: Tensor | None = None
         self._diag: dict = {}
         self._timings: dict = {}
@@ -249,15 +257,41 @@ class PoseRBPF:
         return torch.randn(*shape, generator=self.generator).to(self.device)
 
     def _codes(self, image: Tensor, translations: Tensor, K: Tensor, t0: float) -> tuple[Tensor, Tensor, float]:
+        """RoIs of ``translations`` cropped and encoded, ``encoder_batch`` at a time (bounds the activations'
+        memory); the crop and encode times are summed over the batches."""
         view = self.view
         boxes = roi_boxes(translations, K, view.z0, view.size, view.focal)
-        rois = crop_rois(image, boxes, view.size)
         t0 = self._tick("crop", t0)
-        if self._fused is not None:
-            codes = self._fused(rois)
-        else:
-            codes = encode_images(self.encoder, rois, self.device, autocast=self.config.bf16_encoder)
-        return codes, boxes, self._tick("encode", t0)
+        codes = []
+        for part in boxes.split(self.config.encoder_batch):
+            rois = crop_rois(image, part, view.size)
+            t0 = self._tick("crop", t0)
+            if self._fused is not None:
+                codes.append(self._fused(rois))
+            else:
+                codes.append(encode_images(self.encoder, rois, self.device, autocast=self.config.bf16_encoder))
+            del rois
+            t0 = self._tick("encode", t0)
+        return (codes[0] if len(codes) == 1 else torch.cat(codes)), boxes, t0
+
+    def _similarities(self, query: Tensor, out: Tensor) -> Tensor:
+        """``out ← query @ codes`` (float32) in ``match_dtype``: a bfloat16 matmul goes through the workspace,
+        a slice of bins at a time (each slice is then widened into ``out``: the same values as one matmul).
+
+        Shape: query (N, D), out (N, M) float32 → out
+        """
+        book = self.codebook.codes_as(self.match_dtype, self.device)
+        if self.match_dtype == torch.float32:
+            return torch.matmul(query, book, out=out)
+        n, m = out.shape
+        work = self._work.view(self.match_dtype)
+        width = max(1, min(m, work.numel() // n))
+        for a in range(0, m, width):
+            b = min(a + width, m)
+            part = work[: n * (b - a)].view(n, b - a)
+            torch.matmul(query, book[:, a:b], out=part)
+            out[:, a:b].copy_(part)
+        return out
 
     # -- filter steps -----------------------------------------------------------------------------------
     def _init_depths(self, frame: Frame, box: Tensor, K: Tensor, h: int) -> tuple[Tensor, tuple[float, float]]:
@@ -312,15 +346,19 @@ class PoseRBPF:
         hypotheses = backproject(centres, z, K)
         image = image_tensor(frame.image, self.device)
         codes, boxes, t0 = self._codes(image, hypotheses, K, t0)
-        sims = self.codebook.similarity(codes)
+        # the similarities in the priors' buffer, their likelihoods in the distributions' (both free until the
+        # state starts; more hypotheses than rows: new tensors)
+        fits = h <= self._prior.shape[0]
+        sims = self.codebook.similarity(codes, out=self._prior[:h] if fits else None)
         t0 = self._tick("match", t0)
         best_bins = sims.argmax(dim=1)
-        lik, _, _, top = rotation_likelihood(sims, cfg.similarity_sigma)  # keeps the raw sims for below
+        lik, _, _, top = rotation_likelihood(sims, cfg.similarity_sigma,  # keeps the raw sims for below
+                                             out=self._distributions[:h] if fits else None)
         scores = self._times_models(translation_likelihood(lik).double(), frame, boxes, best_bins, K, t0, hypotheses)
         best = int(scores.argmax())
         dist = self._distributions  # the state's buffer (it rotates with resampling)
         if self.codebook.boxes is None:  # no view boxes: the diameter rule is no better than the hypotheses
-            dist[0] = lik[best] / lik[best].sum()
+            dist[0] = lik[best] / lik[best].sum()  # (row ``best`` is read before row 0 is written)
             self._start(hypotheses[best])
             self._tick("likelihood", t0)
             return self._started(top, z_min, z_max)
@@ -333,7 +371,7 @@ class PoseRBPF:
                                   torch.cat((boxes[best:best + 1], boxes_r)), bins2, K, t0,
                                   torch.stack((hypotheses[best], refined)))
         pick = int(pair.argmax())
-        dist[0] = lik2[pick] / lik2[pick].sum()
+        dist[0] = lik2[pick] / lik2[pick].sum()  # lik2 is a new tensor
         self._start((hypotheses[best], refined)[pick])
         self._tick("likelihood", t0)
         return self._started(torch.maximum(top, top2), z_min, z_max)
@@ -370,8 +408,13 @@ class PoseRBPF:
         self._timings = {}
         t0 = time.perf_counter()
         u = st.num_unique
-        # the likelihood buffer is free until update(): the blur's workspace
-        rotation_prior_blur(st.unique, self.blur, out=self._prior[:u], workspace=self._likelihood.view(-1))
+        # the distributions are read before the blur writes its intermediate over them: they are spent
+        self._mid_step = True
+        try:
+            rotation_prior_blur(st.unique, self.blur, out=self._prior[:u], workspace=st.distributions.view(-1))
+        except BaseException:
+            self._drop_state()
+            raise
         self._prior_index, self._prior_rows = st.index.clone(), u
         t0 = self._tick("blur", t0)
         sigma = torch.tensor(cfg.translation_sigma, device=self.device)
@@ -381,8 +424,9 @@ class PoseRBPF:
 
     @torch.no_grad()
     def update(self, frame: Frame, box=None) -> None:
-        """Observation update: crop all RoIs, encode in one batch, match the codebook in one matmul, rotation
-        likelihood × blurred prior per bin, weights from the posterior sums (× depth likelihood for ``rgbd``).
+        """Observation update: crop all RoIs, encode them (``encoder_batch`` at a time), match the codebook,
+        rotation likelihood × blurred prior per bin, weights from the posterior sums (× depth likelihood for
+        ``rgbd``). A failure here drops the particles (predict() spent their distributions).
 
         Args:
             frame: the current frame.
@@ -391,6 +435,13 @@ class PoseRBPF:
         st = self._require()
         if self._prior_index is None:
             raise RuntimeError("PoseRBPF.update() needs predict() first")
+        try:
+            self._update(st, frame, box)
+        except BaseException:  # the distributions' buffer is spent: drop the state, the next box re-initialises
+            self._drop_state()
+            raise
+
+    def _update(self, st: ParticleState, frame: Frame, box) -> None:
         cfg = self.config
         t0 = time.perf_counter()
         K = frame.intrinsics.tensor(torch.float32, self.device)
@@ -402,41 +453,29 @@ class PoseRBPF:
         # standardised similarities z = s / (σ√2) straight from the matmul (the scale rides on the N queries)
         k = 1.0 / (cfg.similarity_sigma * math.sqrt(2.0))
         query = torch.nn.functional.normalize(codes.float(), dim=-1).mul_(k).to(self.match_dtype)
-        n, bins = st.num_particles, self.grid.size
-        lik = self._likelihood[:n]
-        # the distributions are blurred into the priors: their buffer holds the similarities, then the posterior
-        scratch = st.distributions
-        self._mid_step = True
-        try:
-            sims = lik if self.match_dtype == torch.float32 else \
-                scratch.view(self.match_dtype).view(-1)[: n * bins].view(n, bins)
-            torch.matmul(query, self.codebook.codes_as(self.match_dtype, self.device), out=sims)
-            if sims is not lik:
-                lik.copy_(sims)
-            t0 = self._tick("match", t0)
-            top_z = lik.amax(dim=1).max()
-            top = top_z / k
-            best_bin = lik.argmax(dim=1) if any(m.needs_best_bins for m in self.models) else None
-            gaussian_likelihood_(lik, top_z)
-            rows = self._prior_rows
-            _, mass = rotation_posterior(lik, self._prior[:rows], self._prior_index, scratch[:n])
-            log_w = torch.log(mass.double())
-            t0 = self._tick("likelihood", t0)
-            for m in self.models:  # rgbd: × the depth likelihood
-                extra = m.likelihood(self, frame, boxes, best_bin, K, t0)
-                if extra is not None:
-                    log_w = log_w + torch.log(extra.double())
-            if not cfg.resample_every_frame:
-                log_w = log_w + torch.log(st.weights.double())
-            st.weights = torch.softmax(log_w, 0).float()
-            self._mass = mass
-            self._prior_index = None
-            self.lost = bool(top < self.lost_threshold)
-            self._diag = {"ess": float(effective_sample_size(st.weights)), "max_similarity": float(top),
-                          "initialized": False}
-        except BaseException:  # the distributions' buffer is spent: drop the state, the next box re-initialises
-            self._drop_state()
-            raise
+        lik = st.distributions[: st.num_particles]  # spent: similarities, likelihoods, then the posterior
+        self._similarities(query, out=lik)
+        t0 = self._tick("match", t0)
+        top_z = lik.amax(dim=1).max()
+        top = top_z / k
+        best_bin = lik.argmax(dim=1) if any(m.needs_best_bins for m in self.models) else None
+        gaussian_likelihood_(lik, top_z)
+        rows = self._prior_rows
+        _, mass = rotation_posterior(lik, self._prior[:rows], self._prior_index, lik, workspace=self._work)
+        log_w = torch.log(mass.double())
+        t0 = self._tick("likelihood", t0)
+        for m in self.models:  # rgbd: × the depth likelihood
+            extra = m.likelihood(self, frame, boxes, best_bin, K, t0)
+            if extra is not None:
+                log_w = log_w + torch.log(extra.double())
+        if not cfg.resample_every_frame:
+            log_w = log_w + torch.log(st.weights.double())
+        st.weights = torch.softmax(log_w, 0).float()
+        self._mass = mass
+        self._prior_index = None
+        self.lost = bool(top < self.lost_threshold)
+        self._diag = {"ess": float(effective_sample_size(st.weights)), "max_similarity": float(top),
+                      "initialized": False}
 
     @torch.no_grad()
     def resample(self) -> bool:
@@ -454,10 +493,10 @@ class PoseRBPF:
             idx = _RESAMPLERS[cfg.resample_method](st.weights, self.generator).to(self.device)
             unique, inverse = torch.unique(idx, return_inverse=True)
             u = unique.numel()
-            rows = self._likelihood[:u]  # free again: the ancestors' posteriors go there, and it takes over
+            rows = self._prior[:u]  # free again: the ancestors' posteriors go there, and it takes over
             torch.gather(post, 0, unique[:, None].expand(rows.shape), out=rows).div_(mass[unique, None])
-            st.distributions, self._likelihood = self._likelihood, post
-            self._distributions = st.distributions
+            self._distributions, self._prior = self._prior, self._distributions
+            st.distributions = self._distributions
             st.translations = st.translations[idx]
             st.weights = torch.full((n,), 1.0 / n, device=self.device)
             st.index, st.num_unique = inverse, u
@@ -521,17 +560,18 @@ class PoseRBPF:
         return roi_boxes(self.state.translations, K, self.view.z0, self.view.size, self.view.focal).cpu().numpy()
 
     def _drop_state(self) -> None:
-        """Forget the particles (an update that failed midway spent the distributions' buffer): the filter is
+        """Forget the particles (a step that failed midway spent the distributions' buffer): the filter is
         as before its first box, and the next box re-initialises it."""
         self.state, self._mid_step, self._mass, self._prior_index, self.lost = None, False, None, None, True
 
     def _require(self, readable: bool = False) -> ParticleState:
-        """The state; ``readable``: its distributions too (not between ``update`` and ``resample``)."""
+        """The state; ``readable``: its distributions too (not from ``predict`` to ``resample``)."""
         if self.state is None:
             raise RuntimeError("PoseRBPF is not initialised: call initialize(frame, box) or step(frame, box)")
         if readable and self._mid_step:
-            raise RuntimeError("PoseRBPF.update() left the posterior unnormalised in the distributions' buffer: "
-                               "call resample() before predict(), estimate() or rotation_summary()")
+            raise RuntimeError("PoseRBPF.predict() spent the distributions' buffer (update() puts the posterior "
+                               "there): call update() and resample() before predict(), estimate() or "
+                               "rotation_summary()")
         return self.state
 
     def _box(self, box, frame: Frame) -> Tensor:

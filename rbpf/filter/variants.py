@@ -147,8 +147,8 @@ class BoxTranslation(ObservationModel):
     def _estimate_bin(filt) -> Tensor:
         """The allocentric grid bin of the current rotation estimate (its view gives the box's scale)."""
         st = filt.state
-        if filt._previous_R is None:
-            return rotation_summary(st.unique).argmax()
+        if filt._previous_R is None:  # (no estimate yet) the blurred priors: predict() spent the distributions
+            return rotation_summary(filt._prior[: filt._prior_rows]).argmax()
         bin_, _ = filt.grid.nearest(egocentric_to_allocentric(filt._previous_R.float(), st.mean.float())[None])
         return bin_.reshape(()).to(filt.device)
 
