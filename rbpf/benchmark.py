@@ -206,12 +206,14 @@ def _reset_peak_rss() -> bool:
 def memory_profile(encoder, codebook, n: int, frames: list[Frame], total: int, device: str = "cpu",
                    every: int = 100) -> dict:
     """Resident memory of a filter of ``n`` particles tracking ``total`` frames (``frames`` cycled; the first
-    initialises): the peak above what the process held before the filter was built (model and codebook
-    included there) — as sampled after each frame, and as the kernel's high-water mark, which also holds the
-    transients within a frame (encoder activations, crops) — and the growth from the first sample (after
-    ``every`` frames, allocator warm) to the end.
+    initialises): the peak above what the process held before the filter was built (model and codebook, in
+    the layout the matmul reads, included there) — as sampled after each frame, and as the kernel's high-water
+    mark, which also holds the transients within a frame (encoder activations, crops) — and the growth from
+    the first sample (after ``every`` frames, allocator warm) to the end.
     """
     cfg = FilterConfig(num_particles=n, device=device, lost_threshold=-1.0, init_hypotheses=n)
+    # the codebook in the matmul's layout and dtype is part of the model (the filter casts it once, cached)
+    codebook.codes_as(compute_dtype(cfg.match_dtype == "bfloat16", device), device)
     before = _rss_mb()
     hwm = _reset_peak_rss()
     f = PoseRBPF(cfg, encoder, codebook)

@@ -9,6 +9,7 @@ from hydra import compose, initialize_config_dir
 
 from rbpf.autoencoder import load_encoder
 from rbpf.codebook import Codebook
+from rbpf.precision import native_bf16
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -75,6 +76,8 @@ def test_smoke_run_lowers_heldout_loss_and_exports(tmp_path):
     metrics = json.loads((run / "metrics.json").read_text())
     assert metrics["global_step"] == 40 and metrics["reused"] is False
     assert metrics["heldout_loss_final"] < 0.7 * metrics["heldout_loss_initial"]  # measured ≈ 0.57
+    # trainer=cpu asks for bf16-mixed: it runs so only where this CPU computes bf16 natively
+    assert metrics["precision"] == ("bf16-mixed" if native_bf16("cpu") else "32-true")
     models = tmp_path / "models" / "default" / "smoke"
     encoder = load_encoder(models / "encoder.pt")
     assert encoder.input_size == 64
