@@ -22,8 +22,8 @@ log = logging.getLogger(__name__)
 
 @functools.lru_cache(maxsize=None)
 def _native_bf16(kind: str, index: int | None) -> bool:
-    if kind == "cuda":
-        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if kind == "cuda":  # bf16 tensor cores: compute capability 8.0 (Ampere) and newer, not the emulation
+        return torch.cuda.is_available() and torch.cuda.get_device_capability(index) >= (8, 0)
     if kind == "cpu":
         try:  # oneDNN's own test: AVX-512 BW/VL/DQ (or AVX-NE-CONVERT), as its bf16 kernels need
             return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())

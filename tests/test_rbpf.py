@@ -236,15 +236,19 @@ def test_a_small_workspace_and_encoder_batch_give_the_same_track(monkeypatch, ma
     """The bfloat16 matmul a slice of bins at a time, the priors gathered a few particles at a time and the
     RoIs encoded a few at a time give the estimates of one-pass computation (the same values per bin)."""
     import rbpf.filter.rbpf as module
+    import rbpf.precision as precision
 
     frames = _frames(6)
     ae, cb = _parts()
+    # the bf16 matmul's slices run on any CPU here (emulated where bf16 is not native: slow, but a tiny grid)
+    monkeypatch.setattr(precision, "native_bf16", lambda device="cpu": True)
 
     def track(chunk, batch):
         monkeypatch.setattr(module, "_CHUNK_ELEMENTS", chunk)
         cfg = FilterConfig(num_particles=12, init_hypotheses=10, lost_threshold=-1.0, match_dtype=match_dtype,
-                           encoder_batch=batch)
+                           encoder_batch=batch, bf16_encoder=False)
         f = PoseRBPF(cfg, ae, cb)
+        assert f.match_dtype == getattr(torch, match_dtype)
         out = [f.step(fr, BOX if i == 0 else None) for i, fr in enumerate(frames)]
         return out, f
 
@@ -255,6 +259,31 @@ def test_a_small_workspace_and_encoder_batch_give_the_same_track(monkeypatch, ma
         assert torch.allclose(a.R, b.R, atol=1e-5) and torch.allclose(a.t, b.t, atol=1e-6)
         assert a.diagnostics["max_similarity"] == pytest.approx(b.diagnostics["max_similarity"], abs=1e-5)
     assert torch.allclose(f_whole.state.unique, f_parts.state.unique, rtol=1e-4, atol=1e-9)
+
+
+def test_a_re_initialisation_that_fails_midway_leaves_no_corrupted_state():
+    """initialize() scores its hypotheses in the state's buffers: when it fails over a running state (here the
+    rgbd depth render, after the similarities were written), that state is dropped (no stale rows read as
+    distributions), and the next box starts afresh."""
+    f, renderer = _rgbd_filter()
+    frames = _frames(3, depth=True)
+    f.step(frames[0], BOX)
+    f.step(frames[1])
+    depth = f.models[0].renderer
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the GL context went away")
+
+    f.models[0].renderer = broken
+    with pytest.raises(RuntimeError, match="GL context"):
+        f.initialize(frames[2], BOX)
+    assert f.state is None and f.lost
+    f.models[0].renderer = depth
+    est = f.step(frames[2], BOX)
+    assert est.diagnostics["initialized"]
+    sums = f.state.unique.sum(1)
+    assert torch.allclose(sums, torch.ones_like(sums), rtol=1e-5)
+    renderer.close()
 
 
 def test_an_update_that_fails_midway_drops_the_state_and_the_next_box_restarts():

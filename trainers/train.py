@@ -289,7 +289,8 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     run_dir = Path(run_dir)
     validate(cfg)
     # bf16 on a CPU that emulates it is 27x slower per step: 32-true there (the key says which was used)
-    cfg.trainer.precision = training_precision(cfg.trainer.precision, cfg.trainer.get("accelerator", "cpu"))
+    if cfg.trainer.get("precision") is not None:
+        cfg.trainer.precision = training_precision(cfg.trainer.precision, cfg.trainer.get("accelerator", "auto"))
     obj = build_object(cfg.object)
     view = build_view(cfg, obj)
     key = train_key(cfg, obj)

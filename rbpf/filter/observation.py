@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from rbpf.camera import Intrinsics
-from rbpf.precision import native_bf16
+from rbpf.precision import compute_dtype, native_bf16
 
 __all__ = ["roi_affine", "crop_rois", "image_tensor", "rotation_likelihood", "gaussian_likelihood_",
            "translation_likelihood", "rotation_posterior", "depth_likelihood", "FusedEncoder", "MeshDepthRenderer",
@@ -197,15 +197,16 @@ class FusedEncoder:
     Args:
         encoder: the auto-encoder (its ``encoder_conv`` stack of Conv2d + ReLU and ``encoder_fc``); its
             current weights are copied, so later changes to it are not seen.
-        dtype: ``torch.bfloat16`` or ``torch.float32``.
+        dtype: ``torch.bfloat16`` (a CPU with native bf16 only) or ``torch.float32``; None → bf16 where native.
         batch: typical batch size (a packing hint; any batch size works).
 
     Shape: images (B, 3, S, S) in [0, 1] → codes (B, D) float32
     """
 
-    def __init__(self, encoder, dtype: torch.dtype = torch.bfloat16, batch: int = 100) -> None:
+    def __init__(self, encoder, dtype: torch.dtype | None = None, batch: int = 100) -> None:
         if not self.supports(encoder, torch.device("cpu")):
             raise ValueError("FusedEncoder needs an AutoEncoder (Conv2d + ReLU encoder) and oneDNN on CPU")
+        dtype = compute_dtype(True, "cpu") if dtype is None else dtype
         if dtype == torch.bfloat16 and not native_bf16("cpu"):
             raise ValueError("FusedEncoder: this CPU has no native bfloat16 (oneDNN needs AVX-512 or AMX); use "
                              "float32 (rbpf.precision.compute_dtype picks it)")

@@ -196,15 +196,16 @@ class PoseRBPF:
         pose_source: for ``plusplus``: a :class:`rbpf.filter.sources.PoseSource`.
 
     Memory: two ``(N + 1, M)`` float32 buffers, whatever the variant — the distributions and the blurred
-    priors — and a workspace of at most ``_CHUNK_ELEMENTS`` floats. Within a step the distributions' buffer
+    priors — and a workspace of ``_CHUNK_ELEMENTS`` floats (16 MB; one distribution if that is larger, and no
+    more than the two buffers' rows). Within a step the distributions' buffer
     is spent: ``predict`` uses it as the blur's intermediate (its rows are blurred into the priors first), and
     ``update`` writes the similarities, the likelihoods and then the unnormalised posterior into it (the
     bfloat16 matmul and the gather of the priors go through the workspace, a slice of bins or of particles at
     a time); ``resample`` gathers the ancestors' posteriors into the priors' buffer, which then swaps with
     it. The encoder sees at most ``encoder_batch`` RoIs at once. So from ``predict`` to ``resample`` the
-    distributions are not readable (``predict``, ``estimate`` and ``rotation_summary`` refuse), and a step
-    that fails midway (e.g. ``rgbd`` on a frame without depth) drops the particles: the next box
-    re-initialises the filter.
+    distributions are not readable (``predict``, ``estimate`` and ``rotation_summary`` refuse), and a step or
+    a re-initialisation that fails midway (e.g. ``rgbd`` on a frame without depth) drops the particles: the
+    next box re-initialises the filter.
 
     Note: turns on ``torch.set_flush_denormal(True)`` (process-wide): products of tiny probabilities would
     otherwise run through the CPU's slow denormal path (several times slower blur and update).
@@ -334,10 +335,17 @@ class PoseRBPF:
 
         Shape: box (4,) ``(x0, y0, x1, y1)`` pixels
         """
+        box = self._box(box, frame)
+        try:
+            return self._initialize(frame, box)
+        except BaseException:  # the hypotheses' scores went into the state's buffers: a re-init that fails
+            self._drop_state()  # mid-way leaves no state (the next box starts afresh), never a corrupted one
+            raise
+
+    def _initialize(self, frame: Frame, box: Tensor) -> Estimate:
         cfg = self.config
         self._timings = {}
         t0 = time.perf_counter()
-        box = self._box(box, frame)
         K = frame.intrinsics.tensor(torch.float32, self.device)
         centre, size = box_centre_and_size(box)
         h = cfg.init_hypotheses
@@ -346,8 +354,8 @@ class PoseRBPF:
         hypotheses = backproject(centres, z, K)
         image = image_tensor(frame.image, self.device)
         codes, boxes, t0 = self._codes(image, hypotheses, K, t0)
-        # the similarities in the priors' buffer, their likelihoods in the distributions' (both free until the
-        # state starts; more hypotheses than rows: new tensors)
+        # the similarities in the priors' buffer, their likelihoods in the distributions' (a previous state is
+        # spent from here on: see initialize(); more hypotheses than rows: new tensors)
         fits = h <= self._prior.shape[0]
         sims = self.codebook.similarity(codes, out=self._prior[:h] if fits else None)
         t0 = self._tick("match", t0)
@@ -484,6 +492,13 @@ class PoseRBPF:
         st = self._require()
         if self._mass is None:
             raise RuntimeError("PoseRBPF.resample() needs update() first")
+        try:
+            return self._resample(st)
+        except BaseException:  # the posterior is half gathered: drop the state, the next box re-initialises
+            self._drop_state()
+            raise
+
+    def _resample(self, st: ParticleState) -> bool:
         cfg = self.config
         t0 = time.perf_counter()
         n = st.num_particles
