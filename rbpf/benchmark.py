@@ -122,9 +122,8 @@ def run_one(encoder, codebook, n: int, variant: str, bf16: bool, frames: list[Fr
             stage_runs.setdefault(k, []).append(v)
     stages = {k: round(float(np.median(stage_runs[k])) * 1e3, 1) for k in STAGES if k in stage_runs}
     frame_s = float(np.median(walls))
-    used = f._fused.dtype if f._fused is not None else compute_dtype(bf16, device)  # bf16 only where native
     return {"setting": setting, "particles": n, "variant": variant,
-            "precision": "bf16" if used == torch.bfloat16 else "fp32",
+            "precision": "bf16" if f.encoder_dtype == torch.bfloat16 else "fp32",
             "stages_ms": stages, "frame_ms": round(frame_s * 1e3, 1), "fps": round(1.0 / frame_s, 2),
             "unique": est.diagnostics["unique"]}
 

@@ -219,8 +219,9 @@ class PoseRBPF:
         self.encoder = encoder.to(self.device).eval()
         if config.channels_last:
             self.encoder = self.encoder.to(memory_format=torch.channels_last)
-        self._fused = FusedEncoder(self.encoder, compute_dtype(config.bf16_encoder, self.device),
-                                   config.encoder_batch) \
+        # the dtypes that run: bf16 only where the device computes it natively (rbpf.precision)
+        self.encoder_dtype = compute_dtype(config.bf16_encoder, self.device)
+        self._fused = FusedEncoder(self.encoder, self.encoder_dtype, config.encoder_batch) \
             if config.fused_encoder and FusedEncoder.supports(self.encoder, self.device) else None
         self.depth_renderer, self.pose_source = depth_renderer, pose_source
         self.grid, self.view = codebook.grid, codebook.view
@@ -336,11 +337,8 @@ class PoseRBPF:
         Shape: box (4,) ``(x0, y0, x1, y1)`` pixels
         """
         box = self._box(box, frame)
-        try:
+        with self._spending_state():  # the hypotheses' scores go into the state's buffers
             return self._initialize(frame, box)
-        except BaseException:  # the hypotheses' scores went into the state's buffers: a re-init that fails
-            self._drop_state()  # mid-way leaves no state (the next box starts afresh), never a corrupted one
-            raise
 
     def _initialize(self, frame: Frame, box: Tensor) -> Estimate:
         cfg = self.config
@@ -418,11 +416,8 @@ class PoseRBPF:
         u = st.num_unique
         # the distributions are read before the blur writes its intermediate over them: they are spent
         self._mid_step = True
-        try:
+        with self._spending_state():
             rotation_prior_blur(st.unique, self.blur, out=self._prior[:u], workspace=st.distributions.view(-1))
-        except BaseException:
-            self._drop_state()
-            raise
         self._prior_index, self._prior_rows = st.index.clone(), u
         t0 = self._tick("blur", t0)
         sigma = torch.tensor(cfg.translation_sigma, device=self.device)
@@ -443,11 +438,8 @@ class PoseRBPF:
         st = self._require()
         if self._prior_index is None:
             raise RuntimeError("PoseRBPF.update() needs predict() first")
-        try:
+        with self._spending_state():
             self._update(st, frame, box)
-        except BaseException:  # the distributions' buffer is spent: drop the state, the next box re-initialises
-            self._drop_state()
-            raise
 
     def _update(self, st: ParticleState, frame: Frame, box) -> None:
         cfg = self.config
@@ -492,11 +484,8 @@ class PoseRBPF:
         st = self._require()
         if self._mass is None:
             raise RuntimeError("PoseRBPF.resample() needs update() first")
-        try:
+        with self._spending_state():  # the posterior is gathered into the priors' buffer
             return self._resample(st)
-        except BaseException:  # the posterior is half gathered: drop the state, the next box re-initialises
-            self._drop_state()
-            raise
 
     def _resample(self, st: ParticleState) -> bool:
         cfg = self.config
@@ -573,6 +562,16 @@ class PoseRBPF:
             return None
         K = frame.intrinsics.tensor(torch.float32, self.device)
         return roi_boxes(self.state.translations, K, self.view.z0, self.view.size, self.view.focal).cpu().numpy()
+
+    @contextmanager
+    def _spending_state(self):
+        """Around work that overwrites the state's buffers: if it fails midway, the particles are dropped (the
+        next box re-initialises the filter), so no half-written rows are ever read as distributions."""
+        try:
+            yield
+        except BaseException:
+            self._drop_state()
+            raise
 
     def _drop_state(self) -> None:
         """Forget the particles (a step that failed midway spent the distributions' buffer): the filter is
