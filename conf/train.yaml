@@ -34,6 +34,7 @@ loss:
   code_temperature: 0.1
   code_zoom: null         # [min, max]: one hard negative per input, its clean view zoomed by 1 ± U(min, max)
   code_zoom_input: false  # and its augmented input zoomed in by 1 + U(min, max) as a hard negative of the clean view
+  code_queue: 0           # memory bank of the last batches' clean-view codes: extra negatives of the code term (0 → none)
 
 optim:                    # Adam
   lr: 2.0e-4

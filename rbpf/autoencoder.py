@@ -15,7 +15,7 @@ from torch import Tensor, nn
 
 from rbpf.io import load_torch, save_torch
 
-__all__ = ["AutoEncoder", "BinomialBlur", "topk_l2_loss", "code_consistency_loss", "zoom_images", "topk_for_size", "save_autoencoder", "load_autoencoder", "load_encoder"]
+__all__ = ["AutoEncoder", "BinomialBlur", "topk_l2_loss", "code_consistency_loss", "view_thumbnails", "zoom_images", "topk_for_size", "save_autoencoder", "load_autoencoder", "load_encoder"]
 
 
 class AutoEncoder(nn.Module):
@@ -138,7 +138,8 @@ def topk_l2_loss(recon: Tensor, target: Tensor, k: int) -> Tensor:
 
 def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, temperature: float = 0.1,
                           same_view_cosine: float = 0.995, hard_negatives: Tensor | None = None,
-                          hard_queries: Tensor | None = None) -> Tensor:
+                          hard_queries: Tensor | None = None, queue_codes: Tensor | None = None,
+                          queue_thumbs: Tensor | None = None) -> Tensor:
     """Symmetric InfoNCE between the codes of augmented inputs and the codes of their clean targets, with
     the other clean targets of the batch as negatives — the property the tracker relies on, trained
     directly: the cosine similarity of a crop's code to the code of its own clean view must beat its
@@ -161,11 +162,18 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
         hard_queries: optional raw codes of one more query per clean view (e.g. its augmented input zoomed in:
             the crop a particle too far away sees, with less background): the clean view's code must be closer
             to its input at the right scale than to that one.
+        queue_codes: optional codes of clean views of earlier batches (a memory bank, MoCo-style; detached):
+            more negatives for every input, so its code must beat thousands of other views, as in a codebook
+            lookup, not only the batch's. Entries whose view looks the same as the input's (thumbnail cosine ≥
+            ``same_view_cosine``) are left out.
+        queue_thumbs: the unit-norm thumbnails of the queued views (see :func:`view_thumbnails`), needed with
+            ``queue_codes``.
 
     Returns:
         scalar loss (float32); ``log B`` for codes that carry no information.
 
-    Shape: codes, anchors (B, D); targets (B, C, H, W); hard_negatives (B, D) → ()
+    Shape: codes, anchors (B, D); targets (B, C, H, W); hard_negatives (B, D); queue_codes (Q, D);
+        queue_thumbs (Q, P) → ()
     """
     if codes.shape != anchors.shape or codes.ndim != 2 or targets.shape[0] != codes.shape[0]:
         raise ValueError(f"code_consistency_loss needs codes and anchors (B, D) and B targets, got "
@@ -189,7 +197,29 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
     if hard_negatives is not None:
         h = nn.functional.normalize(hard_negatives.float(), dim=-1)
         logits = torch.cat((logits, (q * h).sum(-1, keepdim=True) / temperature), dim=1)
+    if queue_codes is not None and len(queue_codes):
+        if queue_thumbs is None or len(queue_thumbs) != len(queue_codes) or queue_codes.shape[1] != q.shape[1]:
+            raise ValueError(f"code_consistency_loss needs queue_codes (Q, {q.shape[1]}) and Q queue_thumbs, got "
+                             f"{tuple(queue_codes.shape)} and {None if queue_thumbs is None else tuple(queue_thumbs.shape)}")
+        extra = q @ nn.functional.normalize(queue_codes.float(), dim=-1).T / temperature
+        with torch.no_grad():
+            same_q = view_thumbnails(targets) @ queue_thumbs.float().T >= same_view_cosine
+        logits = torch.cat((logits, extra.masked_fill(same_q, float("-inf"))), dim=1)
     return 0.5 * (nn.functional.cross_entropy(logits, labels) + back)
+
+
+#: Side of the thumbnails that tell same-looking views apart in the code loss's memory bank.
+THUMB_SIZE = 16
+
+
+def view_thumbnails(images: Tensor) -> Tensor:
+    """Unit-norm ``THUMB_SIZE``² thumbnails of views (area average), flattened: the image cosine with which
+    :func:`code_consistency_loss` leaves same-looking queued views out of the negatives.
+
+    Shape: (B, C, H, W) → (B, C·THUMB_SIZE²)
+    """
+    small = nn.functional.adaptive_avg_pool2d(images.float(), THUMB_SIZE)
+    return nn.functional.normalize(small.flatten(1), dim=-1)
 
 
 def zoom_images(images: Tensor, factors: Tensor) -> Tensor:

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from rbpf.autoencoder import AutoEncoder, code_consistency_loss, topk_l2_loss, zoom_images
+from rbpf.autoencoder import AutoEncoder, code_consistency_loss, topk_l2_loss, view_thumbnails, zoom_images
 
 __all__ = ["AAEModule", "image_grid"]
 
@@ -52,13 +52,15 @@ class AAEModule(pl.LightningModule):
             by 1 ± U(min, max) — so the code tells the depth of a RoI apart (None → no hard negative).
         code_zoom_input: also its augmented input zoomed in by 1 + U(min, max) as a hard negative query of its
             clean view (a RoI too small for the object: less background, so without it the match prefers it).
+        code_queue: size of a memory bank of the clean views' codes of the last training batches (detached),
+            extra negatives of the code loss (0 → the batch's own views only). Kept in checkpoints.
     """
 
     def __init__(self, model: dict, topk: int, lr: float = 2e-4, image_every: int = 500,
                  channels_last: bool = True, schedule: str = "constant", warmup_steps: int = 0,
                  total_steps: int | None = None, min_lr_ratio: float = 0.0, resume_key: str = "",
                  code_weight: float = 0.0, code_temperature: float = 0.1, code_zoom=None,
-                 code_zoom_input: bool = False) -> None:
+                 code_zoom_input: bool = False, code_queue: int = 0) -> None:
         super().__init__()
         if schedule not in ("constant", "cosine"):
             raise ValueError(f"optim.schedule must be 'constant' or 'cosine', got {schedule!r}")
@@ -79,6 +81,10 @@ class AAEModule(pl.LightningModule):
         if code_zoom_input and self.code_zoom is None:
             raise ValueError("loss.code_zoom_input needs loss.code_zoom")
         self.code_zoom_input = bool(code_zoom_input)
+        if code_queue < 0 or (code_queue and not self.code_weight):
+            raise ValueError(f"loss.code_queue must be >= 0 and needs loss.code_weight > 0, got {code_queue}")
+        self.code_queue = int(code_queue)
+        self._queue: dict | None = None  # {"codes": (Q, D), "thumbs": (Q, P), "next": int, "full": bool}
         if channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
         self.start_step: int | None = None
@@ -110,10 +116,34 @@ class AAEModule(pl.LightningModule):
         codes = self.model.encode(self._fmt(torch.cat(parts)))
         code, anchor, *hard = codes.split(len(inp))
         recon = self.model.decode(code)
-        return (recon, topk_l2_loss(recon, target, self.topk),
-                code_consistency_loss(code, anchor, target, self.code_temperature,
-                                      hard_negatives=hard[0] if hard else None,
-                                      hard_queries=hard[1] if len(hard) > 1 else None))
+        queued = self._queued()
+        loss = code_consistency_loss(code, anchor, target, self.code_temperature,
+                                     hard_negatives=hard[0] if hard else None,
+                                     hard_queries=hard[1] if len(hard) > 1 else None,
+                                     queue_codes=None if queued is None else queued[0],
+                                     queue_thumbs=None if queued is None else queued[1])
+        if self.code_queue and self.training:
+            self._enqueue(anchor.detach(), view_thumbnails(target))
+        return recon, topk_l2_loss(recon, target, self.topk), loss
+
+    def _queued(self) -> tuple[Tensor, Tensor] | None:
+        q = self._queue
+        if q is None:
+            return None
+        n = len(q["codes"]) if q["full"] else q["next"]
+        return q["codes"][:n], q["thumbs"][:n]
+
+    def _enqueue(self, codes: Tensor, thumbs: Tensor) -> None:
+        """Ring buffer of the last ``code_queue`` clean views' codes (newest overwrite oldest)."""
+        if self._queue is None:
+            self._queue = {"codes": codes.new_zeros(self.code_queue, codes.shape[1], dtype=torch.float32),
+                           "thumbs": thumbs.new_zeros(self.code_queue, thumbs.shape[1]), "next": 0, "full": False}
+        q, n = self._queue, min(len(codes), self.code_queue)
+        idx = (q["next"] + torch.arange(n)) % self.code_queue
+        q["codes"][idx.to(codes.device)] = codes[:n].float()
+        q["thumbs"][idx.to(thumbs.device)] = thumbs[:n]
+        q["full"] = q["full"] or q["next"] + n >= self.code_queue
+        q["next"] = int((q["next"] + n) % self.code_queue)
 
     def training_step(self, batch, batch_idx):
         inp, target = batch
@@ -163,9 +193,14 @@ class AAEModule(pl.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["resume_key"] = self.resume_key
         checkpoint["heldout_loss_initial"] = self.heldout_loss_initial
+        if self._queue is not None:
+            checkpoint["code_queue"] = {k: v.cpu() if isinstance(v, Tensor) else v for k, v in self._queue.items()}
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         self.heldout_loss_initial = checkpoint.get("heldout_loss_initial")
+        queue = checkpoint.get("code_queue")
+        if queue is not None and len(queue["codes"]) == self.code_queue:
+            self._queue = {k: v.to(self.device) if isinstance(v, Tensor) else v for k, v in queue.items()}
 
     def configure_optimizers(self):
         opt = torch.optim.Adam(self.model.parameters(), lr=self.lr)
