@@ -30,8 +30,9 @@ protocol:                 # which frames are scored (every frame is tracked); ne
   keyframes: null         # YCB-Video toolbox image_sets/keyframe.txt (2,949 keyframes of the 12 test videos)
 
 boxes:                    # where (re-)initialisation boxes come from; ground truth is read for scoring only
-  source: annotations     # annotations: the annotated box of each instance (detector stand-in) | bop: boxes.file
-  file: null              # BOP detections JSON: [{scene_id, image_id, category_id, bbox [x, y, w, h], score}]
+  source: annotations     # annotations: the annotated box of each instance (detector stand-in) | bop | csv: boxes.file
+  file: null              # bop: BOP detections JSON [{scene_id, image_id, category_id, bbox [x, y, w, h], score}];
+                          # csv: scene_id,im_id,obj_id,x0,y0,x1,y1[,score] (pixel edges, one row per detection)
   min_score: 0.0          # detections below this score are ignored
   kind: obj               # annotations: obj (amodal box) | visib (box of the visible mask)
   min_visib_fract: 0.1    # annotations: an instance less visible than this has no box (a detector miss)

@@ -3,6 +3,9 @@
 - CSV: header ``im_id,x0,y0,x1,y1[,score]`` (``frame`` is accepted for ``im_id``), boxes edge to edge in this
   project's pixel convention; frames without a row have no detection. Several rows of one frame: the highest
   score wins.
+- Dataset CSV (``trainers.evaluate``, every scene and object in one file): header
+  ``scene_id,im_id,obj_id,x0,y0,x1,y1[,score]``, boxes as in the CSV above; every row is kept (several instances,
+  false positives), filtered by scene, object and score.
 - BOP detections JSON (the BOP challenge's default detections): a list of ``{scene_id, image_id, category_id,
   bbox: [x, y, w, h], score}``, COCO boxes (top-left corner, pixel edges at integers), filtered by scene and
   object; the highest score per image wins.
@@ -16,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_detections_csv", "read_bop_detections", "read_bop_detections_all"]
+__all__ = ["read_detections_csv", "read_detections_csv_all", "read_bop_detections", "read_bop_detections_all"]
 
 
 def _keep_best(table: dict, im_id: int, box: np.ndarray, score: float) -> None:
@@ -51,6 +54,41 @@ def read_detections_csv(path: str | Path) -> dict[int, np.ndarray]:
                 raise ValueError(f"{path}: line {line}: box {box.tolist()} needs x1 > x0 and y1 > y0")
             _keep_best(table, im_id, box, score)
     return {k: v[0] for k, v in table.items()}
+
+
+_DATASET_CSV = ("scene_id", "im_id", "obj_id", "x0", "y0", "x1", "y1")
+
+
+def read_detections_csv_all(path: str | Path, scene_id: int, obj_id: int,
+                            min_score: float = 0.0) -> dict[int, list[tuple[np.ndarray, float]]]:
+    """Every detection of one object in one scene from a dataset CSV (see the module docstring) with a score of
+    at least ``min_score``, per image id, best first: ``{im_id: [(box, score), ...]}``.
+
+    Raises:
+        FileNotFoundError / ValueError: in one line, naming the file, the line and what was expected.
+    """
+    path = Path(path)
+    expected = ",".join(_DATASET_CSV) + "[,score]"
+    if not path.is_file():
+        raise FileNotFoundError(f"missing {path}: expected a detections CSV with columns {expected}")
+    table: dict = {}
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        missing = set(_DATASET_CSV) - set(reader.fieldnames or [])
+        if missing:
+            raise ValueError(f"{path}: missing columns {sorted(missing)}; expected {expected}")
+        for line, row in enumerate(reader, start=2):
+            try:
+                box = np.array([float(row[k]) for k in ("x0", "y0", "x1", "y1")])
+                scene, im_id, obj = (int(row[k]) for k in ("scene_id", "im_id", "obj_id"))
+                score = float(row.get("score") or 1.0)
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}: line {line} must hold numbers, got {dict(row)}") from None
+            if not np.isfinite(box).all() or box[2] <= box[0] or box[3] <= box[1]:
+                raise ValueError(f"{path}: line {line}: box {box.tolist()} needs x1 > x0 and y1 > y0")
+            if scene == int(scene_id) and obj == int(obj_id) and score >= float(min_score):
+                table.setdefault(im_id, []).append((box, score))
+    return {k: sorted(v, key=lambda bs: -bs[1]) for k, v in table.items()}
 
 
 def read_bop_detections(path: str | Path, scene_id: int, obj_id: int) -> dict[int, np.ndarray]:

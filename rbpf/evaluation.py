@@ -85,21 +85,30 @@ def frame_coverage(summary: torch.Tensor, grid: EulerGrid, R_gt: np.ndarray, t_r
 
 
 def vsd_errors(records: Sequence[FrameRecord], gt_poses: np.ndarray, depth_images: Sequence[np.ndarray],
-               render_depth, delta: float = 0.015, tau: float = 0.02) -> np.ndarray:
+               render_depth, delta: float = 0.015, tau: float = 0.02, intrinsics=None) -> np.ndarray:
     """SIXD-17 VSD error per frame (step cost), 1 where the tracker gave no estimate.
 
     Args:
         render_depth: ``callable(pose 4×4) -> depth (H, W)`` rendering the object model in the frame's camera.
+        intrinsics: the frames' K ((3, 3) or :class:`rbpf.camera.Intrinsics`; one for all frames or one per
+            frame): the three depth images become distance images first, as sixd_toolkit does
+            (:func:`rbpf.metrics.vsd_sixd17`); None compares depths directly.
 
-    Shape: gt_poses (K, 4, 4), depth_images K × (H, W) → (K,)
+    Shape: gt_poses (K, 4, 4), depth_images K × (H, W), intrinsics (3, 3) or (K, 3, 3) → (K,)
     """
     errors = np.ones(len(records))
+    Ks = None
+    if intrinsics is not None:  # matrices or Intrinsics, one for all frames or one per frame
+        many = intrinsics if isinstance(intrinsics, (list, tuple)) else [intrinsics]
+        Ks = np.asarray([getattr(k, "K", k) for k in many], dtype=np.float64).reshape(-1, 3, 3)
+        Ks = np.broadcast_to(Ks, (len(records), 3, 3))
     for i, (rec, gt, depth_test) in enumerate(zip(records, gt_poses, depth_images)):
         if rec.R is None or depth_test is None:
             continue
         est = np.eye(4)
         est[:3, :3], est[:3, 3] = rec.R, rec.t
-        errors[i] = vsd_sixd17(render_depth(est), render_depth(gt), depth_test, delta=delta, tau=tau)
+        errors[i] = vsd_sixd17(render_depth(est), render_depth(gt), depth_test, delta=delta, tau=tau,
+                               K=None if Ks is None else Ks[i])
     return errors
 
 

@@ -6,8 +6,9 @@ pooled over every instance of every object, and the symmetric-object convention 
 for the symmetric ids, ADD otherwise, pooled likewise). T-LESS: VSD recall (error < 0.3 for instances at least
 10 % visible, :func:`rbpf.metrics.tless_vsd_recall`) per object and overall, when the scores carry VSD errors.
 
-A score row is ``{scene_id, im_id, obj_id, add, adds, vsd, visib_fract}`` (metres; ``inf`` / error 1 where no
-estimate scored the instance). Rows of a job that failed carry ``failed: True``: they count as failures (an
+A score row is ``{scene_id, im_id, obj_id, add, adds, rot_err_deg, vsd, visib_fract}`` (metres; degrees for the
+symmetry-aware rotation error, optional; ``inf`` / error 1 where no estimate scored the instance); the tables give
+the median rotation error per object beside the AUCs. Rows of a job that failed carry ``failed: True``: they count as failures (an
 instance the method did not deliver) and the job is listed under the table, never dropped.
 
 Nothing here reads a config or a dataset.
@@ -32,15 +33,17 @@ __all__ = ["YCBV_SYMMETRIC_IDS", "object_table", "table_markdown", "write_tables
 #: 051_large_clamp, 052_extra_large_clamp, 061_foam_brick.
 YCBV_SYMMETRIC_IDS = (13, 16, 19, 20, 21)
 
-_COLUMNS = ("obj_id", "name", "n", "add_auc", "adds_auc", "metric", "auc_sym", "vsd_recall", "failed_jobs")
+_COLUMNS = ("obj_id", "name", "n", "add_auc", "adds_auc", "metric", "auc_sym", "rot_err_median_deg", "vsd_recall",
+            "failed_jobs")
 
 
 def _summary(rows: Sequence[Mapping], symmetric: set[int]) -> dict:
     add = np.array([r["add"] for r in rows], dtype=np.float64)
     adds = np.array([r["adds"] for r in rows], dtype=np.float64)
     sym = np.where([int(r["obj_id"]) in symmetric for r in rows], adds, add) if rows else add
+    rot = [float(r["rot_err_deg"]) for r in rows if r.get("rot_err_deg") is not None]
     out = {"n": len(rows), "add_auc": auc_ycbv(add), "adds_auc": auc_ycbv(adds), "auc_sym": auc_ycbv(sym),
-           "vsd_recall": None}
+           "rot_err_median_deg": float(np.median(rot)) if rot else None, "vsd_recall": None}
     if rows and any(r.get("vsd") is not None for r in rows):
         errors = [1.0 if r.get("vsd") is None else float(r["vsd"]) for r in rows]
         visib = [1.0 if r.get("visib_fract") is None else float(r["visib_fract"]) for r in rows]
@@ -95,13 +98,14 @@ def _fmt(value) -> str:
 def table_markdown(table: Mapping, title: str = "") -> str:
     """The table as Markdown: one row per object and ``ALL``, then the failed jobs with their errors."""
     vsd = any(r["vsd_recall"] is not None for r in table["rows"])
-    head = ["object", "instances", "ADD AUC", "ADD-S AUC", "sym. metric", "ADD(-S) AUC"] + (["VSD recall"] if vsd else []) \
-        + ["failed jobs"]
+    head = ["object", "instances", "ADD AUC", "ADD-S AUC", "sym. metric", "ADD(-S) AUC", "median rot. err. °"] \
+        + (["VSD recall"] if vsd else []) + ["failed jobs"]
     lines = ([f"### {title}", ""] if title else []) + ["| " + " | ".join(head) + " |",
                                                         "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
     for r in list(table["rows"]) + [table["all"]]:
         name = f"**{r['name']}**" if r["obj_id"] == "ALL" else f"{r['name']} ({r['obj_id']})"
-        cells = [name, str(r["n"]), _fmt(r["add_auc"]), _fmt(r["adds_auc"]), r["metric"], _fmt(r["auc_sym"])]
+        cells = [name, str(r["n"]), _fmt(r["add_auc"]), _fmt(r["adds_auc"]), r["metric"], _fmt(r["auc_sym"]),
+                 _fmt(r["rot_err_median_deg"])]
         cells += [_fmt(r["vsd_recall"])] if vsd else []
         cells += [str(r["failed_jobs"])]
         lines.append("| " + " | ".join(cells) + " |")

@@ -49,9 +49,15 @@ def make_dataset(root):
     return root
 
 
-def make_detections(root, path):
-    """BOP detections from the annotated amodal boxes (COCO x, y, w, h), every third one missing, plus a false
-    positive in every image: a small box in a corner, scored above the true detections."""
+#: The false positive of every image (object 1, COCO x, y, w, h): a small box in a corner, scored 0.6.
+FALSE_POSITIVE = [2, 2, 12, 10]
+
+
+def make_detections(root, path, csv_path):
+    """BOP detections from the annotated amodal boxes (COCO x, y, w, h, score 0.8), every third one missing
+    after the first image, plus :data:`FALSE_POSITIVE` in every image; the same detections as a dataset CSV
+    (``scene_id,im_id,obj_id,x0,y0,x1,y1,score``, pixel edges). Returns the missed (scene, image, object,
+    instance)."""
     entries, dropped = [], []
     for scene_id in SCENES:
         scene = root / "test" / f"{scene_id:06d}"
@@ -59,17 +65,23 @@ def make_detections(root, path):
         info = json.loads((scene / "scene_gt_info.json").read_text())
         n = 0
         for im_id in sorted(gt, key=int):
-            for rec, inf in zip(gt[im_id], info[im_id]):
+            for g, (rec, inf) in enumerate(zip(gt[im_id], info[im_id])):
                 x, y, w, h = inf["bbox_obj"]
                 n += 1
-                if n % 3 == 0:
-                    dropped.append((scene_id, int(im_id), rec["obj_id"]))
+                if n % 3 == 0 and int(im_id) > 0:
+                    dropped.append((scene_id, int(im_id), rec["obj_id"], g))
                     continue
                 entries.append({"scene_id": scene_id, "image_id": int(im_id), "category_id": rec["obj_id"],
                                 "bbox": [x, y, w + 1, h + 1], "score": 0.8, "time": 0.1})
-            entries.append({"scene_id": scene_id, "image_id": int(im_id), "category_id": 1, "bbox": [2, 2, 12, 10],
-                            "score": 0.95, "time": 0.1})
+            entries.append({"scene_id": scene_id, "image_id": int(im_id), "category_id": 1, "bbox": FALSE_POSITIVE,
+                            "score": 0.6, "time": 0.1})
     path.write_text(json.dumps(entries))
+    lines = ["scene_id,im_id,obj_id,x0,y0,x1,y1,score"]
+    for e in entries:  # COCO edges at integers → this project's pixel edges at half-integers
+        x, y, w, h = e["bbox"]
+        lines.append(f"{e['scene_id']},{e['image_id']},{e['category_id']},{x - 0.5},{y - 0.5},{x + w - 0.5},"
+                     f"{y + h - 0.5},{e['score']}")
+    csv_path.write_text("\n".join(lines) + "\n")
     return dropped
 
 
@@ -87,7 +99,7 @@ def bench(tmp_path_factory):
 
     root = make_dataset(tmp_path_factory.mktemp("bop") / "synth")
     out = tmp_path_factory.mktemp("out")
-    dropped = make_detections(root, root / "detections.json")
+    dropped = make_detections(root, root / "detections.json", root / "detections.csv")
     for obj_id in (1, 2):
         cfg = compose("train", ["preset=smoke", "object=bop", f"object.bop_root={root}", "object.models=models_cad",
                                 f"object.obj_id={obj_id}", f"object.name=synth_obj_{obj_id}", f"paths.outputs={out}",
@@ -185,6 +197,8 @@ def test_the_table_is_the_pooled_auc_of_the_jobs_scores(bench, full_run):
         assert row["n"] == len(mine) == N_FRAMES * sum(ids.count(row["obj_id"]) for ids in SCENES.values())
         assert row["add_auc"] == pytest.approx(auc_ycbv(add)) and row["adds_auc"] == pytest.approx(auc_ycbv(adds))
         assert row["auc_sym"] == pytest.approx(auc_ycbv(adds if row["obj_id"] == 2 else add))
+        rot = [inf if s["rot_err_deg"] is None else s["rot_err_deg"] for s in mine]
+        assert row["rot_err_median_deg"] == pytest.approx(float(np.median(rot)))
         assert row["vsd_recall"] == pytest.approx(100 * tless_vsd_recall([s["vsd"] for s in mine],
                                                                           [s["visib_fract"] for s in mine]))
     assert table["symmetric_ids"] == [2]  # from models_info.json (the cylinder's continuous symmetry)
@@ -210,16 +224,76 @@ def test_keyframes_score_only_the_named_frames(bench):
     assert [r["scored"] for r in tracks] == ["0", "0", "0", "0", "1", "1"]
 
 
+def _true_boxes(root, scene_id, obj_id):
+    """``{im_id: [(gt index, (x0, y0, x1, y1)), ...]}``: the annotated amodal boxes of one object, and K."""
+    scene = root / "test" / f"{scene_id:06d}"
+    gt = json.loads((scene / "scene_gt.json").read_text())
+    info = json.loads((scene / "scene_gt_info.json").read_text())
+    K = np.array(json.loads((scene / "scene_camera.json").read_text())["0"]["cam_K"]).reshape(3, 3)
+    boxes = {int(i): [(g, np.array([x, y, x + w, y + h], float)) for g, (rec, (x, y, w, h)) in
+                      enumerate(zip(gt[i], (inf["bbox_obj"] for inf in info[i]))) if rec["obj_id"] == obj_id]
+             for i in gt}
+    return boxes, K
+
+
 def test_detections_with_misses_and_false_positives(bench):
-    cfg, result = run(bench, "detections", "boxes.source=bop", f"boxes.file={bench['root'] / 'detections.json'}",
-                      variant="rgb")
+    """Single-frame estimates from the detections: one per detected instance, at its true box, none where
+    the detector missed the instance, never on the false positive (it scores below the true boxes and lies
+    far from every track); a score threshold above every detection leaves no estimate at all; the same
+    detections as a dataset CSV give the same tracks."""
+    root = bench["root"]
+    cfg, result = run(bench, "detections", "boxes.source=bop", f"boxes.file={root / 'detections.json'}",
+                      variant="single_frame")
     assert result["n_failed"] == 0 and result["n_jobs"] == 6
     check_bop_results_csv(result["csv"])
-    from datamodules.detections import read_bop_detections_all
+    dropped = {(s, i, o): g for s, i, o, g in bench["dropped"]}
+    assert len(dropped) >= 4
+    n_checked = 0
+    for (scene_id, obj_id) in {(s, o) for s, ids in SCENES.items() for o in ids}:
+        true, K = _true_boxes(root, scene_id, obj_id)
+        rows = _tracks(bench["out"] / "detections" / "jobs" / f"scene_{scene_id:06d}_obj_{obj_id:06d}"
+                       / "tracks.csv")
+        for im_id, instances in true.items():
+            estimates = [np.array(r["t"].split(), float) for r in rows if int(r["im_id"]) == im_id and r["t"]]
+            missed = sum((scene_id, im_id, obj_id) in dropped and dropped[(scene_id, im_id, obj_id)] == g
+                         for g, _ in instances)
+            assert len(estimates) == len(instances) - missed, (scene_id, obj_id, im_id)
+            for t in estimates:  # the estimate's origin projects into one of the instance's true boxes
+                u, v = (K @ t)[:2] / t[2]
+                assert any(b[0] <= u <= b[2] and b[1] <= v <= b[3] for _, b in instances), (scene_id, im_id, u, v)
+                assert not (u < 20 and v < 20)  # not the false positive in the corner
+                n_checked += 1
+    assert n_checked == N_FRAMES * sum(len(ids) for ids in SCENES.values()) - len(dropped)  # every detected instance
+    # detections below boxes.min_score are ignored: none left, no estimate, every scored instance a failure
+    _, none = run(bench, "detections_threshold", "boxes.source=bop", f"boxes.file={root / 'detections.json'}",
+                  "boxes.min_score=0.9", variant="single_frame")
+    assert none["n_failed"] == 0 and none["all"]["add_auc"] == 0.0
+    assert all(not r["t"] for p in (bench["out"] / "detections_threshold" / "jobs").glob("*/tracks.csv")
+               for r in _tracks(p))
+    # the dataset CSV of the same detections: the same tracks
+    run(bench, "detections_csv", "boxes.source=csv", f"boxes.file={root / 'detections.csv'}", variant="single_frame")
+    for p in (bench["out"] / "detections" / "jobs").glob("*/tracks.csv"):
+        other = bench["out"] / "detections_csv" / "jobs" / p.parent.name / "tracks.csv"
+        strip = lambda rows: [(r["im_id"], r["target"], r["R"], r["t"]) for r in rows]
+        assert strip(_tracks(p)) == strip(_tracks(other)), p.parent.name
 
-    table = read_bop_detections_all(bench["root"] / "detections.json", 1, 1)
-    assert all(boxes[0][1] == 0.95 for boxes in table.values())  # the false positive is the best-scoring box
-    assert len(bench["dropped"]) > 0
+
+def test_dataset_detections_csv_reader_keeps_every_row_and_names_bad_lines(tmp_path):
+    from datamodules.detections import read_detections_csv_all
+
+    path = tmp_path / "d.csv"
+    path.write_text("scene_id,im_id,obj_id,x0,y0,x1,y1,score\n1,0,2,0,0,10,10,0.5\n1,0,2,5,5,20,20,0.9\n"
+                    "1,1,2,0,0,4,4,0.2\n2,0,2,0,0,9,9,0.9\n1,0,3,0,0,9,9,0.9\n")
+    got = read_detections_csv_all(path, 1, 2)
+    assert sorted(got) == [0, 1] and [s for _, s in got[0]] == [0.9, 0.5]  # best first, other scenes/objects out
+    assert got[0][0][0].tolist() == [5, 5, 20, 20]
+    assert sorted(read_detections_csv_all(path, 1, 2, min_score=0.3)) == [0]
+    path.write_text("scene_id,im_id,x0,y0,x1,y1\n1,0,0,0,1,1\n")
+    with pytest.raises(ValueError, match=r"d.csv: missing columns \['obj_id'\]"):
+        read_detections_csv_all(path, 1, 2)
+    path.write_text("scene_id,im_id,obj_id,x0,y0,x1,y1\n1,0,2,5,0,1,1\n")
+    with pytest.raises(ValueError, match="d.csv: line 2: box"):
+        read_detections_csv_all(path, 1, 2)
 
 
 def test_a_restarted_run_skips_finished_jobs_and_lists_failed_ones(bench):
@@ -256,9 +330,11 @@ def test_a_restarted_run_skips_finished_jobs_and_lists_failed_ones(bench):
 # -- the parts, against hand-computed values ---------------------------------------------------------------
 def test_object_table_equals_hand_computed_aucs(tmp_path):
     inf = float("inf")
-    rows = [dict(obj_id=1, add=a, adds=s, vsd=v, visib_fract=f) for a, s, v, f in
-            [(0.02, 0.01, 0.1, 1.0), (0.06, 0.03, 0.5, 1.0), (inf, 0.05, 1.0, 1.0), (inf, inf, 0.2, 0.05)]]
-    rows += [dict(obj_id=2, add=a, adds=s, vsd=v, visib_fract=0.5) for a, s, v in [(0.08, 0.025, 0.29), (inf, 0.04, 0.31)]]
+    rows = [dict(obj_id=1, add=a, adds=s, vsd=v, visib_fract=f, rot_err_deg=r) for a, s, v, f, r in
+            [(0.02, 0.01, 0.1, 1.0, 5.0), (0.06, 0.03, 0.5, 1.0, 10.0), (inf, 0.05, 1.0, 1.0, 20.0),
+             (inf, inf, 0.2, 0.05, inf)]]
+    rows += [dict(obj_id=2, add=a, adds=s, vsd=v, visib_fract=0.5, rot_err_deg=r)
+             for a, s, v, r in [(0.08, 0.025, 0.29, 3.0), (inf, 0.04, 0.31, 7.0)]]
     t = object_table(rows, symmetric_ids=[2], names={1: "toy", 2: "cyl"},
                      failed_jobs=[{"scene_id": 3, "obj_id": 2, "error": "RuntimeError: boom"}])
     r1, r2 = t["rows"]
@@ -272,11 +348,13 @@ def test_object_table_equals_hand_computed_aucs(tmp_path):
     # VSD recall: obj 1 one of three visible instances below 0.3, obj 2 one of two, all 2 of 5
     assert (r1["vsd_recall"], r2["vsd_recall"], a["vsd_recall"]) == pytest.approx((100 / 3, 50.0, 40.0))
     assert (r1["failed_jobs"], r2["failed_jobs"], a["failed_jobs"], a["n"]) == (0, 1, 1, 6)
+    # median rotation error, a missing estimate counted as inf: (10 + 20) / 2, (3 + 7) / 2, all six: (7 + 10) / 2
+    assert (r1["rot_err_median_deg"], r2["rot_err_median_deg"], a["rot_err_median_deg"]) == pytest.approx((15.0, 5.0, 8.5))
     md = table_markdown(t, "hand")
-    assert "| cyl (2) | 2 | 50.0 | 87.5 | ADD-S | 87.5 | 50.0 | 1 |" in md
+    assert "| cyl (2) | 2 | 50.0 | 87.5 | ADD-S | 87.5 | 5.0 | 50.0 | 1 |" in md
     assert "scene 3 object 2: RuntimeError: boom" in md
     paths = write_tables(t, tmp_path, "t")
-    assert paths["csv"].read_text().splitlines()[0] == "obj_id,name,n,add_auc,adds_auc,metric,auc_sym,vsd_recall,failed_jobs"
+    assert paths["csv"].read_text().splitlines()[0] == "obj_id,name,n,add_auc,adds_auc,metric,auc_sym,rot_err_median_deg,vsd_recall,failed_jobs"
     assert json.loads(paths["json"].read_text())["all"]["n"] == 6
 
 

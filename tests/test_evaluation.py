@@ -63,3 +63,28 @@ def _ray(t):
 def _shift(grid, idx):
     ia, ie, ig = grid.unravel(torch.tensor(idx))
     return ia + 6, ie, ig  # +90° azimuth
+
+
+def test_vsd_errors_compare_distance_images_when_given_the_intrinsics():
+    """Two fronto-parallel planes 19 mm apart in depth (below τ = 20 mm) are 19 mm · ‖ray‖ apart in distance:
+    beyond τ wherever ‖ray‖ > 20/19 (here the right third of the image). Depths alone: error 0; distances
+    (sixd_toolkit): error = the share of those pixels."""
+    from rbpf.evaluation import vsd_errors
+
+    K = np.array([[100.0, 0, 0], [0, 100.0, 0], [0, 0, 1]])  # principal point at the top-left pixel
+    h, w = 4, 60
+    plane = lambda z: np.full((h, w), z)
+    render_depth = lambda T: plane(T[2, 3])
+    gt = np.eye(4)
+    gt[2, 3] = 1.0
+    rec = FrameRecord(0, np.eye(3), np.array([0.0, 0.0, 1.019]))
+    test_depth = plane(1.0)
+    assert vsd_errors([rec], gt[None], [test_depth], render_depth)[0] == pytest.approx(0.0)
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    ray = np.sqrt((u / 100.0) ** 2 + (v / 100.0) ** 2 + 1)
+    expect = float((0.019 * ray >= 0.02).mean())
+    assert 0.1 < expect < 0.9
+    got = vsd_errors([rec], gt[None], [test_depth], render_depth, intrinsics=K)[0]
+    assert got == pytest.approx(expect)
+    # no estimate: 1 either way
+    assert vsd_errors([FrameRecord(0, None, None)], gt[None], [test_depth], render_depth, intrinsics=K)[0] == 1.0

@@ -45,7 +45,7 @@ from datamodules.bop_protocol import (Job, ScoredFrames, bop_results_name, check
 from rbpf.evaluation import FrameRecord, match_instances, vsd_errors
 from rbpf.filter import FilterConfig
 from rbpf.io import atomic_path, json_safe, write_json
-from rbpf.metrics import add, adds
+from rbpf.metrics import add, adds, rotation_error_sym
 from rbpf.objects import pose_to_mesh_frame
 from rbpf.render import LazyRenderer
 from rbpf.tables import YCBV_SYMMETRIC_IDS, object_table, plot_object_curves, table_markdown, write_tables
@@ -58,6 +58,8 @@ log = logging.getLogger(__name__)
 __all__ = ["evaluate", "job_config", "job_dir", "track_job", "collect", "main", "EvaluateError"]
 
 ACTIONS = ("all", "track", "collect")
+#: Where (re-)initialisation boxes come from (``boxes.source``).
+BOX_SOURCES = ("annotations", "bop", "csv")
 TRACK_COLUMNS = ("scene_id", "im_id", "obj_id", "target", "scored", "score", "R", "t", "time")
 
 
@@ -69,11 +71,13 @@ class EvaluateError(RuntimeError):
 def _validate(cfg: DictConfig) -> None:
     if cfg.action not in ACTIONS:
         raise EvaluateError(f"action must be one of {ACTIONS}, got {cfg.action!r}")
-    if cfg.boxes.source not in ("annotations", "bop"):
-        raise EvaluateError(f"boxes.source must be 'annotations' or 'bop' (a BOP detections JSON in boxes.file), "
-                            f"got {cfg.boxes.source!r}")
-    if cfg.boxes.source == "bop" and not cfg.boxes.file:
-        raise EvaluateError("boxes.source=bop needs boxes.file=<BOP detections JSON>")
+    if cfg.boxes.source not in BOX_SOURCES:
+        raise EvaluateError(f"boxes.source must be one of {BOX_SOURCES} (bop: a BOP detections JSON in boxes.file, "
+                            f"csv: a scene_id,im_id,obj_id,x0,y0,x1,y1[,score] CSV), got {cfg.boxes.source!r}")
+    if cfg.boxes.source in ("bop", "csv") and not cfg.boxes.file:
+        raise EvaluateError(f"boxes.source={cfg.boxes.source} needs boxes.file=<detections file>")
+    if cfg.boxes.source in ("bop", "csv") and not Path(cfg.boxes.file).is_file():
+        raise EvaluateError(f"boxes.file: missing {cfg.boxes.file} (boxes.source={cfg.boxes.source})")
     values, _ = filter_settings(cfg)
     if values.get("variant") != "single_frame":
         FilterConfig.from_dict(values)  # a bad filter setting fails here, not in every job
@@ -140,12 +144,14 @@ def vsd_enabled(cfg: DictConfig) -> bool:
 
 # -- one job ---------------------------------------------------------------------------------------------
 def _candidates(cfg: DictConfig, seq: BopSequence, job: Job) -> dict:
-    """``{im_id: [(box, score), ...]}``: every instance's annotated box (visible enough) or the detections."""
+    """``{im_id: [(box, score), ...]}``: every instance's annotated box (visible enough) or the detections of
+    ``boxes.file`` (a BOP detections JSON or a dataset CSV) scoring at least ``boxes.min_score``."""
     bx = cfg.boxes
-    if bx.source == "bop":
-        from datamodules.detections import read_bop_detections_all
+    if bx.source in ("bop", "csv"):
+        from datamodules.detections import read_bop_detections_all, read_detections_csv_all
 
-        return read_bop_detections_all(bx.file, job.scene_id, job.obj_id, float(bx.min_score))
+        read = read_bop_detections_all if bx.source == "bop" else read_detections_csv_all
+        return read(bx.file, job.scene_id, job.obj_id, float(bx.min_score))
     gt = load_json(seq.scene_dir / "scene_gt.json", "BOP scene_gt.json")
     info = load_json(seq.scene_dir / "scene_gt_info.json", "BOP scene_gt_info.json")
     out = {}
@@ -214,7 +220,7 @@ def track_job(cfg: DictConfig, run_dir: str | Path) -> dict:
                     truth[im_id] = (gts, visib, r.frame.depth if with_vsd else None, r.frame.intrinsics)
             estimates.append(est)
             times.append(tim)
-        scores = _score(job, truth, estimates, eval_obj, points, with_vsd, cfg, renderer_fn)
+        scores = _score(job, truth, estimates, eval_obj, points, with_vsd, cfg, renderer_fn, obj.symmetry)
         _write_tracks(run_dir / "tracks.csv", job, seq.im_ids, estimates, times, scored)
         write_json(run_dir / "scores.json", json_safe(scores))
     finally:
@@ -229,9 +235,11 @@ def _split(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _score(job: Job, truth: dict, estimates: list, eval_obj, points: np.ndarray, with_vsd: bool, cfg: DictConfig,
-           renderer_fn) -> list[dict]:
-    """One row per scored ground-truth instance: ADD / ADD-S over the model's vertices ``points`` (inf without an
-    estimate), VSD error against ``eval_obj``'s rendered depth (1 without; ``eval_obj`` None without VSD)."""
+           renderer_fn, symmetry=None) -> list[dict]:
+    """One row per scored ground-truth instance: ADD / ADD-S over the model's vertices ``points`` and the rotation
+    error in degrees, minimised over the object's ``symmetry`` (:func:`rbpf.metrics.rotation_error_sym`; inf
+    without an estimate), VSD error against ``eval_obj``'s rendered depth (1 without; ``eval_obj`` None without
+    VSD), over distance images as sixd_toolkit builds them."""
     rows = []
     for im_id in sorted(truth):
         gts, visib, depth, K = truth[im_id]
@@ -240,11 +248,13 @@ def _score(job: Job, truth: dict, estimates: list, eval_obj, points: np.ndarray,
         for g, (pose, v) in enumerate(zip(gts, visib)):
             i = match[g]
             row = {"scene_id": job.scene_id, "im_id": im_id, "obj_id": job.obj_id, "instance": g, "target": i,
-                   "visib_fract": v, "add": float("inf"), "adds": float("inf"), "vsd": None}
+                   "visib_fract": v, "add": float("inf"), "adds": float("inf"), "rot_err_deg": float("inf"),
+                   "vsd": None}
             if i is not None:
                 R, t, _ = per_target[i]
                 row["add"] = float(add(points, R, t, pose[:3, :3], pose[:3, 3]))
                 row["adds"] = float(adds(points, R, t, pose[:3, :3], pose[:3, 3]))
+                row["rot_err_deg"] = math.degrees(rotation_error_sym(R, pose[:3, :3], symmetry))
             if with_vsd:
                 if depth is None:
                     raise EvaluateError("evaluation.vsd needs depth images (dataset.load_depth=true)")
@@ -254,7 +264,7 @@ def _score(job: Job, truth: dict, estimates: list, eval_obj, points: np.ndarray,
                     return renderer_fn().render([(eval_obj, T)], K, depth_only=True).depth
 
                 row["vsd"] = float(vsd_errors([rec], pose[None], [depth], render_depth, float(cfg.evaluation.vsd_delta),
-                                              float(cfg.evaluation.vsd_tau))[0])
+                                              float(cfg.evaluation.vsd_tau), intrinsics=K)[0])
             rows.append(row)
     return rows
 
@@ -324,10 +334,11 @@ def collect(cfg: DictConfig, jobs: list[Job], scored: ScoredFrames) -> dict:
         for im_id, _, visib in scene_instances(d.root, d.split, job.scene_id).get(job.obj_id, []):
             if scored(job.scene_id, im_id, job.obj_id):
                 scores.append({"scene_id": job.scene_id, "im_id": im_id, "obj_id": job.obj_id, "visib_fract": visib,
-                               "add": None, "adds": None, "vsd": 1.0 if vsd_enabled(cfg) else None, "failed": True})
+                               "add": None, "adds": None, "rot_err_deg": None,
+                               "vsd": 1.0 if vsd_enabled(cfg) else None, "failed": True})
     for s in scores:
-        for k in ("add", "adds"):
-            s[k] = float("inf") if s[k] is None else float(s[k])
+        for k in ("add", "adds", "rot_err_deg"):
+            s[k] = float("inf") if s.get(k) is None else float(s[k])
     # the scored images' estimates; their time sums every target tracked in the image, scored or not
     scored_images = {(r["scene_id"], r["im_id"]) for r in rows if r["scored"]}
     rows = [r if r["scored"] else dict(r, R=None) for r in rows if (r["scene_id"], r["im_id"]) in scored_images]

@@ -293,7 +293,7 @@ def _evaluate(cfg, records, gt, visib, views, obj, renderer_fn, spec):
                 return renderer.render([(obj, T)], K, depth_only=True).depth
 
             errors.append(vsd_errors([rec], pose[None], [depth], render_depth, float(cfg.evaluation.vsd_delta),
-                                     float(cfg.evaluation.vsd_tau))[0])
+                                     float(cfg.evaluation.vsd_tau), intrinsics=K)[0])
         vsd = np.asarray(errors)
     return evaluate_sequence(records, gt, obj.points, obj.diameter, visib_fract=visib, vsd=vsd, spec=spec,
                              symmetry=obj.symmetry)
