@@ -84,6 +84,59 @@ def test_zoomed_hard_negative_enters_the_forward_direction_only():
     assert int((zoom_images(x, torch.tensor([2.0])) > 0.5).sum()) == 64
 
 
+def test_queued_codes_are_extra_negatives_of_the_forward_direction_except_same_looking_views():
+    from rbpf.autoencoder import view_thumbnails
+
+    B, D, Q, tau = 4, 16, 3, 0.1
+    targets = torch.rand(B, 3, 32, 32, generator=torch.Generator().manual_seed(0))
+    anchors = torch.eye(B, D)
+    queue = torch.eye(D)[B:B + Q] * 2.0  # orthogonal to every code: logit 0 each
+    others = torch.rand(Q, 3, 32, 32, generator=torch.Generator().manual_seed(1)) ** 6
+    thumbs = view_thumbnails(others)
+    e = math.exp(-1 / tau)
+    fwd, bwd = math.log(1 + (B - 1 + Q) * e), math.log(1 + (B - 1) * e)
+    got = float(code_consistency_loss(anchors, anchors, targets, tau, queue_codes=queue, queue_thumbs=thumbs))
+    assert got == pytest.approx(0.5 * (fwd + bwd), abs=1e-5)
+    # a queued view that looks like input 0's own view is no negative of input 0 (only of the three others)
+    thumbs[0] = view_thumbnails(targets[:1])[0]
+    fwd0 = math.log(1 + (B - 1 + Q - 1) * e)
+    got = float(code_consistency_loss(anchors, anchors, targets, tau, queue_codes=queue, queue_thumbs=thumbs))
+    assert got == pytest.approx(0.5 * ((fwd0 + (B - 1) * fwd) / B + bwd), abs=1e-5)
+    # an empty queue changes nothing; a queue without its thumbnails is refused
+    base = float(code_consistency_loss(anchors, anchors, targets, tau))
+    assert float(code_consistency_loss(anchors, anchors, targets, tau, queue_codes=queue[:0],
+                                       queue_thumbs=thumbs[:0])) == pytest.approx(base)
+    with pytest.raises(ValueError, match="queue_thumbs"):
+        code_consistency_loss(anchors, anchors, targets, tau, queue_codes=queue)
+
+
+def test_the_code_queue_keeps_the_newest_codes_and_survives_a_checkpoint():
+    from trainers.autoencoder import AAEModule
+
+    model = {"input_size": 16, "channels": [4, 4, 4, 4], "code_dim": 8, "norm": "batch"}
+    m = AAEModule(model, topk=10, code_weight=0.2, code_queue=5)
+    inp, target = torch.rand(3, 3, 16, 16), torch.rand(3, 3, 16, 16)
+    m.train()
+    assert m._queued() is None
+    m.losses(inp, target)
+    assert len(m._queued()[0]) == 3
+    for _ in range(2):  # 3 + 3 + 3 = 9 codes through a ring of 5: the last 5 stay, the next goes to slot 9 % 5
+        m.losses(inp, target)
+    q_codes, _ = m._queued()
+    assert len(q_codes) == 5 and m._queue["next"] == 4 and m._queue["full"]
+    with torch.no_grad():
+        m.eval()
+        m.losses(inp, target)  # validation enqueues nothing
+    assert m._queue["next"] == 4
+    ckpt = {}
+    m.on_save_checkpoint(ckpt)
+    other = AAEModule(model, topk=10, code_weight=0.2, code_queue=5)
+    other.on_load_checkpoint(ckpt)
+    assert torch.equal(other._queued()[0], q_codes) and other._queue["next"] == 4
+    with pytest.raises(ValueError, match="code_queue"):
+        AAEModule(model, topk=10, code_queue=5)  # no code loss to feed
+
+
 def test_code_consistency_loss_has_gradients_and_checks_shapes():
     codes = torch.randn(6, 8, requires_grad=True)
     loss = code_consistency_loss(codes, torch.randn(6, 8), torch.rand(6, 3, 4, 4))

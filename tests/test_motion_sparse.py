@@ -126,6 +126,35 @@ def test_mixed_batch_wide_sparse_and_all_zero_rows(grid_name, monkeypatch):
 
 
 @pytest.mark.parametrize("grid_name", GRIDS)
+def test_windowed_rows_in_batches_one_too_wide_for_its_box(grid_name, monkeypatch):
+    """Two rows a batch: each batch shares its own elevation / in-plane windows; the batch whose rows lie far
+    apart in elevation and in-plane angle exceeds the box limit and falls back to the dense products, the
+    others stay windowed, and all together equal the dense blur."""
+    grid = GRIDS[grid_name]
+    n_a, n_e, n_g = grid.shape
+    monkeypatch.setattr(motion, "_WINDOW_ROWS", 2)
+    ops = rotation_blur_operators(grid, 5.0)
+    g = torch.Generator().manual_seed(8)
+    r = ops.radius
+    wide_a = (n_a // 2 - 2 * r - 1) // 2  # the widest azimuth support that still takes the windowed blur
+    # rows 2 and 3: near opposite poles, in-plane supports a third of a turn apart → a shared box > 1/3 grid
+    rows = [_box(grid, (3, n_e // 2, 4), (1, 1, 1), g), _box(grid, (9, n_e // 2 + 1, 6), (1, 1, 1), g),
+            _box(grid, (20, 1, 2), (wide_a, 1, 1), g, fill=1.0),
+            _box(grid, (21, n_e - 2, n_g // 2 + 2), (1, 1, n_g // 9), g, fill=1.0),
+            torch.zeros(grid.size), _box(grid, (n_a - 2, n_e // 3, n_g - 1), (1, 1, 1), g)]
+    x = torch.stack(rows)
+    calls = []
+    windowed = motion._windowed_blur
+    monkeypatch.setattr(motion, "_windowed_blur", lambda *a: calls.append(windowed(*a)) or calls[-1])
+    out = torch.full_like(x, float("nan"))
+    got = rotation_prior_blur(x, ops, out=out, workspace=torch.empty(x.numel()))
+    ref = motion._dense_blur(x, ops)
+    _assert_same(got, ref, x)
+    assert calls == [True, False, True]  # rows (0, 1), (2, 3): too wide a shared box, (5,)
+    assert (got[4] == 0).all()
+
+
+@pytest.mark.parametrize("grid_name", GRIDS)
 def test_all_zero_distributions_stay_zero(grid_name):
     grid = GRIDS[grid_name]
     ops = rotation_blur_operators(grid, 5.0)

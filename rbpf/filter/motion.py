@@ -143,8 +143,8 @@ def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor |
 
     Distributions that are exactly zero outside a narrow azimuth range (at most half a turn with the kernel
     radius on both sides; typical after a few frames, when far bins have underflowed to 0) are blurred only
-    within a box around their support (:func:`_windowed_blur`, unless that box exceeds ``_MAX_BOX`` of the
-    grid); the others take the dense products. Both give the same result up to float rounding, exact zeros
+    within a box around their support (:func:`_windowed_blur`, ``_WINDOW_ROWS`` at a time, unless a batch's box
+    exceeds ``_MAX_BOX`` of the grid); the others take the dense products. Both give the same result up to float rounding, exact zeros
     where no mass reaches, and all-zero distributions stay zero. Finding the support synchronises a device.
 
     Args:
@@ -178,11 +178,11 @@ def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor |
     a_held = (slab_mass > 0).cpu()
     nonzero = a_held.any(1)
     windowed = nonzero & _fits(a_held, r)
-    rows = torch.nonzero(windowed).flatten()
-    if rows.numel() and _windowed_blur(x, ops, out, rows, a_held[rows], mass_in[rows.to(x.device)]):
-        dense = nonzero & ~windowed
-    else:
-        dense = nonzero
+    boxed = torch.zeros_like(windowed)  # the rows the windowed blur took, _WINDOW_ROWS at a time (bounded memory)
+    for rows in torch.nonzero(windowed).flatten().split(_WINDOW_ROWS):
+        if rows.numel() and _windowed_blur(x, ops, out, rows, a_held[rows], mass_in[rows.to(x.device)]):
+            boxed[rows] = True
+    dense = nonzero & ~boxed
     if dense.all():
         return _dense_blur(x, ops, out, workspace, mass_in)
     if not nonzero.all():  # all-zero distributions stay zero
@@ -198,6 +198,11 @@ def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor |
 _PROBE_STRIDE = 331
 #: the largest box, as a share of the grid, that the windowed blur takes on (beyond, the dense products are faster)
 _MAX_BOX = 1 / 3
+#: distributions per windowed blur: its temporaries (a few boxes of up to ``_MAX_BOX`` of the grid per row) stay
+#: a few MB instead of growing with the particle count; each batch gets its own, tighter, shared windows
+_WINDOW_ROWS = 32
+#: floats of the pole band the dense blur copies at a time (16 MB in float32)
+_POLE_CHUNK = 1 << 22
 
 
 def _periodic_support(mask: Tensor) -> tuple[Tensor, Tensor]:
@@ -323,9 +328,13 @@ def _dense_blur(distributions: Tensor, ops: BlurOperators, out: Tensor | None = 
     blurred = (distributions.new_empty(U * M) if workspace is None else workspace[: U * M]).view(U * n_a, n_e, n_g)
     torch.matmul(ops.elevation, src, out=blurred)
     if ops.pole_rows.numel():  # over a pole the elevation continues on the half-turn-rolled sheet
-        band = src.view(U, n_a, n_e, n_g).index_select(2, ops.pole_rows)
-        band = torch.roll(band, shifts=(n_a // 2, n_g // 2), dims=(1, 3))
-        blurred.index_add_(1, ops.pole_out_rows, torch.matmul(ops.elevation_rolled, band.reshape(U * n_a, -1, n_g)))
+        # a few distributions at a time: the band and its copies stay ~_POLE_CHUNK floats, not U·M·(2r+1)/n_e
+        step = max(1, _POLE_CHUNK // (n_a * ops.pole_rows.numel() * n_g))
+        src4, blurred4 = src.view(U, n_a, n_e, n_g), blurred.view(U, n_a, n_e, n_g)
+        for i in range(0, U, step):
+            band = torch.roll(src4[i:i + step].index_select(2, ops.pole_rows), shifts=(n_a // 2, n_g // 2), dims=(1, 3))
+            blurred4[i:i + step].view(-1, n_e, n_g).index_add_(
+                1, ops.pole_out_rows, torch.matmul(ops.elevation_rolled, band.view(-1, band.shape[2], n_g)))
     torch.matmul(ops.azimuth, blurred.view(U, n_a, n_e * n_g), out=out.view(U, n_a, n_e * n_g))
     mass_out = out.sum(1, keepdim=True)
     out.mul_(mass_in[:, None] / mass_out.clamp_min(torch.finfo(out.dtype).tiny))

@@ -82,7 +82,7 @@ class FilterConfig:
     bf16_encoder: bool = True
     channels_last: bool = True
     fused_encoder: bool = True
-    encoder_batch: int = 32
+    encoder_batch: int = 16
     match_dtype: str = "float32"
     resample_method: str = "systematic"
     resample_every_frame: bool = True
