@@ -24,7 +24,8 @@ SCENES = {1: (1, 2), 2: (1, 2, 2), 3: (2, 1)}
 
 
 def make_dataset(root):
-    """Render the dataset (160×120, 6 frames a scene) and copy ``models`` to ``models_cad``."""
+    """Render the dataset (160×120, 6 frames a scene) and copy ``models`` to ``models_cad``, the cylinder
+    recoloured there (the tracker must take ``models_cad``, the scores ``models``)."""
     import trimesh
 
     from datamodules.synthetic import SequenceConfig, generate_sequence
@@ -46,6 +47,10 @@ def make_dataset(root):
     finally:
         renderer.close()
     shutil.copytree(root / "models", root / "models_cad")
+    # the CAD cylinder another colour: a tracker built from `models` would not match its codebook (key check)
+    cad = trimesh.load(root / "models_cad" / "obj_000002.ply", process=False)
+    cad.visual.vertex_colors = np.tile([90, 160, 200, 255], (len(cad.vertices), 1))
+    cad.export(root / "models_cad" / "obj_000002.ply")
     return root
 
 
@@ -114,11 +119,11 @@ def bench(tmp_path_factory):
     return {"root": root, "out": out, "dropped": dropped}
 
 
-def run(bench, name, *overrides, variant="rgbd"):
+def run(bench, name, *overrides, variant="rgbd", models="models_cad"):
     from trainers.evaluate import evaluate
 
     cfg = compose("evaluate", ["preset=smoke", f"filter={variant}", f"dataset.root={bench['root']}", "dataset.name=synth",
-                               "object.models=models_cad", f"paths.outputs={bench['out']}", "progress=false",
+                               f"object.models={models}", f"paths.outputs={bench['out']}", "progress=false",
                                f"output.dir={bench['out'] / name}", *overrides])
     run_dir = bench["out"] / name / "run"
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -203,6 +208,16 @@ def test_the_table_is_the_pooled_auc_of_the_jobs_scores(bench, full_run):
                                                                           [s["visib_fract"] for s in mine]))
     assert table["symmetric_ids"] == [2]  # from models_info.json (the cylinder's continuous symmetry)
     assert table["all"]["n"] == len(scores)
+
+
+def test_the_tracker_takes_the_training_models_and_refuses_others(bench):
+    """The encoders were trained on ``models_cad`` (its cylinder recoloured): tracking with ``models`` is another
+    mesh than the codebook's, and the job fails with the provenance error instead of tracking."""
+    _, result = run(bench, "wrong_models", "dataset.scene_ids=[1]", "dataset.obj_ids=[2]", variant="single_frame",
+                    models="models")
+    assert result["n_failed"] == 1
+    table = json.loads((bench["out"] / "wrong_models" / "tables.json").read_text())
+    assert "provenance key differs" in table["failed_jobs"][0]["error"]
 
 
 def test_keyframes_score_only_the_named_frames(bench):
