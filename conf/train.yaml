@@ -13,7 +13,8 @@ defaults:
 
 preset_name: ???          # set by the preset
 seed: 0
-threads: null             # torch intra-op threads of the training process; null → torch's default (all cores)
+threads: null             # torch intra-op threads of the training process; null → torch's default (all cores);
+                          # auto → 1 when a CPU trains in bf16, else all cores (trainers.train.training_threads)
 resume: true              # continue from <run dir>/checkpoints/last.ckpt when it exists (same config but max_steps)
 reuse: true               # skip training when paths.models/encoder.pt has this config's train key and the codebook loads
 
@@ -34,7 +35,7 @@ loss:
   code_temperature: 0.1
   code_zoom: null         # [min, max]: one hard negative per input, its clean view zoomed by 1 ± U(min, max)
   code_zoom_input: false  # and its augmented input zoomed in by 1 + U(min, max) as a hard negative of the clean view
-  code_queue: 0           # memory bank of the last batches' clean-view codes: extra negatives of the code term (0 → none)
+  code_queue: 0           # memory bank of the last batches' clean-view codes as extra negatives (0 → none; 1,024 hurt, README)
 
 optim:                    # Adam
   lr: 2.0e-4

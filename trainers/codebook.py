@@ -225,9 +225,15 @@ def bench(cfg: DictConfig, obj, view: CanonicalView, subset: int = 1024) -> dict
 
 @hydra.main(config_path="../conf", config_name="codebook", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    if cfg.threads is not None:
-        torch.set_num_threads(int(cfg.threads))
-    from trainers.train import build_view
+    from rbpf.precision import training_precision
+    from trainers.train import build_view, training_threads
+
+    precision = cfg.trainer.get("precision")
+    accelerator = cfg.trainer.get("accelerator", "auto")
+    threads = training_threads(cfg.threads, None if precision is None else training_precision(precision, accelerator),
+                               accelerator)
+    if threads is not None:
+        torch.set_num_threads(threads)
 
     obj = build_object(cfg.object)
     view = build_view(cfg, obj)

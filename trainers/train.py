@@ -301,13 +301,38 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
                   f"train key {key[:12]}… matches; pass reuse=false to retrain")
             return _with_current_lookup(cfg, obj, view, reused)
     threads = torch.get_num_threads()
-    if cfg.threads is not None:
-        torch.set_num_threads(int(cfg.threads))
+    wanted = training_threads(cfg.threads, cfg.trainer.get("precision"), cfg.trainer.get("accelerator", "auto"))
+    if wanted is not None:
+        torch.set_num_threads(wanted)
     try:
         with models_lock(Path(cfg.paths.models)):
             return _fit_and_export(cfg, obj, view, key, run_dir)
     finally:
         torch.set_num_threads(threads)  # the caller (e.g. the demo's tracking) keeps its threads
+
+
+def training_threads(threads, precision=None, accelerator: str = "auto") -> int | None:
+    """torch's intra-op threads for training: ``threads`` as given (None: torch's default, every core), or for
+    ``'auto'`` one thread when a CPU trains in bfloat16 — its steps are fast enough that the render worker
+    needs the other core (measured on 2 AMX cores: 2 threads + the worker thrash) — and every core otherwise,
+    when compute dominates (a CPU in float32: 0.67 → 0.97 steps/s with 2 threads on the 2-core AVX2 machine;
+    a GPU). ``precision`` is the resolved one (:func:`rbpf.precision.training_precision`).
+
+    Raises:
+        ValueError: ``threads`` is neither a positive integer, None nor ``'auto'``.
+    """
+    if threads is None:
+        return None
+    if str(threads) == "auto":
+        on_cpu = str(accelerator) == "cpu" or (str(accelerator) == "auto" and not torch.cuda.is_available())
+        return 1 if on_cpu and str(precision).startswith("bf16") else torch.get_num_threads()
+    try:
+        n = int(threads)
+    except (TypeError, ValueError):
+        n = 0
+    if n < 1:
+        raise ValueError(f"threads must be a positive integer, null or 'auto', got {threads!r}")
+    return n
 
 
 def _with_current_lookup(cfg: DictConfig, obj, view: CanonicalView, reused: dict) -> dict:

@@ -5,7 +5,8 @@
 # warm-up and cosine decay. ~9 min (built-in object) to ~15 min (a 15k-face scan) on 2 idle cores with AMX bf16;
 # ~36 min in fp32 on a 2-core AVX2-only CPU (extrapolated from ~0.9 s per step; no native bf16 there, so the
 # trainer's precision falls back to 32-true).
-threads: 1                # one core computes, the render worker has the other (2 threads + a worker on 2 cores thrash)
+threads: auto             # bf16 on the CPU: 1 (the render worker needs the other core; 2 threads + a worker on 2 AMX
+                          # cores thrash); fp32 (no native bf16): every core (0.67 → 0.97 steps/s on 2 AVX2 cores)
 model:
   input_size: 64
   channels: [32, 64, 64, 128]
