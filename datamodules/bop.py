@@ -390,9 +390,10 @@ def bop_object(bop_root: str | Path, obj_id: int, name: str | None = None, model
         raise DatasetFormatError(f"{folder / 'models_info.json'} has no object {obj_id}")
     info = infos[int(obj_id)]
     symmetry = Symmetry()
-    if info.symmetries_continuous:
+    if info.symmetries_continuous:  # with its discrete transforms (e.g. T-LESS's flips across the axis)
         axis, offset = info.symmetries_continuous[0]
-        symmetry = Symmetry("continuous", np.eye(4)[None], axis / np.linalg.norm(axis), offset)
+        symmetry = Symmetry("continuous", np.concatenate([np.eye(4)[None], info.symmetries_discrete.reshape(-1, 4, 4)]),
+                            axis / np.linalg.norm(axis), offset)
     elif len(info.symmetries_discrete):
         symmetry = Symmetry("discrete", np.concatenate([np.eye(4)[None], info.symmetries_discrete]))
     model = ObjectModel.load(mesh, name=name or f"obj_{int(obj_id):06d}", scale=0.001,

@@ -151,7 +151,9 @@ def symmetry_rotations(symmetry) -> torch.Tensor | None:
 def rotation_error_sym(R_est, R_gt, symmetry=None):
     """Geodesic error in radians, minimised over the object's symmetries (:class:`rbpf.objects.Symmetry` or
     None): discrete → ``min_k ∠(R_est, R_gt S_k)``; continuous about axis ``a`` → the angle between ``R_est a`` and
-    ``R_gt a`` (a rotation about ``a`` is free); none → :func:`rotation_error`.
+    ``R_gt S_k a``, least over the symmetry's discrete transforms ``S_k`` too (identity alone, or e.g. a half-turn
+    across the axis that maps ``a`` to ``−a``, as BOP declares for objects with both kinds; a rotation about
+    ``a`` is free); none → :func:`rotation_error`.
 
     Shape: R_est, R_gt (N, 3, 3) or (3, 3) → (N,) or scalar
     """
@@ -161,7 +163,9 @@ def rotation_error_sym(R_est, R_gt, symmetry=None):
     kind = getattr(symmetry, "kind", "none") if symmetry is not None else "none"
     if kind == "continuous":
         a = torch.as_tensor(symmetry.axis, dtype=torch.float64)
-        err = torch.arccos(((R_est @ a) * (R_gt @ a)).sum(-1).clamp(-1.0, 1.0))
+        S = torch.as_tensor(np.asarray(symmetry.transforms)[:, :3, :3], dtype=torch.float64)  # (K, 3, 3)
+        gt_axes = (R_gt[:, None] @ S[None]) @ a  # (N, K, 3): where each equivalent pose puts the axis
+        err = torch.arccos(((R_est @ a)[:, None] * gt_axes).sum(-1).clamp(-1.0, 1.0)).amin(dim=1)
     elif (S := symmetry_rotations(symmetry)) is None:
         err = geodesic_angle(R_est, R_gt)
     else:

@@ -174,6 +174,14 @@ def test_object_of_a_bop_dataset_in_metres_with_its_symmetry(tmp_path):
     assert build_object(cfg.object).digest == bop_object(tmp_path, 2, name="ycbv_obj_2").digest
     with pytest.raises(FileNotFoundError, match="obj_000009.ply"):
         bop_object(tmp_path, 9)
+    assert len(obj.symmetry.transforms) == 1  # the axis alone
+    # a continuous symmetry with a discrete flip across it (as T-LESS declares): both kept
+    flip = [1, 0, 0, 0, 0, -1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1]
+    (models / "models_info.json").write_text(json.dumps({"2": {"diameter": diameter, "symmetries_continuous": [
+        {"axis": [0, 0, 1], "offset": [0, 0, 0]}], "symmetries_discrete": [flip]}}))
+    both = bop_object(tmp_path, 2).symmetry
+    assert both.kind == "continuous" and len(both.transforms) == 2
+    assert np.allclose(both.transforms[0], np.eye(4)) and np.allclose(both.transforms[1], np.reshape(flip, (4, 4)))
 
 
 def test_model_points_are_every_vertex_of_the_ply_in_metres(tmp_path):

@@ -88,6 +88,17 @@ def test_rotation_error_sym_hand_values():
     batch = M.rotation_error_sym(np.stack([R_est, tilt]), np.stack([R_gt, R_gt]), two)
     assert np.degrees(batch) == pytest.approx([10, 30], abs=1e-9)
     assert math.degrees(M.rotation_error_sym(tilt, R_gt, free)) == pytest.approx(30, abs=1e-6)
+    # a continuous symmetry with a half-turn across its axis (BOP declares both for e.g. T-LESS cylinders): an
+    # estimate upside down (170° about x) is 10° off with the flip, 170° with the axis alone
+    from rbpf.objects import Symmetry as Sym
+
+    flip = np.diag([1.0, -1.0, -1.0, 1.0])
+    both = Sym("continuous", np.stack([np.eye(4), flip]), np.array([0.0, 0, 1]), np.zeros(3))
+    b = math.radians(170)
+    upside = np.array([[1, 0, 0], [0, math.cos(b), -math.sin(b)], [0, math.sin(b), math.cos(b)]])
+    assert math.degrees(M.rotation_error_sym(upside, R_gt, free)) == pytest.approx(170, abs=1e-6)
+    assert math.degrees(M.rotation_error_sym(upside, R_gt, both)) == pytest.approx(10, abs=1e-6)
+    assert math.degrees(M.rotation_error_sym(tilt, R_gt, both)) == pytest.approx(30, abs=1e-6)
 
 
 def test_bad_pose_shapes():
