@@ -42,15 +42,12 @@ def test_this_machine_is_read_consistently():
 
 
 def test_training_threads_auto_gives_the_render_worker_a_core_only_when_bf16_steps_are_fast():
-    import torch
-
     from trainers.train import training_threads
 
-    every = torch.get_num_threads()
     assert training_threads(None) is None and training_threads(3) == 3 and training_threads("2") == 2
     assert training_threads("auto", "bf16-mixed", "cpu") == 1
-    assert training_threads("auto", "32-true", "cpu") == every
-    assert training_threads("auto", "bf16-mixed", "gpu") == every
+    assert training_threads("auto", "32-true", "cpu") is None  # torch's own: every core
+    assert training_threads("auto", "bf16-mixed", "gpu") is None
     for bad in (0, -1, "many"):
         with pytest.raises(ValueError, match="threads must be a positive integer, null or 'auto'"):
             training_threads(bad)

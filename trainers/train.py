@@ -312,11 +312,12 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
 
 
 def training_threads(threads, precision=None, accelerator: str = "auto") -> int | None:
-    """torch's intra-op threads for training: ``threads`` as given (None: torch's default, every core), or for
-    ``'auto'`` one thread when a CPU trains in bfloat16 — its steps are fast enough that the render worker
-    needs the other core (measured on 2 AMX cores: 2 threads + the worker thrash) — and every core otherwise,
-    when compute dominates (a CPU in float32: 0.67 → 0.97 steps/s with 2 threads on the 2-core AVX2 machine;
-    a GPU). ``precision`` is the resolved one (:func:`rbpf.precision.training_precision`).
+    """torch's intra-op threads for training, None to leave torch's (by default every core): ``threads`` as
+    given, or for ``'auto'`` one thread when a CPU trains in bfloat16 — its steps are fast enough that the
+    render worker needs the other core (measured on 2 AMX cores: 2 threads + the worker thrash) — and torch's
+    otherwise, when compute dominates (a CPU in float32: 0.67 → 0.97 steps/s with 2 threads instead of 1 on
+    the 2-core AVX2 machine; a GPU). ``precision`` is the resolved one
+    (:func:`rbpf.precision.training_precision`).
 
     Raises:
         ValueError: ``threads`` is neither a positive integer, None nor ``'auto'``.
@@ -325,7 +326,7 @@ def training_threads(threads, precision=None, accelerator: str = "auto") -> int 
         return None
     if str(threads) == "auto":
         on_cpu = str(accelerator) == "cpu" or (str(accelerator) == "auto" and not torch.cuda.is_available())
-        return 1 if on_cpu and str(precision).startswith("bf16") else torch.get_num_threads()
+        return 1 if on_cpu and str(precision).startswith("bf16") else None
     try:
         n = int(threads)
     except (TypeError, ValueError):

@@ -144,8 +144,9 @@ def rotation_prior_blur(distributions: Tensor, ops: BlurOperators, out: Tensor |
     Distributions that are exactly zero outside a narrow azimuth range (at most half a turn with the kernel
     radius on both sides; typical after a few frames, when far bins have underflowed to 0) are blurred only
     within a box around their support (:func:`_windowed_blur`, ``_WINDOW_ROWS`` at a time, unless a batch's box
-    exceeds ``_MAX_BOX`` of the grid); the others take the dense products. Both give the same result up to float rounding, exact zeros
-    where no mass reaches, and all-zero distributions stay zero. Finding the support synchronises a device.
+    exceeds ``_MAX_BOX`` of the grid); the others take the dense products. Both give the same result up to
+    float rounding, exact zeros where no mass reaches, and all-zero distributions stay zero. Finding the
+    support synchronises a device.
 
     Args:
         distributions: non-negative distributions (any scale).
