@@ -2,9 +2,9 @@
 
 Where to get the data:
     The BOP benchmark website, https://bop.felk.cvut.cz/datasets/ — per dataset a ``<name>_base.zip``
-    (``models_info.json``, camera files), ``<name>_models.zip`` and the split archives such as
-    ``<name>_test_bop19.zip`` (``ycbv``, ``tless`` with split ``test_primesense``, ...). Unzip them all into
-    one folder per dataset.
+    (``models_info.json``, camera files), ``<name>_models.zip`` and the split archives. Tracking needs the
+    full video split — ``ycbv_test_all.zip``, ``tless_test_primesense_all.zip`` — not ``<name>_test_bop19.zip``,
+    which holds only the scored frames. Unzip them all into one folder per dataset.
 
 Expected layout::
 
