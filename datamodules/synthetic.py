@@ -412,12 +412,12 @@ def _write_models(models_dir: Path, objects: Mapping[int, ObjectModel]) -> None:
                "size_x": float((hi - lo)[0] * 1000), "size_y": float((hi - lo)[1] * 1000),
                "size_z": float((hi - lo)[2] * 1000)}
         sym = model.symmetry
-        if sym.kind == "discrete":
+        if sym.kind in ("discrete", "continuous") and len(sym.transforms) > 1:  # a continuous one may have some too
             rec["symmetries_discrete"] = [
                 [float(v) for v in np.concatenate((S[:3, :3], S[:3, 3:] * 1000.0), axis=1).reshape(-1).tolist()
                  + [0.0, 0.0, 0.0, 1.0]] for S in sym.transforms[1:]
             ]
-        elif sym.kind == "continuous":
+        if sym.kind == "continuous":
             rec["symmetries_continuous"] = [{"axis": [float(a) for a in sym.axis], "offset": _mm(sym.centre)}]
         info[str(obj_id)] = rec
         mesh = model.mesh.copy()

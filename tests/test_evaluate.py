@@ -365,6 +365,9 @@ def test_object_table_equals_hand_computed_aucs(tmp_path):
     assert (r1["failed_jobs"], r2["failed_jobs"], a["failed_jobs"], a["n"]) == (0, 1, 1, 6)
     # median rotation error, a missing estimate counted as inf: (10 + 20) / 2, (3 + 7) / 2, all six: (7 + 10) / 2
     assert (r1["rot_err_median_deg"], r2["rot_err_median_deg"], a["rot_err_median_deg"]) == pytest.approx((15.0, 5.0, 8.5))
+    # scores written before the rotation error existed: unknown, not a failure
+    old = object_table([{k: v for k, v in r.items() if k != "rot_err_deg"} for r in rows])
+    assert old["all"]["rot_err_median_deg"] is None and old["all"]["add_auc"] == pytest.approx(a["add_auc"])
     md = table_markdown(t, "hand")
     assert "| cyl (2) | 2 | 50.0 | 87.5 | ADD-S | 87.5 | 5.0 | 50.0 | 1 |" in md
     assert "scene 3 object 2: RuntimeError: boom" in md

@@ -116,7 +116,7 @@ class AAEModule(pl.LightningModule):
         codes = self.model.encode(self._fmt(torch.cat(parts)))
         code, anchor, *hard = codes.split(len(inp))
         recon = self.model.decode(code)
-        queued = self._queued()
+        queued = self._queued(code.device) if self.training else None  # validation: the batch's negatives only
         loss = code_consistency_loss(code, anchor, target, self.code_temperature,
                                      hard_negatives=hard[0] if hard else None,
                                      hard_queries=hard[1] if len(hard) > 1 else None,
@@ -126,10 +126,13 @@ class AAEModule(pl.LightningModule):
             self._enqueue(anchor.detach(), view_thumbnails(target))
         return recon, topk_l2_loss(recon, target, self.topk), loss
 
-    def _queued(self) -> tuple[Tensor, Tensor] | None:
+    def _queued(self, device=None) -> tuple[Tensor, Tensor] | None:
+        """The filled part of the memory bank, on ``device`` (a checkpoint restores it before the module moves)."""
         q = self._queue
         if q is None:
             return None
+        if device is not None and q["codes"].device != torch.device(device):
+            q["codes"], q["thumbs"] = q["codes"].to(device), q["thumbs"].to(device)
         n = len(q["codes"]) if q["full"] else q["next"]
         return q["codes"][:n], q["thumbs"][:n]
 
@@ -138,6 +141,7 @@ class AAEModule(pl.LightningModule):
         if self._queue is None:
             self._queue = {"codes": codes.new_zeros(self.code_queue, codes.shape[1], dtype=torch.float32),
                            "thumbs": thumbs.new_zeros(self.code_queue, thumbs.shape[1]), "next": 0, "full": False}
+        self._queued(codes.device)
         q, n = self._queue, min(len(codes), self.code_queue)
         idx = (q["next"] + torch.arange(n)) % self.code_queue
         q["codes"][idx.to(codes.device)] = codes[:n].float()
@@ -200,7 +204,7 @@ class AAEModule(pl.LightningModule):
         self.heldout_loss_initial = checkpoint.get("heldout_loss_initial")
         queue = checkpoint.get("code_queue")
         if queue is not None and len(queue["codes"]) == self.code_queue:
-            self._queue = {k: v.to(self.device) if isinstance(v, Tensor) else v for k, v in queue.items()}
+            self._queue = dict(queue)  # moved to the codes' device on first use
 
     def configure_optimizers(self):
         opt = torch.optim.Adam(self.model.parameters(), lr=self.lr)

@@ -336,9 +336,10 @@ def collect(cfg: DictConfig, jobs: list[Job], scored: ScoredFrames) -> dict:
                 scores.append({"scene_id": job.scene_id, "im_id": im_id, "obj_id": job.obj_id, "visib_fract": visib,
                                "add": None, "adds": None, "rot_err_deg": None,
                                "vsd": 1.0 if vsd_enabled(cfg) else None, "failed": True})
-    for s in scores:
+    for s in scores:  # None in JSON is a missing estimate (inf); a job scored before rot_err_deg existed has none
         for k in ("add", "adds", "rot_err_deg"):
-            s[k] = float("inf") if s.get(k) is None else float(s[k])
+            if k in s:
+                s[k] = float("inf") if s[k] is None else float(s[k])
     # the scored images' estimates; their time sums every target tracked in the image, scored or not
     scored_images = {(r["scene_id"], r["im_id"]) for r in rows if r["scored"]}
     rows = [r if r["scored"] else dict(r, R=None) for r in rows if (r["scene_id"], r["im_id"]) in scored_images]
