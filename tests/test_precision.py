@@ -51,3 +51,19 @@ def test_training_threads_auto_gives_the_render_worker_a_core_only_when_bf16_ste
     for bad in (0, -1, "many"):
         with pytest.raises(ValueError, match="threads must be a positive integer, null or 'auto'"):
             training_threads(bad)
+
+
+def test_resolve_threads_resolves_the_precision_for_this_machine_first():
+    from omegaconf import OmegaConf
+
+    from rbpf.precision import native_bf16
+    from trainers.train import resolve_threads
+
+    def cfg(threads, precision, accelerator="cpu"):
+        return OmegaConf.create({"threads": threads, "trainer": {"precision": precision, "accelerator": accelerator}})
+
+    # bf16 asked on a CPU: one thread only where the CPU really runs bf16, else fp32 and torch's threads
+    assert resolve_threads(cfg("auto", "bf16-mixed")) == (1 if native_bf16("cpu") else None)
+    assert resolve_threads(cfg("auto", "32-true")) is None
+    assert resolve_threads(cfg("auto", None)) is None
+    assert resolve_threads(cfg(4, "bf16-mixed", "gpu")) == 4

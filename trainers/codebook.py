@@ -225,13 +225,9 @@ def bench(cfg: DictConfig, obj, view: CanonicalView, subset: int = 1024) -> dict
 
 @hydra.main(config_path="../conf", config_name="codebook", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    from rbpf.precision import training_precision
-    from trainers.train import build_view, training_threads
+    from trainers.train import build_view, resolve_threads
 
-    precision = cfg.trainer.get("precision")
-    accelerator = cfg.trainer.get("accelerator", "auto")
-    threads = training_threads(cfg.threads, None if precision is None else training_precision(precision, accelerator),
-                               accelerator)
+    threads = resolve_threads(cfg)
     if threads is not None:
         torch.set_num_threads(threads)
 

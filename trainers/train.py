@@ -53,7 +53,8 @@ from trainers.jobs import Terminated, build_object, make_loggers, run_task
 log = logging.getLogger(__name__)
 
 __all__ = ["main", "train", "train_key", "reusable", "build_view", "resolve_topk", "build_datamodule",
-           "build_module", "build_callbacks", "validate", "models_lock", "job_models_dir", "archive_replaced"]
+           "build_module", "build_callbacks", "validate", "models_lock", "job_models_dir", "archive_replaced",
+           "resolve_threads", "training_threads"]
 
 #: Trainer keys that change nothing about the trained weights (left out of the train key).
 _NON_TRAINING_KEYS = ("enable_progress_bar", "log_every_n_steps", "ckpt_every_n_steps", "val_check_interval")
@@ -301,7 +302,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
                   f"train key {key[:12]}… matches; pass reuse=false to retrain")
             return _with_current_lookup(cfg, obj, view, reused)
     threads = torch.get_num_threads()
-    wanted = training_threads(cfg.threads, cfg.trainer.get("precision"), cfg.trainer.get("accelerator", "auto"))
+    wanted = resolve_threads(cfg)
     if wanted is not None:
         torch.set_num_threads(wanted)
     try:
@@ -309,6 +310,17 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
             return _fit_and_export(cfg, obj, view, key, run_dir)
     finally:
         torch.set_num_threads(threads)  # the caller (e.g. the demo's tracking) keeps its threads
+
+
+def resolve_threads(cfg: DictConfig) -> int | None:
+    """The intra-op threads a training-side entry point (``train``, ``trainers.codebook``) should use for ``cfg``:
+    :func:`training_threads` of ``cfg.threads`` with ``cfg.trainer``'s precision resolved for this machine
+    (:func:`rbpf.precision.training_precision`) and its accelerator. None: leave torch's."""
+    precision = cfg.trainer.get("precision")
+    accelerator = cfg.trainer.get("accelerator", "auto")
+    if precision is not None:
+        precision = training_precision(precision, accelerator)
+    return training_threads(cfg.threads, precision, accelerator)
 
 
 def training_threads(threads, precision=None, accelerator: str = "auto") -> int | None:
