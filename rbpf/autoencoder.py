@@ -15,7 +15,7 @@ from torch import Tensor, nn
 
 from rbpf.io import load_torch, save_torch
 
-__all__ = ["AutoEncoder", "BinomialBlur", "topk_l2_loss", "code_consistency_loss", "view_thumbnails", "zoom_images", "topk_for_size", "save_autoencoder", "load_autoencoder", "load_encoder"]
+__all__ = ["AutoEncoder", "BinomialBlur", "topk_l2_loss", "code_consistency_loss", "view_thumbnails", "zoom_images", "zoom_out_images", "topk_for_size", "save_autoencoder", "load_autoencoder", "load_encoder"]
 
 
 class AutoEncoder(nn.Module):
@@ -139,7 +139,7 @@ def topk_l2_loss(recon: Tensor, target: Tensor, k: int) -> Tensor:
 def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, temperature: float = 0.1,
                           same_view_cosine: float = 0.995, hard_negatives: Tensor | None = None,
                           hard_queries: Tensor | None = None, queue_codes: Tensor | None = None,
-                          queue_thumbs: Tensor | None = None) -> Tensor:
+                          queue_thumbs: Tensor | None = None, negative_queries: Tensor | None = None) -> Tensor:
     """Symmetric InfoNCE between the codes of augmented inputs and the codes of their clean targets, with
     the other clean targets of the batch as negatives — the property the tracker relies on, trained
     directly: the cosine similarity of a crop's code to the code of its own clean view must beat its
@@ -168,12 +168,15 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
             ``same_view_cosine``) are left out.
         queue_thumbs: the unit-norm thumbnails of the queued views (see :func:`view_thumbnails`), needed with
             ``queue_codes``.
+        negative_queries: optional raw codes of crops that show no clean view at its scale (e.g. inputs zoomed
+            out over more surroundings, see :func:`zoom_out_images`: what a RoI too near the camera sees):
+            negatives of *every* clean view, which must be closer to its own input than to any of them.
 
     Returns:
         scalar loss (float32); ``log B`` for codes that carry no information.
 
     Shape: codes, anchors (B, D); targets (B, C, H, W); hard_negatives (B, D); queue_codes (Q, D);
-        queue_thumbs (Q, P) → ()
+        queue_thumbs (Q, P); negative_queries (M, D) → ()
     """
     if codes.shape != anchors.shape or codes.ndim != 2 or targets.shape[0] != codes.shape[0]:
         raise ValueError(f"code_consistency_loss needs codes and anchors (B, D) and B targets, got "
@@ -193,6 +196,12 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
     if hard_queries is not None:
         hq = nn.functional.normalize(hard_queries.float(), dim=-1)
         back = torch.cat((back, (k * hq).sum(-1, keepdim=True) / temperature), dim=1)
+    if negative_queries is not None:
+        if negative_queries.ndim != 2 or negative_queries.shape[1] != q.shape[1]:
+            raise ValueError(f"code_consistency_loss needs negative_queries (M, {q.shape[1]}), got "
+                             f"{tuple(negative_queries.shape)}")
+        nq = nn.functional.normalize(negative_queries.float(), dim=-1)
+        back = torch.cat((back, k @ nq.T / temperature), dim=1)
     back = nn.functional.cross_entropy(back, labels)
     if hard_negatives is not None:
         h = nn.functional.normalize(hard_negatives.float(), dim=-1)
@@ -230,6 +239,19 @@ def zoom_images(images: Tensor, factors: Tensor) -> Tensor:
     grid = nn.functional.affine_grid(theta, list(images.shape), align_corners=False)
     return nn.functional.grid_sample(images.float(), grid, mode="bilinear", padding_mode="zeros",
                                      align_corners=False).to(images.dtype)
+
+
+def zoom_out_images(images: Tensor, factors: Tensor, surroundings: Tensor) -> Tensor:
+    """Each image shrunk about its centre by its factor (< 1), the border it leaves filled from ``surroundings``
+    (bilinear weights at the seam): what a RoI too near the camera shows — the object smaller, with more of
+    the scene around it. Shape: images, surroundings (B, C, H, W); factors (B,) in (0, 1] → (B, C, H, W)"""
+    if images.shape != surroundings.shape:
+        raise ValueError(f"zoom_out_images needs surroundings of the images' shape {tuple(images.shape)}, "
+                         f"got {tuple(surroundings.shape)}")
+    if not bool(((factors > 0) & (factors <= 1)).all()):
+        raise ValueError(f"zoom_out_images needs factors in (0, 1], got {factors.tolist()}")
+    inside = zoom_images(torch.ones_like(images[:, :1], dtype=torch.float32), factors)
+    return (zoom_images(images, factors).float() + (1.0 - inside) * surroundings.float()).to(images.dtype)
 
 
 def topk_for_size(k_at_128: int, size: int) -> int:

@@ -137,6 +137,66 @@ def test_the_code_queue_keeps_the_newest_codes_and_survives_a_checkpoint():
         AAEModule(model, topk=10, code_queue=5)  # no code loss to feed
 
 
+def test_zoomed_out_queries_are_negatives_of_every_clean_view():
+    B, D, tau = 8, 16, 0.1
+    targets = torch.rand(B, 3, 8, 8, generator=torch.Generator().manual_seed(0))
+    anchors = torch.eye(B, D)
+    e = math.exp(-1 / tau)
+    # one negative query along clean view 0's code: view 0's backward term is log(2 + (B-1) e^{-1/τ}); the
+    # other views see it at cosine 0: log(1 + B e^{-1/τ}); the forward direction is untouched
+    fwd = math.log(1 + (B - 1) * e)
+    bwd = (math.log(2 + (B - 1) * e) + (B - 1) * math.log(1 + B * e)) / B
+    got = float(code_consistency_loss(anchors, anchors, targets, tau, negative_queries=anchors[:1] * 5.0))
+    assert got == pytest.approx(0.5 * (fwd + bwd), abs=1e-5)
+    with pytest.raises(ValueError, match="negative_queries"):
+        code_consistency_loss(anchors, anchors, targets, tau, negative_queries=torch.randn(3, D + 1))
+
+
+def test_zoom_out_shrinks_about_the_centre_over_the_surroundings():
+    from rbpf.autoencoder import zoom_out_images
+
+    g = torch.Generator().manual_seed(0)
+    x, around = torch.rand(2, 3, 32, 32, generator=g), torch.rand(2, 3, 32, 32, generator=g)
+    out = zoom_out_images(x, torch.tensor([1.0, 0.5]), around)
+    assert torch.allclose(out[0], x[0], atol=1e-5)  # factor 1: the image itself
+    # factor 0.5: the central 16² is the image at half size (bilinear at exactly 2:1 = a 2×2 mean), the
+    # border the surroundings
+    half = torch.nn.functional.avg_pool2d(x[1:2], 2)[0]
+    assert torch.allclose(out[1, :, 9:23, 9:23], half[:, 1:15, 1:15], atol=1e-5)
+    assert torch.allclose(out[1, :, :7, :], around[1, :, :7, :]) and torch.allclose(out[1, :, :, 25:], around[1, :, :, 25:])
+    with pytest.raises(ValueError, match="factors in"):
+        zoom_out_images(x, torch.tensor([1.0, 1.5]), around)
+    with pytest.raises(ValueError, match="surroundings"):
+        zoom_out_images(x, torch.tensor([1.0, 0.5]), around[:1])
+
+
+def test_the_zoomed_out_query_trains_and_its_option_is_checked():
+    from trainers.autoencoder import AAEModule
+
+    model = {"input_size": 16, "channels": [4, 4, 4, 4], "code_dim": 8, "norm": "batch"}
+    inp, target = torch.rand(4, 3, 16, 16), torch.rand(4, 3, 16, 16)
+    torch.manual_seed(0)
+    plain = AAEModule(model, topk=10, code_weight=0.2)
+    torch.manual_seed(0)
+    wide = AAEModule(model, topk=10, code_weight=0.2, code_zoom_out=[0.1, 0.4])
+    assert all(torch.equal(a, b) for a, b in zip(plain.state_dict().values(), wide.state_dict().values()))
+    plain.eval(), wide.eval()  # BatchNorm's running statistics: the extra crops change no other code
+    with torch.no_grad():
+        _, rec_p, code_p = plain.losses(inp, target)
+        _, rec_w, code_w = wide.losses(inp, target)
+    # four more negatives of every clean view: the same reconstruction, a larger code loss
+    assert torch.equal(rec_w, rec_p) and float(code_w) > float(code_p)
+    wide.train()
+    _, rec_w, code_w = wide.losses(inp, target)
+    code_w.backward()
+    assert torch.isfinite(code_w) and all(torch.isfinite(q.grad).all() for q in wide.parameters() if q.grad is not None)
+    for bad in ([0.0, 0.4], [0.4, 0.1], [0.2, 1.0]):
+        with pytest.raises(ValueError, match="code_zoom_out"):
+            AAEModule(model, topk=10, code_weight=0.2, code_zoom_out=bad)
+    with pytest.raises(ValueError, match="code_zoom_out needs loss.code_weight"):
+        AAEModule(model, topk=10, code_zoom_out=[0.1, 0.4])
+
+
 def test_code_consistency_loss_has_gradients_and_checks_shapes():
     codes = torch.randn(6, 8, requires_grad=True)
     loss = code_consistency_loss(codes, torch.randn(6, 8), torch.rand(6, 3, 4, 4))

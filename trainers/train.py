@@ -62,7 +62,8 @@ _NON_TRAINING_KEYS = ("enable_progress_bar", "log_every_n_steps", "ckpt_every_n_
 _NON_DATA_KEYS = ("mp_context", "val_batches", "val_seed_offset")
 #: Options added after models were first trained, at the value that reproduces the training from before them:
 #: left out of the key there, so those models are still reused.
-_NEUTRAL = {("data", "augment", "reshift"): False, ("model", "antialias"): False, ("loss", "code_queue"): 0}
+_NEUTRAL = {("data", "augment", "reshift"): False, ("model", "antialias"): False, ("loss", "code_queue"): 0,
+            ("loss", "code_zoom_out"): None}
 
 
 def train_key(cfg: DictConfig, obj, with_max_steps: bool = True) -> str:
@@ -170,7 +171,8 @@ def build_module(cfg: DictConfig, obj) -> AAEModule:
         code_temperature=float(loss.code_temperature),
         # a plain list: a ListConfig in the hyper-parameters breaks weights-only loads
         code_zoom=None if loss.code_zoom is None else [float(v) for v in loss.code_zoom],
-        code_zoom_input=bool(loss.code_zoom_input), code_queue=int(loss.get("code_queue", 0)))
+        code_zoom_input=bool(loss.code_zoom_input), code_queue=int(loss.get("code_queue", 0)),
+        code_zoom_out=None if loss.get("code_zoom_out") is None else [float(v) for v in loss.code_zoom_out])
 
 
 @contextmanager
