@@ -35,8 +35,9 @@ loss:
   code_temperature: 0.1
   code_zoom: null         # [min, max]: one hard negative per input, its clean view zoomed by 1 ± U(min, max)
   code_zoom_input: false  # and its augmented input zoomed in by 1 + U(min, max) as a hard negative of the clean view
-  code_zoom_out: null     # [min, max]: its augmented input shrunk by 1 − U(min, max), the border filled from another
-                          # input: a RoI too near, more surroundings; a negative query of every clean view
+  code_wrong_scale: null  # [min, max]: its augmented input at a wrong scale s = 1 − U(min, max): half shrunk by s over
+                          # surroundings from another input (a RoI too near), half enlarged by 1/s (too far);
+                          # negative queries of every clean view
   code_queue: 0           # memory bank of the last batches' clean-view codes as extra negatives (0 → none; 1,024 hurt, README)
 
 optim:                    # Adam

@@ -15,7 +15,7 @@ from torch import Tensor, nn
 
 from rbpf.io import load_torch, save_torch
 
-__all__ = ["AutoEncoder", "BinomialBlur", "topk_l2_loss", "code_consistency_loss", "view_thumbnails", "zoom_images", "zoom_out_images", "topk_for_size", "save_autoencoder", "load_autoencoder", "load_encoder"]
+__all__ = ["AutoEncoder", "BinomialBlur", "topk_l2_loss", "code_consistency_loss", "view_thumbnails", "zoom_images", "zoom_out_images", "wrong_scale_images", "topk_for_size", "save_autoencoder", "load_autoencoder", "load_encoder"]
 
 
 class AutoEncoder(nn.Module):
@@ -252,6 +252,20 @@ def zoom_out_images(images: Tensor, factors: Tensor, surroundings: Tensor) -> Te
         raise ValueError(f"zoom_out_images needs factors in (0, 1], got {factors.tolist()}")
     inside = zoom_images(torch.ones_like(images[:, :1], dtype=torch.float32), factors)
     return (zoom_images(images, factors).float() + (1.0 - inside) * surroundings.float()).to(images.dtype)
+
+
+def wrong_scale_images(images: Tensor, lo: float, hi: float, generator: torch.Generator | None = None) -> Tensor:
+    """Each image at a wrong scale ``s = 1 − U(lo, hi)``: the even-indexed ones shrunk by ``s`` over the next
+    image of the batch (cyclically) as surroundings (:func:`zoom_out_images`: a RoI too near the camera), the
+    odd-indexed ones enlarged by ``1 / s`` (:func:`zoom_images`: a RoI too far).
+
+    Shape: images (B, C, H, W) → (B, C, H, W)
+    """
+    s = 1.0 - (lo + (hi - lo) * torch.rand(len(images), generator=generator))
+    out = zoom_out_images(images, s.to(images.device), images.roll(-1, 0))
+    odd = slice(1, None, 2)
+    out[odd] = zoom_images(images[odd], (1.0 / s[odd]).to(images.device)).to(out.dtype)
+    return out
 
 
 def topk_for_size(k_at_128: int, size: int) -> int:

@@ -170,7 +170,22 @@ def test_zoom_out_shrinks_about_the_centre_over_the_surroundings():
         zoom_out_images(x, torch.tensor([1.0, 0.5]), around[:1])
 
 
-def test_the_zoomed_out_query_trains_and_its_option_is_checked():
+def test_wrong_scale_shrinks_the_even_crops_over_their_neighbours_and_enlarges_the_odd_ones():
+    from rbpf.autoencoder import wrong_scale_images, zoom_images, zoom_out_images
+
+    x = torch.rand(5, 3, 16, 16, generator=torch.Generator().manual_seed(0))
+    out = wrong_scale_images(x, 0.1, 0.4, torch.Generator().manual_seed(1))
+    s = 1.0 - (0.1 + 0.3 * torch.rand(5, generator=torch.Generator().manual_seed(1)))
+    assert bool(((s > 0.6) & (s < 0.9)).all())
+    for i in range(5):
+        if i % 2 == 0:  # too near: smaller, over the next crop (the last one over the first)
+            want = zoom_out_images(x[i:i + 1], s[i:i + 1], x[[(i + 1) % 5]])
+        else:  # too far: larger, cut off
+            want = zoom_images(x[i:i + 1], 1.0 / s[i:i + 1])
+        assert torch.allclose(out[i:i + 1], want, atol=1e-6)
+
+
+def test_the_wrong_scale_queries_train_and_their_option_is_checked():
     from trainers.autoencoder import AAEModule
 
     model = {"input_size": 16, "channels": [4, 4, 4, 4], "code_dim": 8, "norm": "batch"}
@@ -178,23 +193,23 @@ def test_the_zoomed_out_query_trains_and_its_option_is_checked():
     torch.manual_seed(0)
     plain = AAEModule(model, topk=10, code_weight=0.2)
     torch.manual_seed(0)
-    wide = AAEModule(model, topk=10, code_weight=0.2, code_zoom_out=[0.1, 0.4])
+    wide = AAEModule(model, topk=10, code_weight=0.2, code_wrong_scale=[0.1, 0.4])
     assert all(torch.equal(a, b) for a, b in zip(plain.state_dict().values(), wide.state_dict().values()))
     plain.eval(), wide.eval()  # BatchNorm's running statistics: the extra crops change no other code
     with torch.no_grad():
         _, rec_p, code_p = plain.losses(inp, target)
         _, rec_w, code_w = wide.losses(inp, target)
-    # four more negatives of every clean view: the same reconstruction, a larger code loss
+    # four crops at a wrong scale, negatives of every clean view: the same reconstruction, a larger code loss
     assert torch.equal(rec_w, rec_p) and float(code_w) > float(code_p)
     wide.train()
     _, rec_w, code_w = wide.losses(inp, target)
     code_w.backward()
     assert torch.isfinite(code_w) and all(torch.isfinite(q.grad).all() for q in wide.parameters() if q.grad is not None)
     for bad in ([0.0, 0.4], [0.4, 0.1], [0.2, 1.0]):
-        with pytest.raises(ValueError, match="code_zoom_out"):
-            AAEModule(model, topk=10, code_weight=0.2, code_zoom_out=bad)
-    with pytest.raises(ValueError, match="code_zoom_out needs loss.code_weight"):
-        AAEModule(model, topk=10, code_zoom_out=[0.1, 0.4])
+        with pytest.raises(ValueError, match="code_wrong_scale"):
+            AAEModule(model, topk=10, code_weight=0.2, code_wrong_scale=bad)
+    with pytest.raises(ValueError, match="code_wrong_scale needs loss.code_weight"):
+        AAEModule(model, topk=10, code_wrong_scale=[0.1, 0.4])
 
 
 def test_code_consistency_loss_has_gradients_and_checks_shapes():

@@ -65,10 +65,10 @@ def test_train_key_leaves_out_a_new_augmentation_option_at_its_neutral_value():
     del before.model["antialias"]
     assert train_key(plain, obj) == train_key(before, obj) != train_key(aa, obj)
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
-        wide = compose("train", overrides=["preset=smoke", "loss.code_weight=0.2", "loss.code_zoom_out=[0.1,0.4]"])
+        wide = compose("train", overrides=["preset=smoke", "loss.code_weight=0.2", "loss.code_wrong_scale=[0.1,0.4]"])
         narrow = compose("train", overrides=["preset=smoke", "loss.code_weight=0.2"])
     before = OmegaConf.create(OmegaConf.to_container(narrow))
-    del before.loss["code_zoom_out"]
+    del before.loss["code_wrong_scale"]
     assert train_key(narrow, obj) == train_key(before, obj) != train_key(wide, obj)
 
 

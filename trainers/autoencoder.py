@@ -15,8 +15,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from rbpf.autoencoder import (AutoEncoder, code_consistency_loss, topk_l2_loss, view_thumbnails, zoom_images,
-                              zoom_out_images)
+from rbpf.autoencoder import (AutoEncoder, code_consistency_loss, topk_l2_loss, view_thumbnails, wrong_scale_images,
+                              zoom_images)
 
 __all__ = ["AAEModule", "image_grid"]
 
@@ -53,12 +53,13 @@ class AAEModule(pl.LightningModule):
             by 1 ± U(min, max) — so the code tells the depth of a RoI apart (None → no hard negative).
         code_zoom_input: also its augmented input zoomed in by 1 + U(min, max) as a hard negative query of its
             clean view (a RoI too small for the object: less background, so without it the match prefers it).
-        code_zoom_out: (min, max): also its augmented input shrunk about its centre by 1 − U(min, max), the
-            border filled from another input of the batch — what a RoI too near the camera shows (the object
-            smaller, more surroundings) — as a negative query of *every* clean view: no view's code may match
-            such a crop better than its own input at the right scale (None → none). Without it the encoder
-            never sees a smaller object over a background and may score such crops highest (README: the
-            banana's RGB depth).
+        code_wrong_scale: (min, max): also its augmented input at a wrong scale ``s = 1 − U(min, max)`` — half
+            of the batch shrunk about the centre by ``s``, the border filled from another input (what a RoI too
+            near the camera shows: the object smaller, more surroundings), half enlarged by ``1 / s`` (a RoI too
+            far) — as negative queries of *every* clean view: no view's code may match a crop at the wrong scale
+            better than its own input at the right one (None → none). ``code_zoom`` only keeps a view's code
+            from its own rescaled view; a thin object's crop at the wrong scale still matched *another* view
+            best and the RGB filter settled at the wrong depth (README: the banana).
         code_queue: size of a memory bank of the clean views' codes of the last training batches (detached),
             extra negatives of the code loss (0 → the batch's own views only). Kept in checkpoints.
     """
@@ -67,7 +68,7 @@ class AAEModule(pl.LightningModule):
                  channels_last: bool = True, schedule: str = "constant", warmup_steps: int = 0,
                  total_steps: int | None = None, min_lr_ratio: float = 0.0, resume_key: str = "",
                  code_weight: float = 0.0, code_temperature: float = 0.1, code_zoom=None,
-                 code_zoom_input: bool = False, code_queue: int = 0, code_zoom_out=None) -> None:
+                 code_zoom_input: bool = False, code_queue: int = 0, code_wrong_scale=None) -> None:
         super().__init__()
         if schedule not in ("constant", "cosine"):
             raise ValueError(f"optim.schedule must be 'constant' or 'cosine', got {schedule!r}")
@@ -88,11 +89,13 @@ class AAEModule(pl.LightningModule):
         if code_zoom_input and self.code_zoom is None:
             raise ValueError("loss.code_zoom_input needs loss.code_zoom")
         self.code_zoom_input = bool(code_zoom_input)
-        if code_zoom_out is not None and not (len(code_zoom_out) == 2 and 0 < code_zoom_out[0] <= code_zoom_out[1] < 1):
-            raise ValueError(f"loss.code_zoom_out must be null or [min, max] with 0 < min <= max < 1, got {code_zoom_out}")
-        if code_zoom_out is not None and not self.code_weight:
-            raise ValueError("loss.code_zoom_out needs loss.code_weight > 0")
-        self.code_zoom_out = None if code_zoom_out is None else (float(code_zoom_out[0]), float(code_zoom_out[1]))
+        if code_wrong_scale is not None and not (len(code_wrong_scale) == 2
+                                                 and 0 < code_wrong_scale[0] <= code_wrong_scale[1] < 1):
+            raise ValueError(f"loss.code_wrong_scale must be null or [min, max] with 0 < min <= max < 1, "
+                             f"got {code_wrong_scale}")
+        if code_wrong_scale is not None and not self.code_weight:
+            raise ValueError("loss.code_wrong_scale needs loss.code_weight > 0")
+        self.code_wrong_scale = None if code_wrong_scale is None else tuple(float(v) for v in code_wrong_scale)
         if code_queue < 0 or (code_queue and not self.code_weight):
             raise ValueError(f"loss.code_queue must be >= 0 and needs loss.code_weight > 0, got {code_queue}")
         self.code_queue = int(code_queue)
@@ -125,13 +128,11 @@ class AAEModule(pl.LightningModule):
             parts.append(zoom_images(target, (1.0 + sign * amount).to(target.device)))
             if self.code_zoom_input:
                 parts.append(zoom_images(inp, (1.0 + amount).to(inp.device)))
-        if self.code_zoom_out is not None:
-            lo, hi = self.code_zoom_out
-            shrink = 1.0 - (lo + (hi - lo) * torch.rand(B, generator=g))
-            parts.append(zoom_out_images(inp, shrink.to(inp.device), inp.roll(1, 0)))
+        if self.code_wrong_scale is not None:
+            parts.append(wrong_scale_images(inp, *self.code_wrong_scale, g))
         codes = self.model.encode(self._fmt(torch.cat(parts)))
         code, anchor, *hard = codes.split(len(inp))
-        wide = hard.pop() if self.code_zoom_out is not None else None
+        wide = hard.pop() if self.code_wrong_scale is not None else None
         recon = self.model.decode(code)
         queued = self._queued(code.device) if self.training else None  # validation: the batch's negatives only
         loss = code_consistency_loss(code, anchor, target, self.code_temperature,
