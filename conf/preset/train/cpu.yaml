@@ -19,6 +19,8 @@ loss:
                           # ±10 % of the RoI scale instead of 0.004 / 0.018 (built-in object), so RGB sees depth
   code_zoom_input: true   # and the zoomed-in input (less background) as a hard query: RGB's depth no longer drifts
                           # far (fixture sequence, 900 steps: median translation error 5.0 → 2.7 cm, ADD AUC 51.5 → 64.1)
+  # code_wrong_scale stays off (null): at 600-900 steps it cut RGB's translation error on 13 of 16 sequences
+  # (banana, foam brick, built-in object) but raised the fixture's RGB rotation error 6.0° → 9.7° (README)
 data:
   batch_size: 64
   num_workers: 1
