@@ -168,9 +168,9 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
             ``same_view_cosine``) are left out.
         queue_thumbs: the unit-norm thumbnails of the queued views (see :func:`view_thumbnails`), needed with
             ``queue_codes``.
-        negative_queries: optional raw codes of crops that show no clean view at its scale (e.g. inputs zoomed
-            out over more surroundings, see :func:`zoom_out_images`: what a RoI too near the camera sees):
-            negatives of *every* clean view, which must be closer to its own input than to any of them.
+        negative_queries: optional raw codes of crops that show no clean view at its scale (e.g. inputs at a
+            wrong scale, see :func:`wrong_scale_images`: what a RoI too near or too far sees): negatives of
+            *every* clean view, which must be closer to its own input than to any of them.
 
     Returns:
         scalar loss (float32); ``log B`` for codes that carry no information.
