@@ -262,9 +262,11 @@ def wrong_scale_images(images: Tensor, lo: float, hi: float, generator: torch.Ge
     Shape: images (B, C, H, W) → (B, C, H, W)
     """
     s = 1.0 - (lo + (hi - lo) * torch.rand(len(images), generator=generator))
-    out = zoom_out_images(images, s.to(images.device), images.roll(-1, 0))
-    odd = slice(1, None, 2)
-    out[odd] = zoom_images(images[odd], (1.0 / s[odd]).to(images.device)).to(out.dtype)
+    s = s.to(images.device)
+    out = torch.empty_like(images)
+    even, odd = slice(0, None, 2), slice(1, None, 2)
+    out[even] = zoom_out_images(images[even], s[even], images.roll(-1, 0)[even])
+    out[odd] = zoom_images(images[odd], 1.0 / s[odd])
     return out
 
 

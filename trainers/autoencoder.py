@@ -31,6 +31,16 @@ def image_grid(inp: Tensor, target: Tensor, recon: Tensor, n: int = 8) -> np.nda
     return (rows.detach().float().clamp(0, 1).permute(1, 2, 0).cpu().numpy() * 255).astype(np.uint8)
 
 
+def _zoom_range(name: str, value) -> tuple[float, float] | None:
+    """``value`` as a ``(min, max)`` zoom amount with 0 < min <= max < 1, or None; else a one-line error naming
+    the key."""
+    if value is None:
+        return None
+    if not (len(value) == 2 and 0 < value[0] <= value[1] < 1):
+        raise ValueError(f"{name} must be null or [min, max] with 0 < min <= max < 1, got {value}")
+    return float(value[0]), float(value[1])
+
+
 class AAEModule(pl.LightningModule):
     """Trains :class:`rbpf.autoencoder.AutoEncoder` with the top-k L2 loss and Adam (constant or cosine schedule).
 
@@ -83,19 +93,13 @@ class AAEModule(pl.LightningModule):
             raise ValueError(f"loss.code_weight must be >= 0 and loss.code_temperature > 0, got {code_weight} "
                              f"and {code_temperature}")
         self.code_weight, self.code_temperature = float(code_weight), float(code_temperature)
-        if code_zoom is not None and not (len(code_zoom) == 2 and 0 < code_zoom[0] <= code_zoom[1] < 1):
-            raise ValueError(f"loss.code_zoom must be null or [min, max] with 0 < min <= max < 1, got {code_zoom}")
-        self.code_zoom = None if code_zoom is None else (float(code_zoom[0]), float(code_zoom[1]))
+        self.code_zoom = _zoom_range("loss.code_zoom", code_zoom)
         if code_zoom_input and self.code_zoom is None:
             raise ValueError("loss.code_zoom_input needs loss.code_zoom")
         self.code_zoom_input = bool(code_zoom_input)
-        if code_wrong_scale is not None and not (len(code_wrong_scale) == 2
-                                                 and 0 < code_wrong_scale[0] <= code_wrong_scale[1] < 1):
-            raise ValueError(f"loss.code_wrong_scale must be null or [min, max] with 0 < min <= max < 1, "
-                             f"got {code_wrong_scale}")
-        if code_wrong_scale is not None and not self.code_weight:
+        self.code_wrong_scale = _zoom_range("loss.code_wrong_scale", code_wrong_scale)
+        if self.code_wrong_scale is not None and not self.code_weight:
             raise ValueError("loss.code_wrong_scale needs loss.code_weight > 0")
-        self.code_wrong_scale = None if code_wrong_scale is None else tuple(float(v) for v in code_wrong_scale)
         if code_queue < 0 or (code_queue and not self.code_weight):
             raise ValueError(f"loss.code_queue must be >= 0 and needs loss.code_weight > 0, got {code_queue}")
         self.code_queue = int(code_queue)
