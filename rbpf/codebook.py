@@ -44,6 +44,7 @@ __all__ = [
     "collapse_warning",
     "calibrate_lost_threshold",
     "view_boxes",
+    "inplane_boxes",
 ]
 
 
@@ -278,11 +279,37 @@ def view_boxes(obj, grid: EulerGrid, view: CanonicalView) -> Tensor:
 
     Shape: → (M, 4) float32
     """
-    from rbpf.camera import projected_boxes
-
     hull = torch.as_tensor(np.asarray(obj.mesh.convex_hull.vertices), dtype=torch.float64)
-    K = torch.as_tensor(view.intrinsics.K, dtype=torch.float64)
-    return projected_boxes(hull, grid.matrices(torch.float64), torch.as_tensor(view.t0), K).float()
+    return inplane_boxes(hull, grid, view.focal, view.z0, (view.size - 1) / 2).float()
+
+
+def inplane_boxes(points: Tensor, grid: EulerGrid, focal: float, z0: float, c0: float, chunk: int = 16,
+                  dtype: torch.dtype = torch.float32) -> Tensor:
+    """:func:`rbpf.camera.projected_boxes` of every grid rotation at ``(0, 0, z0)`` under a square-pixel camera
+    with principal point ``(c0, c0)``, with the in-plane angle factored out: ``R = Rz(g) · Rx(e) Ry(a)`` and
+    ``Rz(g)`` turns the projected points about the principal point without changing their depth, so each
+    (azimuth, elevation) projects the points once and every in-plane angle is one 2×2 rotation of that
+    projection (exact; n_g times fewer projections).
+
+    Shape: points (P, 3) → (M, 4) float64, in the grid's bin order
+    """
+    from rbpf.rotations import _axis_rotation
+
+    n_a, n_e, n_g = grid.shape
+    az, el, ip = grid.axes(torch.float64)
+    pts = points.to(torch.float64)
+    out_of_plane = (_axis_rotation(el, 0)[None] @ _axis_rotation(az, 1)[:, None]).reshape(-1, 3, 3)  # (a, e)
+    cos, sin = torch.cos(ip), torch.sin(ip)
+    # u - c0 = cos g · x - sin g · y, v - c0 = sin g · x + cos g · y for the projection (x, y) at g = 0
+    turn = torch.stack((torch.cat((cos, sin)), torch.cat((-sin, cos))))  # (2, 2 n_g): columns u then v
+    out = torch.empty(len(out_of_plane), n_g, 4, dtype=torch.float64)
+    for s in range(0, len(out_of_plane), chunk):
+        cam = torch.einsum("mij,pj->mpi", out_of_plane[s:s + chunk], pts)
+        xy = focal * cam[..., :2] / (cam[..., 2:] + z0)  # (m, P, 2)
+        uv = (xy.to(dtype) @ turn.to(dtype)).view(len(xy), -1, 2, n_g)  # (m, P, 2, n_g)
+        out[s:s + chunk, :, :2] = uv.amin(dim=1).transpose(1, 2)
+        out[s:s + chunk, :, 2:] = uv.amax(dim=1).transpose(1, 2)
+    return (out + c0).reshape(n_a * n_e * n_g, 4)
 
 
 def load_or_build(path: str | Path, key: str, build_fn: Callable[[], Codebook], rebuild: bool = False) -> Codebook:

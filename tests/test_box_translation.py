@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from rbpf.camera import Intrinsics, projected_boxes, translation_from_box
-from rbpf.codebook import CanonicalView, Codebook, view_boxes
+from rbpf.codebook import CanonicalView, Codebook, inplane_boxes, view_boxes
 from rbpf.filter import box_translation
 from rbpf.filter.sources import box_depth_range, matched_box_translation
 from rbpf.objects import default_object, load_object
@@ -103,3 +103,16 @@ def test_projected_boxes_bound_the_projected_points():
         cam = pts @ r.T + t
         uv = torch.stack((Kt[0, 0] * cam[:, 0] / cam[:, 2] + Kt[0, 2], Kt[1, 1] * cam[:, 1] / cam[:, 2] + Kt[1, 2]), -1)
         assert bool((uv.amin(0) >= b[:2] - 1e-9).all() and (uv.amax(0) <= b[2:] + 1e-9).all())
+
+
+def test_inplane_boxes_equal_the_boxes_of_every_grid_rotation():
+    """Factoring the in-plane angle out of the grid's boxes changes nothing: the same boxes as projecting
+    every rotation's points (15° grid, the built-in object's hull, off-centre principal point)."""
+    obj = default_object()
+    grid = EulerGrid(15.0)
+    hull = torch.as_tensor(np.asarray(obj.mesh.convex_hull.vertices), dtype=torch.float64)
+    focal, z0, c0 = 144.0, 0.45, 40.5
+    Kt = torch.tensor([[focal, 0.0, c0], [0.0, focal, c0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    direct = projected_boxes(hull, grid.matrices(torch.float64), torch.tensor([0.0, 0.0, z0], dtype=torch.float64), Kt)
+    torch.testing.assert_close(inplane_boxes(hull, grid, focal, z0, c0, dtype=torch.float64), direct, rtol=0, atol=1e-9)
+    torch.testing.assert_close(inplane_boxes(hull, grid, focal, z0, c0, chunk=7), direct, rtol=0, atol=1e-4)
