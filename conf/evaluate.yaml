@@ -7,6 +7,7 @@
 defaults:
   - object: bop
   - filter: rgbd
+  - boxes: gt              # | bop_detections | csv (conf/boxes)
   - preset: cpu
   - preset/track: ${preset}
   - _self_
@@ -29,13 +30,8 @@ protocol:                 # which frames are scored (every frame is tracked); ne
   targets: null           # BOP test_targets_bop19.json
   keyframes: null         # YCB-Video toolbox image_sets/keyframe.txt (2,949 keyframes of the 12 test videos)
 
-boxes:                    # where (re-)initialisation boxes come from; ground truth is read for scoring only
-  source: annotations     # annotations: the annotated box of each instance (detector stand-in) | bop | csv: boxes.file
-  file: null              # bop: BOP detections JSON [{scene_id, image_id, category_id, bbox [x, y, w, h], score}];
-                          # csv: scene_id,im_id,obj_id,x0,y0,x1,y1[,score] (pixel edges, one row per detection)
-  min_score: 0.0          # detections below this score are ignored
-  kind: obj               # annotations: obj (amodal box) | visib (box of the visible mask)
-  min_visib_fract: 0.1    # annotations: an instance less visible than this has no box (a detector miss)
+boxes:                    # the group's keys (conf/boxes: gt | bop_detections | csv), plus the association of
+                          # several instances of one object into targets
   min_iou: 0.3            # a box continues a target's track when its IoU with the target's last box reaches this
   max_age: 10             # a target without a box for more images than this can be re-started by any left-over box
 

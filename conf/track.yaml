@@ -9,6 +9,7 @@ defaults:
   - object: default
   - data: synthetic
   - filter: rgb
+  - boxes: gt            # | bop_detections | csv | first: where (re-)initialisation boxes come from (conf/boxes)
   - preset: cpu
   - preset/track: ${preset}
   - logger: csv            # | tensorboard | wandb | mlflow: per-frame diagnostics and metrics of each run
@@ -29,21 +30,6 @@ track:
   obj_id: null            # object id in the dataset; null → data.obj_id (BOP / YCB-Video), 1 for synthetic
   max_frames: null        # track only the first frames (null → all)
   progress: true          # tqdm progress bar
-
-# Detector stand-in: init / re-init boxes are the dataset's annotated 2D box of the object (never its pose),
-# optionally jittered; the filter never sees ground truth otherwise. A frame whose visible fraction is below
-# min_visib_fract (e.g. fully occluded) has no box, like a detector miss.
-boxes:
-  source: annotations     # annotations (the stand-in below) | first (boxes.first) | csv | bop (boxes.file)
-  first: null             # [x0, y0, x1, y1] pixels: the first frame's box (a video without any annotation)
-  file: null              # detections: CSV im_id,x0,y0,x1,y1[,score] or BOP detections JSON
-  kind: obj               # obj: the whole silhouette, as an amodal detector gives (its size is the depth
-                          # prior of re-initialisation, so a half-hidden object does not look twice as far)
-                          # | visib: box of the visible mask (BOP readers; YCB-Video's -box.txt is its one box)
-  min_visib_fract: 0.1
-  centre_noise: 0.0       # std of the box-centre shift per axis, share of the box side
-  scale_noise: 0.0        # std of the relative change of the box size
-  seed: ${seed}
 
 evaluation:
   coverage: true          # rotation-coverage-percentile curves (filter vs Gaussian baseline around the estimate)

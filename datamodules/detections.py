@@ -2,7 +2,7 @@
 
 - CSV: header ``im_id,x0,y0,x1,y1[,score]`` (``frame`` is accepted for ``im_id``), boxes edge to edge in this
   project's pixel convention; frames without a row have no detection. Several rows of one frame: the highest
-  score wins.
+  score wins; rows below ``min_score`` are skipped.
 - Dataset CSV (``trainers.evaluate``, every scene and object in one file): header
   ``scene_id,im_id,obj_id,x0,y0,x1,y1[,score]``, boxes as in the CSV above; every row is kept (several instances,
   false positives), filtered by scene, object and score.
@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_detections_csv", "read_detections_csv_all", "read_bop_detections", "read_bop_detections_all"]
+__all__ = ["read_detections_csv", "read_detections_csv_all", "read_bop_detections", "read_bop_detections_all",
+           "read_best_detections"]
 
 
 def _keep_best(table: dict, im_id: int, box: np.ndarray, score: float) -> None:
@@ -27,8 +28,9 @@ def _keep_best(table: dict, im_id: int, box: np.ndarray, score: float) -> None:
         table[im_id] = (box, score)
 
 
-def read_detections_csv(path: str | Path) -> dict[int, np.ndarray]:
-    """Boxes per image id from a detections CSV (see the module docstring).
+def read_detections_csv(path: str | Path, min_score: float = 0.0) -> dict[int, np.ndarray]:
+    """Boxes per image id from a detections CSV (see the module docstring), each image's best scoring at least
+    ``min_score``.
 
     Raises:
         FileNotFoundError / ValueError: in one line, naming the file, the row and what was expected.
@@ -52,7 +54,8 @@ def read_detections_csv(path: str | Path) -> dict[int, np.ndarray]:
                 raise ValueError(f"{path}: line {line} must hold numbers, got {dict(row)}") from None
             if not np.isfinite(box).all() or box[2] <= box[0] or box[3] <= box[1]:
                 raise ValueError(f"{path}: line {line}: box {box.tolist()} needs x1 > x0 and y1 > y0")
-            _keep_best(table, im_id, box, score)
+            if score >= float(min_score):
+                _keep_best(table, im_id, box, score)
     return {k: v[0] for k, v in table.items()}
 
 
@@ -91,14 +94,37 @@ def read_detections_csv_all(path: str | Path, scene_id: int, obj_id: int,
     return {k: sorted(v, key=lambda bs: -bs[1]) for k, v in table.items()}
 
 
-def read_bop_detections(path: str | Path, scene_id: int, obj_id: int) -> dict[int, np.ndarray]:
-    """Boxes per image id of one object in one scene from a BOP detections JSON (the best-scoring one per image).
+def read_bop_detections(path: str | Path, scene_id: int, obj_id: int, min_score: float = 0.0) -> dict[int, np.ndarray]:
+    """Boxes per image id of one object in one scene from a BOP detections JSON (the best-scoring one per image,
+    at least ``min_score``).
 
     Raises:
         FileNotFoundError / ValueError: in one line, naming the file.
     """
-    table = read_bop_detections_all(path, scene_id, obj_id)
+    table = read_bop_detections_all(path, scene_id, obj_id, min_score)
     return {k: v[0][0] for k, v in table.items()}
+
+
+def read_best_detections(path: str | Path, kind: str, scene_id: int, obj_id: int,
+                         min_score: float = 0.0) -> dict[int, np.ndarray]:
+    """The best detection per image id of one object in one scene, scoring at least ``min_score``, from a file of
+    ``kind`` ``"bop_detections"`` (JSON) or ``"csv"`` — a one-video CSV, or a dataset CSV (the header has
+    ``scene_id`` and ``obj_id``) filtered by scene and object.
+
+    Raises:
+        FileNotFoundError / ValueError: in one line, naming the file.
+    """
+    if kind == "bop_detections":
+        return read_bop_detections(path, scene_id, obj_id, min_score)
+    if kind != "csv":
+        raise ValueError(f"detections kind must be 'bop_detections' or 'csv', got {kind!r}")
+    path = Path(path)
+    if path.is_file():
+        with path.open(newline="") as f:
+            header = set(next(csv.reader(f), []))
+        if {"scene_id", "obj_id"} <= header:
+            return {k: v[0][0] for k, v in read_detections_csv_all(path, scene_id, obj_id, min_score).items()}
+    return read_detections_csv(path, min_score)
 
 
 def read_bop_detections_all(path: str | Path, scene_id: int, obj_id: int,

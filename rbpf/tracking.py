@@ -32,7 +32,7 @@ from rbpf.frame import Frame, ObjectAnnotation
 from rbpf.io import atomic_path
 from rbpf.rotations import matrix_to_quaternion
 
-__all__ = ["STAGES", "Tracker", "BoxSource", "StandInBoxes", "FirstFrameBox", "DetectionBoxes", "box_iou", "associate_boxes", "FrameResult", "Callback", "run_sequence",
+__all__ = ["STAGES", "Tracker", "BoxSource", "StandInBoxes", "FirstFrameBox", "DetectionBoxes", "jitter_box", "box_iou", "associate_boxes", "FrameResult", "Callback", "run_sequence",
            "DiagnosticsRecorder", "EvaluationRecorder", "DistributionSnapshot", "OverlayRecorder"]
 
 #: Per-stage timings a tracker may report in ``Estimate.diagnostics["timings"]`` (seconds), in table order.
@@ -99,12 +99,22 @@ class StandInBoxes:
         if annotation.visib_fract is not None and annotation.visib_fract < self.min_visib_fract:
             return None
         box = np.asarray(annotation.box, dtype=np.float64)
-        centre, size = 0.5 * (box[:2] + box[2:]), box[2:] - box[:2]
-        centre = centre + self.centre_noise * size * shift
-        if size.min() < self.min_side:  # a box of a few pixels gives no depth or rotation to start from
+        if (box[2:] - box[:2]).min() < self.min_side:  # a box of a few pixels gives no depth or rotation to start from
             return None
-        size = size * max(1.0 + self.scale_noise * scale, 0.2)
-        return np.concatenate((centre - 0.5 * size, centre + 0.5 * size))
+        return jitter_box(box, self.centre_noise * shift, self.scale_noise * scale)
+
+
+def jitter_box(box, shift, scale: float) -> np.ndarray:
+    """The box with its centre moved by ``shift`` (per axis, shares of the box side) and its size times
+    ``1 + scale`` (at least 0.2): the detector stand-in's noise, drawn by the caller.
+
+    Shape: box (4,) ``(x0, y0, x1, y1)``; shift (2,) → (4,)
+    """
+    box = np.asarray(box, dtype=np.float64)
+    centre, size = 0.5 * (box[:2] + box[2:]), box[2:] - box[:2]
+    centre = centre + size * np.asarray(shift, dtype=np.float64)
+    size = size * max(1.0 + float(scale), 0.2)
+    return np.concatenate((centre - 0.5 * size, centre + 0.5 * size))
 
 
 class FirstFrameBox:

@@ -257,7 +257,7 @@ def test_detections_with_misses_and_false_positives(bench):
     far from every track); a score threshold above every detection leaves no estimate at all; the same
     detections as a dataset CSV give the same tracks."""
     root = bench["root"]
-    cfg, result = run(bench, "detections", "boxes.source=bop", f"boxes.file={root / 'detections.json'}",
+    cfg, result = run(bench, "detections", "boxes=bop_detections", f"boxes.file={root / 'detections.json'}",
                       variant="single_frame")
     assert result["n_failed"] == 0 and result["n_jobs"] == 6
     check_bop_results_csv(result["csv"])
@@ -280,13 +280,13 @@ def test_detections_with_misses_and_false_positives(bench):
                 n_checked += 1
     assert n_checked == N_FRAMES * sum(len(ids) for ids in SCENES.values()) - len(dropped)  # every detected instance
     # detections below boxes.min_score are ignored: none left, no estimate, every scored instance a failure
-    _, none = run(bench, "detections_threshold", "boxes.source=bop", f"boxes.file={root / 'detections.json'}",
+    _, none = run(bench, "detections_threshold", "boxes=bop_detections", f"boxes.file={root / 'detections.json'}",
                   "boxes.min_score=0.9", variant="single_frame")
     assert none["n_failed"] == 0 and none["all"]["add_auc"] == 0.0
     assert all(not r["t"] for p in (bench["out"] / "detections_threshold" / "jobs").glob("*/tracks.csv")
                for r in _tracks(p))
     # the dataset CSV of the same detections: the same tracks
-    run(bench, "detections_csv", "boxes.source=csv", f"boxes.file={root / 'detections.csv'}", variant="single_frame")
+    run(bench, "detections_csv", "boxes=csv", f"boxes.file={root / 'detections.csv'}", variant="single_frame")
     for p in (bench["out"] / "detections" / "jobs").glob("*/tracks.csv"):
         other = bench["out"] / "detections_csv" / "jobs" / p.parent.name / "tracks.csv"
         strip = lambda rows: [(r["im_id"], r["target"], r["R"], r["t"]) for r in rows]
@@ -463,3 +463,28 @@ def test_shards_on_a_launcher_then_collect_give_the_sequential_table(bench, full
     sequential = json.loads((bench["out"] / "full" / "tables.json").read_text())
     assert sharded["rows"] == sequential["rows"] and sharded["all"] == sequential["all"]
     assert len(list((out / "jobs").glob("*/scores.json"))) == 6
+
+
+def test_stand_in_boxes_follow_the_group_s_jitter_reproducibly(bench):
+    """boxes=gt in the dataset runner: without jitter each instance's annotated amodal box (BOP's extreme mask
+    pixels, so half a pixel out on each side); with boxes.centre_noise / scale_noise shifted boxes, the same on a
+    rerun."""
+    from datamodules.bop import BopSequence
+    from datamodules.bop_protocol import Job
+    from trainers.evaluate import _candidates
+
+    root = bench["root"]
+    seq = BopSequence(root, "test", 3, obj_id=1)
+    job = Job(3, 1, 2)
+    exact = _candidates(compose("evaluate", [f"dataset.root={root}"]), seq, job)
+    truth, _ = _true_boxes(root, 3, 1)
+    for im_id, boxes in exact.items():
+        expected = sorted(tuple(b + np.array([-0.5, -0.5, 0.5, 0.5])) for _, b in truth[im_id])
+        assert sorted(tuple(b) for b, _ in boxes) == expected
+    noisy = [_candidates(compose("evaluate", [f"dataset.root={root}", "boxes.centre_noise=0.05",
+                                              "boxes.scale_noise=0.1"]), seq, job) for _ in range(2)]
+    assert noisy[0].keys() == exact.keys()
+    for im_id in exact:
+        a, b = np.array([x for x, _ in noisy[0][im_id]]), np.array([x for x, _ in noisy[1][im_id]])
+        np.testing.assert_array_equal(a, b)
+        assert not np.allclose(a, np.array([x for x, _ in exact[im_id]]))

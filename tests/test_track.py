@@ -293,7 +293,7 @@ def test_tracking_a_video_without_annotations_from_detections_with_gaps(tmp_path
     writer.release()
     overrides = [o for o in track_overrides if not o.startswith("data")] + [
         "data=video", f"data.path={clip / 'clip.mp4'}", f"data.intrinsics={clip / 'camera.yaml'}",
-        "boxes.source=csv", f"boxes.file={clip / 'detections.csv'}", "output.save_overlay=true", "filter=rgb"]
+        "boxes=csv", f"boxes.file={clip / 'detections.csv'}", "output.save_overlay=true", "filter=rgb"]
     metrics = track(compose("track", overrides), tmp_path / "run")
     assert metrics["n_frames_tracked"] == 12 and metrics["n_frames_annotated"] == 0 and "add_auc" not in metrics
     diag = list(csv.DictReader((tmp_path / "run" / "diagnostics.csv").open()))

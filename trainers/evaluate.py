@@ -49,17 +49,17 @@ from rbpf.metrics import add, adds, rotation_error_sym
 from rbpf.objects import pose_to_mesh_frame
 from rbpf.render import LazyRenderer
 from rbpf.tables import YCBV_SYMMETRIC_IDS, object_table, plot_object_curves, table_markdown, write_tables
-from rbpf.tracking import DetectionBoxes, associate_boxes, run_sequence
+from rbpf.tracking import MIN_BOX_SIDE_PX, DetectionBoxes, associate_boxes, jitter_box, run_sequence
 from trainers.jobs import build_object, config_hash, read_manifest, run_task, write_manifest
-from trainers.track import build_tracker, filter_settings, load_models
+from trainers.track import build_tracker, filter_settings, load_models, validate_boxes
 
 log = logging.getLogger(__name__)
 
 __all__ = ["evaluate", "job_config", "job_dir", "track_job", "collect", "main", "EvaluateError"]
 
 ACTIONS = ("all", "track", "collect")
-#: Where (re-)initialisation boxes come from (``boxes.source``).
-BOX_SOURCES = ("annotations", "bop", "csv")
+#: Where (re-)initialisation boxes come from: the ``boxes`` group's options for a dataset (``first`` is one video's).
+BOX_SOURCES = ("gt", "bop_detections", "csv")
 TRACK_COLUMNS = ("scene_id", "im_id", "obj_id", "target", "scored", "score", "R", "t", "time")
 
 
@@ -71,13 +71,7 @@ class EvaluateError(RuntimeError):
 def _validate(cfg: DictConfig) -> None:
     if cfg.action not in ACTIONS:
         raise EvaluateError(f"action must be one of {ACTIONS}, got {cfg.action!r}")
-    if cfg.boxes.source not in BOX_SOURCES:
-        raise EvaluateError(f"boxes.source must be one of {BOX_SOURCES} (bop: a BOP detections JSON in boxes.file, "
-                            f"csv: a scene_id,im_id,obj_id,x0,y0,x1,y1[,score] CSV), got {cfg.boxes.source!r}")
-    if cfg.boxes.source in ("bop", "csv") and not cfg.boxes.file:
-        raise EvaluateError(f"boxes.source={cfg.boxes.source} needs boxes.file=<detections file>")
-    if cfg.boxes.source in ("bop", "csv") and not Path(cfg.boxes.file).is_file():
-        raise EvaluateError(f"boxes.file: missing {cfg.boxes.file} (boxes.source={cfg.boxes.source})")
+    validate_boxes(cfg.boxes, BOX_SOURCES, EvaluateError)
     values, _ = filter_settings(cfg)
     if values.get("variant") != "single_frame":
         FilterConfig.from_dict(values)  # a bad filter setting fails here, not in every job
@@ -147,13 +141,15 @@ def _candidates(cfg: DictConfig, seq: BopSequence, job: Job) -> dict:
     """``{im_id: [(box, score), ...]}``: every instance's annotated box (visible enough) or the detections of
     ``boxes.file`` (a BOP detections JSON or a dataset CSV) scoring at least ``boxes.min_score``."""
     bx = cfg.boxes
-    if bx.source in ("bop", "csv"):
+    if bx.source in ("bop_detections", "csv"):
         from datamodules.detections import read_bop_detections_all, read_detections_csv_all
 
-        read = read_bop_detections_all if bx.source == "bop" else read_detections_csv_all
+        read = read_bop_detections_all if bx.source == "bop_detections" else read_detections_csv_all
         return read(bx.file, job.scene_id, job.obj_id, float(bx.min_score))
     gt = load_json(seq.scene_dir / "scene_gt.json", "BOP scene_gt.json")
     info = load_json(seq.scene_dir / "scene_gt_info.json", "BOP scene_gt_info.json")
+    # the stand-in's jitter (boxes.centre_noise / scale_noise), one generator per job: the same boxes on a rerun
+    rng = np.random.default_rng([int(bx.seed), job.scene_id, job.obj_id])
     out = {}
     for im_id in seq.im_ids:
         boxes = []
@@ -161,8 +157,12 @@ def _candidates(cfg: DictConfig, seq: BopSequence, job: Job) -> dict:
             if int(rec["obj_id"]) != job.obj_id or float(inf["visib_fract"]) < float(bx.min_visib_fract):
                 continue
             box = bop_box_to_xyxy(inf[f"bbox_{bx.kind}"])
-            if box is not None and min(box[2:] - box[:2]) >= 4.0:
-                boxes.append((box, 1.0))
+            shift, scale = rng.normal(size=2), rng.normal()
+            if box is None or min(box[2:] - box[:2]) < MIN_BOX_SIDE_PX:
+                continue
+            if bx.centre_noise or bx.scale_noise:
+                box = jitter_box(box, float(bx.centre_noise) * shift, float(bx.scale_noise) * scale)
+            boxes.append((box, 1.0))
         if boxes:
             out[im_id] = boxes
     return out

@@ -208,7 +208,7 @@ def report(s: dict, sheet: Path, plot: Path) -> str:
                      f"{num(m['trans_err_cm'])} | {num(m['fps'])} | {m['n_lost']} |")
     lines += ["", f"![error over frames]({plot.name})", "", "## Track a real video of it", "", "```bash",
               f"python -m trainers.track object={s['object']} preset={s['preset']} data=video data.path=<clip.mp4> "
-              "data.intrinsics=<camera.yaml> boxes.source=first boxes.first=[x0,y0,x1,y1] output.save_overlay=true",
+              "data.intrinsics=<camera.yaml> boxes=first boxes.first=[x0,y0,x1,y1] output.save_overlay=true",
               "```", "", "or from Python: `Tracker.load(\"" + s["models"] + "\", obj=\"" + s["object_config"]
               + "\")` (see the README)."]
     return "\n".join(lines) + "\n"

@@ -124,29 +124,43 @@ def filter_settings(cfg: DictConfig) -> tuple[dict, dict | None]:
     return values, source
 
 
-#: Where boxes come from (``boxes.source``).
-BOX_SOURCES = ("annotations", "first", "csv", "bop")
+#: Where boxes come from: the options of the ``boxes`` config group (conf/boxes), as ``boxes.source``.
+BOX_SOURCES = ("gt", "bop_detections", "csv", "first")
 
 
 def build_boxes(cfg: DictConfig, scene_id: int, obj_id: int):
-    """The box source of ``boxes.source``: the dataset's annotated boxes (a detector stand-in), the first
-    frame's box given on the command line (``boxes.first=[x0,y0,x1,y1]``), or a detections file
-    (``boxes.file``: a CSV, or BOP detections JSON filtered by scene and object)."""
-    from datamodules.detections import read_bop_detections, read_detections_csv
+    """The box source of ``boxes=<gt|bop_detections|csv|first>``: the dataset's annotated boxes (a detector
+    stand-in), the first frame's box given on the command line (``boxes.first=[x0,y0,x1,y1]``), or each frame's
+    best detection of the object at or above ``boxes.min_score`` from ``boxes.file`` (a BOP detections JSON, a
+    one-video CSV, or a dataset CSV; the last two filtered by scene and object)."""
+    from datamodules.detections import read_best_detections
 
     bx = cfg.boxes
     source = str(bx.source)
-    if source == "annotations":
+    if source == "gt":
         return StandInBoxes(bx.min_visib_fract, bx.centre_noise, bx.scale_noise, bx.seed)
     if source == "first":
-        if bx.first is None or len(bx.first) != 4:
-            raise TrackError(f"boxes.source=first needs boxes.first=[x0,y0,x1,y1] (pixels), got {bx.first}")
         return FirstFrameBox([float(v) for v in bx.first])
-    if bx.file is None:
-        raise TrackError(f"boxes.source={source} needs boxes.file=<detections file>")
-    table = read_detections_csv(bx.file) if source == "csv" else read_bop_detections(bx.file, scene_id, obj_id)
-    log.info("boxes: %d detections from %s", len(table), bx.file)
+    table = read_best_detections(bx.file, source, scene_id, obj_id, float(bx.min_score))
+    log.info("boxes: %d images with a detection in %s", len(table), bx.file)
     return DetectionBoxes(table)
+
+
+def validate_boxes(bx, sources=BOX_SOURCES, error=None) -> None:
+    """One-line errors for the ``boxes`` node: a known option among ``sources``, its file or first box given."""
+    error = error or TrackError
+    if bx.source not in sources:
+        raise error(f"boxes must be one of {list(sources)} (conf/boxes), got boxes.source={bx.source!r}")
+    if bx.source in ("bop_detections", "csv"):
+        if not bx.file:
+            raise error(f"boxes={bx.source} needs boxes.file=<detections file>")
+        if not Path(str(bx.file)).is_file():
+            raise error(f"boxes.file: missing {bx.file} (boxes={bx.source})")
+    if bx.source == "first" and (bx.first is None or len(bx.first) != 4):
+        raise error(f"boxes=first needs boxes.first=[x0,y0,x1,y1] (pixels), got {bx.first}")
+    if float(bx.min_score) < 0:
+        raise error(f"boxes.min_score must be >= 0, got {bx.min_score}")
+    StandInBoxes(bx.min_visib_fract, bx.centre_noise, bx.scale_noise, bx.seed)
 
 
 def validate(cfg: DictConfig) -> None:
@@ -154,10 +168,7 @@ def validate(cfg: DictConfig) -> None:
     values, _ = filter_settings(cfg)
     if values.get("variant") != "single_frame":
         FilterConfig.from_dict(values)
-    bx = cfg.boxes
-    StandInBoxes(bx.min_visib_fract, bx.centre_noise, bx.scale_noise, bx.seed)
-    if bx.source not in BOX_SOURCES:
-        raise TrackError(f"boxes.source must be one of {BOX_SOURCES}, got {bx.source!r}")
+    validate_boxes(cfg.boxes)
     if cfg.output.overlay_format not in ("gif", "mp4"):
         raise TrackError(f"output.overlay_format must be 'gif' or 'mp4', got {cfg.output.overlay_format!r}")
     if cfg.track.max_frames is not None and int(cfg.track.max_frames) < 1:
