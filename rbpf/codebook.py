@@ -40,6 +40,7 @@ __all__ = [
     "build_codebook",
     "load_or_build",
     "lookup_accuracy",
+    "depth_profile",
     "codebook_spread",
     "collapse_warning",
     "calibrate_lost_threshold",
@@ -340,6 +341,32 @@ def best_similarities(encoder, codebook: Codebook, images: Tensor, device="cpu",
         index.append(i)
         value.append(v.float())
     return torch.cat(index), torch.cat(value)
+
+
+@torch.no_grad()
+def depth_profile(encoder, codebook: Codebook, image, K: Tensor, t: Tensor, factors: Tensor,
+                  device="cpu") -> Tensor:
+    """Best codebook similarity of the RoI that the translation hypothesis ``s · t`` crops, for each depth
+    factor ``s``: the same image point seen at depth ``s · z``, the RoI side ∝ z0 / (s z) as the filter crops it
+    (eq. RoI of the paper). What the RGB filter's translation likelihood sees along the viewing ray: an encoder
+    that tells depth apart peaks at ``s = 1`` for the true ``t``; a peak below 1 pulls the filter nearer.
+
+    Args:
+        image: the frame, uint8 ``(H, W, 3)`` or float ``(1, 3, H, W)`` in [0, 1].
+        K: its intrinsics. t: a translation, usually the true one (metres). factors: depth factors.
+
+    Shape: K (3, 3); t (3,); factors (F,) → (F,) float32
+    """
+    from rbpf.camera import roi_boxes
+    from rbpf.filter.observation import crop_rois, image_tensor
+
+    img = image if isinstance(image, Tensor) and image.ndim == 4 else image_tensor(image)
+    t = torch.as_tensor(t, dtype=torch.float32).reshape(3)
+    factors = torch.as_tensor(factors, dtype=torch.float32).reshape(-1)
+    view = codebook.view
+    boxes = roi_boxes(t[None] * factors[:, None], torch.as_tensor(K, dtype=torch.float32), view.z0, view.size,
+                      view.focal)
+    return best_similarities(encoder, codebook, crop_rois(img, boxes, view.size), device)[1]
 
 
 @torch.no_grad()

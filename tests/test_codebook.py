@@ -90,3 +90,41 @@ def test_save_load_and_refusal_for_another_mesh(setup, tmp_path):
     assert Codebook.load(path, expected_key=other_key).key == rebuilt.key == other_key
     with pytest.raises(FileNotFoundError, match="not found"):
         Codebook.load(tmp_path / "nope.pt")
+
+
+class _PixelEncoder(torch.nn.Module):
+    """The image itself as its code: cosine similarity is then the normalised correlation of the pixels."""
+
+    def __init__(self, size: int) -> None:
+        super().__init__()
+        self.code_dim = 3 * size * size
+
+    def encode(self, x):
+        return x.reshape(len(x), -1)
+
+
+def test_depth_profile_peaks_at_the_true_depth_for_an_encoder_that_sees_scale():
+    """With the pixels as codes, the RoI of the true translation is (all but the perspective) the codebook
+    view of the true rotation: the best similarity peaks at depth factor 1 and falls off on both sides."""
+    from rbpf.camera import Intrinsics
+    from rbpf.codebook import depth_profile
+
+    obj = default_object()
+    view = CanonicalView.for_object(obj, 32)
+    encoder = _PixelEncoder(32)
+    grid = EulerGrid(45)
+    with Renderer(32, 32) as small:
+        book = build_codebook(encoder, small, obj, grid, view, batch_size=64, progress=False)
+    # twice the focal at twice the depth: the object spans the RoI as in the codebook; the principal point puts
+    # the 32-px RoI on whole pixels
+    K = Intrinsics(2 * view.focal, 2 * view.focal, 79.5, 59.5, 160, 120)
+    R = grid.matrices(torch.float64)[101].numpy()
+    pose = canonical_poses(R[None], view)[0]
+    pose[2, 3] = 2 * view.z0
+    with Renderer(160, 120) as big:
+        image = big.render([(obj, pose)], K).color
+    factors = torch.tensor([0.7, 0.85, 1.0, 1.2, 1.4])
+    best = depth_profile(encoder, book, image, K.tensor(torch.float32), torch.as_tensor(pose[:3, 3]), factors)
+    print("\nbest similarity per depth factor:", [round(float(v), 4) for v in best])
+    assert best.shape == (5,) and int(best.argmax()) == 2 and float(best[2]) > 0.95
+    assert bool((best[:2].diff() > 0).all()) and bool((best[2:].diff() < 0).all())

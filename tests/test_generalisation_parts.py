@@ -274,3 +274,15 @@ def test_retextured_sprites_keep_their_silhouette_and_get_a_pattern():
     same = before.copy()
     _retexture(same, masks, ("checker",), np.random.default_rng(0), 0.0)
     assert (same == before).all()
+
+
+def test_the_per_object_table_shows_the_depth_peak_and_skipped_objects():
+    from trainers.generalisation import table
+
+    row = {"object": "toy", "lookup_clean": 0.995, "lookup_augmented": 0.6, "lookup_heldout": 0.415,
+           "spread_p01": -0.316, "lost_threshold": 0.578, "depth_peak": 0.85, "metric": "ADD",
+           "single_frame_auc": 68.94, "rgb_auc": 73.9, "rgbd_auc": 83.5, "rgb_lost": 0.05, "rgbd_lost": None}
+    lines = table([row, {"object": "drill", "skipped": "mesh missing"}]).splitlines()
+    assert lines[0].count("|") == lines[1].count("|") == lines[2].count("|") == lines[3].count("|") == 14  # 13 columns
+    assert lines[2] == "| toy | 99.5 | 60.0 | 41.5 | -0.32 | 0.58 | 0.85 | ADD | 68.9 | 73.9 | 83.5 | 5.0 | – |"
+    assert lines[3].startswith("| drill | skipped: mesh missing |")

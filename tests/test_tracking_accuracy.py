@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import OCCLUSION, TRAIN_OVERRIDES, compose
+from conftest import OCCLUSION, SEQUENCE_OVERRIDES, TRAIN_OVERRIDES, compose
 from datamodules.bop import read_estimates
 from trainers.track import track
 
@@ -76,6 +76,30 @@ def test_fixture_encoder_generalises_to_heldout_backgrounds(trained_models):
     assert lookup["heldout"] >= HELDOUT_LOOKUP_FLOOR
     assert lookup["clean"] >= CLEAN_LOOKUP_FLOOR
     assert 0.0 < meta["lost_threshold"] < 1.0 and meta["lost_calibration"]["balanced_error"] <= LOST_CALIBRATION_ERROR
+
+
+def test_fixture_encoder_puts_the_object_at_its_true_depth(trained_models, sequence_cache):
+    """trainers.generalisation.sequence_depth_profile on the test sequence: the RoI of the true translation scores
+    best at the true depth (the banana's 600-step encoder peaked at 0.65–0.85 of it, and its RGB filter settled
+    there). Measured with three fixture encoders: median peak 1.0 in each, the mean best similarity at the true
+    depth above that at 0.75× and 1.3× by 0.30 / 0.34 / 0.24; floor 0.12."""
+    from omegaconf import OmegaConf
+
+    from datamodules.synthetic import synthetic_scene
+    from rbpf.api import load_models
+    from rbpf.objects import load_object
+    from trainers.generalisation import sequence_depth_profile
+    from trainers.track import sequence_config
+
+    cfg = compose("track", SEQUENCE_OVERRIDES)
+    obj = load_object(OmegaConf.to_container(cfg.object, resolve=True))
+    encoder, book = load_models(trained_models, obj)
+    scene = synthetic_scene(sequence_config(cfg), obj, sequence_cache)
+    p = sequence_depth_profile(encoder, book, scene, frames=(0, 5, 10, 15, 25, 30))
+    best = dict(zip(p["factors"], p["mean_best"]))
+    print(f"\nfixture depth profile (mean best similarity per depth factor): {best}; peaks {p['peak']}")
+    assert 0.93 <= p["peak_median"] <= 1.07
+    assert best[1.0] - max(best[0.75], best[1.3]) >= 0.12
 
 
 def test_lookup_factors_take_one_augmentation_at_a_time(trained_models):

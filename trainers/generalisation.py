@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["main", "run_object", "table", "lookup_factors", "factor_table", "ISOLATED"]
+__all__ = ["main", "run_object", "table", "lookup_factors", "factor_table", "sequence_depth_profile", "ISOLATED",
+           "DEPTH_FACTORS"]
 
 VARIANTS = ("single_frame", "rgb", "rgbd")
 
@@ -88,8 +89,62 @@ def _factors_for(cfg) -> dict:
     return lookup_factors(cfg, obj, view, encoder, book, int(cfg.codebook.eval_n))
 
 
+def _depth_profile_for(cfg, track_common: list[str], seed: int) -> dict:
+    """The trained encoder's :func:`sequence_depth_profile` on the first tracking sequence (rendered, or read
+    from the sequence cache)."""
+    from datamodules.synthetic import synthetic_scene
+    from rbpf.api import load_models
+    from trainers.demo import compose_config
+    from trainers.jobs import build_object
+    from trainers.track import sequence_config
+
+    tcfg = compose_config("track", track_common + ["data=synthetic", f"data.seed={seed}"])
+    obj = build_object(tcfg.object)
+    encoder, book = load_models(cfg.paths.models, obj)
+    scene = synthetic_scene(sequence_config(tcfg), obj, tcfg.paths.sequences)
+    return sequence_depth_profile(encoder, book, scene)
+
+
 def _score_key(symmetric: bool) -> str:
     return "adds_auc" if symmetric else "add_auc"
+
+
+#: Depth factors of :func:`sequence_depth_profile`: the RoI of the true translation scaled along its ray.
+DEPTH_FACTORS = (0.55, 0.65, 0.75, 0.85, 0.93, 1.0, 1.07, 1.15, 1.3)
+
+
+def sequence_depth_profile(encoder, book, scene_dir, obj_id: int = 1, frames=(0, 10, 20, 30),
+                           factors=DEPTH_FACTORS) -> dict:
+    """:func:`rbpf.codebook.depth_profile` at the true translation of ``obj_id`` in ``frames`` of a BOP scene:
+    where the RGB filter's translation likelihood puts the object's depth (1 = the truth, below 1 nearer).
+
+    Returns:
+        ``factors``; ``mean_best`` (best similarity per factor, mean over the frames); ``peak`` per frame (the
+        factor of the best similarity) and ``peak_median``.
+    """
+    import torch
+
+    from datamodules.bop import BopSequence
+    from rbpf.codebook import depth_profile
+
+    seq = BopSequence.from_scene_dir(scene_dir, obj_id=obj_id)
+    f = torch.tensor(factors, dtype=torch.float32)
+    profiles, peaks = [], []
+    for i in frames:
+        if i >= len(seq):
+            continue
+        frame = seq[i]
+        ann = next((a for a in frame.objects if a.obj_id == obj_id), None)
+        if ann is None:
+            continue
+        best = depth_profile(encoder, book, frame.image, frame.intrinsics.tensor(torch.float32),
+                             torch.as_tensor(ann.pose[:3, 3], dtype=torch.float32), f)
+        profiles.append(best.numpy())
+        peaks.append(float(factors[int(best.argmax())]))
+    if not profiles:
+        raise ValueError(f"{scene_dir}: object {obj_id} is in none of the frames {list(frames)}")
+    return {"factors": [float(v) for v in factors], "mean_best": [round(float(v), 4) for v in np.mean(profiles, axis=0)],
+            "peak": peaks, "peak_median": round(float(np.median(peaks)), 3)}
 
 
 def run_object(name: str, preset: str, seeds: list[int], train_overrides: list[str], track_overrides: list[str],
@@ -119,6 +174,8 @@ def run_object(name: str, preset: str, seeds: list[int], train_overrides: list[s
     row["symmetric"] = bool(symmetric)
     key = _score_key(symmetric)
     row["factors"] = _factors_for(cfg)
+    row["depth_profile"] = _depth_profile_for(cfg, common + track_overrides, seeds[0] if seeds else 0)
+    row["depth_peak"] = row["depth_profile"]["peak_median"]
     for variant in track_variants:
         aucs, lost = [], []
         for seed in seeds:
@@ -145,16 +202,17 @@ def _num(x, fmt="{:.1f}") -> str:
 
 def table(rows: list[dict]) -> str:
     """The per-object table in markdown."""
-    head = ("| object | lookup clean % | lookup aug. % | lookup held-out % | code p01 cos | lost thr. | metric "
-            "| single-frame AUC | RGB AUC | RGB-D AUC | RGB lost % | RGB-D lost % |")
-    lines = [head, "|---|" + "---:|" * 11]
+    head = ("| object | lookup clean % | lookup aug. % | lookup held-out % | code p01 cos | lost thr. | depth peak × "
+            "| metric | single-frame AUC | RGB AUC | RGB-D AUC | RGB lost % | RGB-D lost % |")
+    lines = [head, "|---|" + "---:|" * 12]
     for r in rows:
         if r.get("skipped"):
-            lines.append(f"| {r['object']} | skipped: {r['skipped']} |" + " |" * 10)
+            lines.append(f"| {r['object']} | skipped: {r['skipped']} |" + " |" * 11)
             continue
         lines.append(" | ".join([
             f"| {r['object']}", _pct(r["lookup_clean"]), _pct(r["lookup_augmented"]), _pct(r["lookup_heldout"]),
-            _num(r["spread_p01"], "{:.2f}"), _num(r["lost_threshold"], "{:.2f}"), r["metric"],
+            _num(r["spread_p01"], "{:.2f}"), _num(r["lost_threshold"], "{:.2f}"), _num(r.get("depth_peak"), "{:.2f}"),
+            r["metric"],
             _num(r["single_frame_auc"]), _num(r["rgb_auc"]), _num(r["rgbd_auc"]), _pct(r["rgb_lost"]),
             _pct(r["rgbd_lost"])]) + " |")
     return "\n".join(lines)
