@@ -39,7 +39,7 @@ def read_detections_csv(path: str | Path, min_score: float = 0.0) -> dict[int, n
     if not path.is_file():
         raise FileNotFoundError(f"missing {path}: expected a detections CSV with columns im_id,x0,y0,x1,y1[,score]")
     table: dict = {}
-    with path.open(newline="") as f:
+    with path.open(newline="", encoding="utf-8-sig") as f:
         reader = csv.DictReader(f)
         fields = set(reader.fieldnames or [])
         key = "im_id" if "im_id" in fields else "frame"
@@ -75,7 +75,7 @@ def read_detections_csv_all(path: str | Path, scene_id: int, obj_id: int,
     if not path.is_file():
         raise FileNotFoundError(f"missing {path}: expected a detections CSV with columns {expected}")
     table: dict = {}
-    with path.open(newline="") as f:
+    with path.open(newline="", encoding="utf-8-sig") as f:
         reader = csv.DictReader(f)
         missing = set(_DATASET_CSV) - set(reader.fieldnames or [])
         if missing:
@@ -120,7 +120,7 @@ def read_best_detections(path: str | Path, kind: str, scene_id: int, obj_id: int
         raise ValueError(f"detections kind must be 'bop_detections' or 'csv', got {kind!r}")
     path = Path(path)
     if path.is_file():
-        with path.open(newline="") as f:
+        with path.open(newline="", encoding="utf-8-sig") as f:
             header = set(next(csv.reader(f), []))
         if {"scene_id", "obj_id"} <= header:
             return {k: v[0][0] for k, v in read_detections_csv_all(path, scene_id, obj_id, min_score).items()}

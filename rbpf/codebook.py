@@ -290,7 +290,7 @@ def inplane_boxes(points: Tensor, grid: EulerGrid, focal: float, z0: float, c0: 
     with principal point ``(c0, c0)``, with the in-plane angle factored out: ``R = Rz(g) · Rx(e) Ry(a)`` and
     ``Rz(g)`` turns the projected points about the principal point without changing their depth, so each
     (azimuth, elevation) projects the points once and every in-plane angle is one 2×2 rotation of that
-    projection (exact; n_g times fewer projections).
+    projection (n_g times fewer projections; exact in float64, within ~1e-5 px with the default float32 turn).
 
     Shape: points (P, 3) → (M, 4) float64, in the grid's bin order
     """

@@ -52,7 +52,8 @@ def test_the_dataset_runner_adds_the_association_keys_and_refuses_one_video_boxe
     (["boxes=csv"], r"boxes=csv needs boxes.file=<detections file>"),
     (["boxes=bop_detections", "boxes.file=/nonexistent/det.json"], r"boxes.file: missing /nonexistent/det.json"),
     (["boxes=first"], r"boxes=first needs boxes.first=\[x0,y0,x1,y1\]"),
-    (["boxes=gt", "boxes.min_score=-1"], r"boxes.min_score must be >= 0"),
+    (["boxes=gt", "boxes.min_score=high"], r"boxes.min_score must be a number or null"),
+    (["boxes=gt", "boxes.centre_noise=-1"], r"boxes.centre_noise and boxes.scale_noise must be >= 0"),
     (["boxes=gt", "boxes.source=annotations"], r"boxes must be one of"),
 ])
 def test_bad_boxes_settings_fail_before_tracking_in_one_line(overrides, match):
@@ -75,6 +76,25 @@ def test_track_builds_each_option_s_source_with_the_best_detection_above_min_sco
         assert sorted(boxes.boxes) == [0, 1], (name, file)
         np.testing.assert_allclose(boxes.boxes[0], [10, 20, 50, 60])  # 0.9 beats 0.4
         np.testing.assert_allclose(boxes.boxes[1], [12, 22, 52, 62])  # object 3 and scene 6 are not ours
+
+
+def test_by_default_every_detection_counts_whatever_its_score(tmp_path):
+    """boxes.min_score is null by default: a detector whose scores are logits (negative) still gives boxes."""
+    from trainers.track import build_boxes
+
+    (tmp_path / "logits.csv").write_text("im_id,x0,y0,x1,y1,score\n0,10,20,50,60,-2.5\n0,11,21,51,61,-3.0\n")
+    cfg = compose("track", ["boxes=csv", f"boxes.file={tmp_path / 'logits.csv'}"])
+    assert cfg.boxes.min_score is None
+    np.testing.assert_allclose(build_boxes(cfg, 0, 1).boxes[0], [10, 20, 50, 60])  # -2.5 beats -3.0
+
+
+def test_a_csv_saved_with_a_byte_order_mark_reads_as_its_columns(tmp_path):
+    root = _detections(tmp_path)
+    (root / "bom.csv").write_text((root / "det.csv").read_text(), encoding="utf-8-sig")
+    assert (root / "bom.csv").read_bytes()[:3] == b"\xef\xbb\xbf"
+    table = read_best_detections(root / "bom.csv", "csv", 5, 2)
+    assert sorted(table) == [0, 1]  # the dataset CSV (scene 6 and object 3 left out), not read as one video
+    np.testing.assert_allclose(table[1], [12, 22, 52, 62])
 
 
 @pytest.mark.parametrize("file", ["det.json", "det.csv", "clip.csv"])

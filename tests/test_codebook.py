@@ -105,9 +105,11 @@ class _PixelEncoder(torch.nn.Module):
 
 def test_depth_profile_peaks_at_the_true_depth_for_an_encoder_that_sees_scale():
     """With the pixels as codes, the RoI of the true translation is (all but the perspective) the codebook
-    view of the true rotation: the best similarity peaks at depth factor 1 and falls off on both sides."""
+    view of the true rotation: the best similarity peaks at depth factor 1 and falls off on both sides; a
+    factor s crops the box of side 32 / s (z0 / (s z) · f / f0) about the same image point, computed by hand."""
     from rbpf.camera import Intrinsics
-    from rbpf.codebook import depth_profile
+    from rbpf.codebook import best_similarities, depth_profile
+    from rbpf.filter.observation import crop_rois, image_tensor
 
     obj = default_object()
     view = CanonicalView.for_object(obj, 32)
@@ -115,16 +117,25 @@ def test_depth_profile_peaks_at_the_true_depth_for_an_encoder_that_sees_scale():
     grid = EulerGrid(45)
     with Renderer(32, 32) as small:
         book = build_codebook(encoder, small, obj, grid, view, batch_size=64, progress=False)
-    # twice the focal at twice the depth: the object spans the RoI as in the codebook; the principal point puts
-    # the 32-px RoI on whole pixels
-    K = Intrinsics(2 * view.focal, 2 * view.focal, 79.5, 59.5, 160, 120)
+    # twice the focal at twice the depth: the object spans the RoI as in the codebook; slightly off the optical
+    # axis (so scaling only z would move the RoI), the 32-px RoI on whole pixels at s = 1
+    f = 2 * view.focal
+    K = Intrinsics(f, f, 79.5, 59.5, 160, 120)
+    du, dv = 6.0, -4.0  # pixels off the principal point
     R = grid.matrices(torch.float64)[101].numpy()
     pose = canonical_poses(R[None], view)[0]
-    pose[2, 3] = 2 * view.z0
+    z = 2 * view.z0
+    pose[:3, 3] = [du * z / f, dv * z / f, z]
     with Renderer(160, 120) as big:
         image = big.render([(obj, pose)], K).color
     factors = torch.tensor([0.7, 0.85, 1.0, 1.2, 1.4])
     best = depth_profile(encoder, book, image, K.tensor(torch.float32), torch.as_tensor(pose[:3, 3]), factors)
     print("\nbest similarity per depth factor:", [round(float(v), 4) for v in best])
-    assert best.shape == (5,) and int(best.argmax()) == 2 and float(best[2]) > 0.95
+    assert best.shape == (5,) and int(best.argmax()) == 2 and float(best[2]) > 0.9  # measured 0.92 (0.98 on the axis)
     assert bool((best[:2].diff() > 0).all()) and bool((best[2:].diff() < 0).all())
+    for i, s in ((1, 0.85), (3, 1.2)):
+        half = 16.0 / s
+        cu, cv = 79.5 + du, 59.5 + dv
+        box = torch.tensor([[cu - half, cv - half, cu + half, cv + half]])
+        _, by_hand = best_similarities(encoder, book, crop_rois(image_tensor(image), box, 32))
+        torch.testing.assert_close(best[i:i + 1], by_hand, rtol=0, atol=1e-5)

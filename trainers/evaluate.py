@@ -7,7 +7,8 @@
 
 Flow: :func:`datamodules.bop_protocol.split_jobs` lists one job per scene × object (every instance of the
 object in the scene is its own target); each job tracks every frame of its scene in order with a fresh tracker
-per target, its boxes from the annotations (the detector stand-in) or a BOP detections JSON, split into one
+per target, its boxes from the ``boxes`` group (conf/boxes: the annotations as a detector stand-in, a BOP
+detections JSON or a dataset CSV), split into one
 box track per instance by :func:`rbpf.tracking.associate_boxes`; it scores the frames the protocol names
 (:class:`datamodules.bop_protocol.ScoredFrames`, ground truth matched to the targets by
 :func:`rbpf.evaluation.match_instances`) and writes ``tracks.csv`` (every frame of every target) and
@@ -51,7 +52,7 @@ from rbpf.render import LazyRenderer
 from rbpf.tables import YCBV_SYMMETRIC_IDS, object_table, plot_object_curves, table_markdown, write_tables
 from rbpf.tracking import MIN_BOX_SIDE_PX, DetectionBoxes, associate_boxes, jitter_box, run_sequence
 from trainers.jobs import build_object, config_hash, read_manifest, run_task, write_manifest
-from trainers.track import build_tracker, filter_settings, load_models, validate_boxes
+from trainers.track import build_tracker, filter_settings, load_models, min_score, validate_boxes
 
 log = logging.getLogger(__name__)
 
@@ -138,14 +139,15 @@ def vsd_enabled(cfg: DictConfig) -> bool:
 
 # -- one job ---------------------------------------------------------------------------------------------
 def _candidates(cfg: DictConfig, seq: BopSequence, job: Job) -> dict:
-    """``{im_id: [(box, score), ...]}``: every instance's annotated box (visible enough) or the detections of
-    ``boxes.file`` (a BOP detections JSON or a dataset CSV) scoring at least ``boxes.min_score``."""
+    """``{im_id: [(box, score), ...]}``: every instance's annotated box (visible enough; jittered by
+    ``boxes.centre_noise`` / ``scale_noise``) or the detections of ``boxes.file`` (a BOP detections JSON or a
+    dataset CSV) scoring at least ``boxes.min_score``."""
     bx = cfg.boxes
     if bx.source in ("bop_detections", "csv"):
         from datamodules.detections import read_bop_detections_all, read_detections_csv_all
 
         read = read_bop_detections_all if bx.source == "bop_detections" else read_detections_csv_all
-        return read(bx.file, job.scene_id, job.obj_id, float(bx.min_score))
+        return read(bx.file, job.scene_id, job.obj_id, min_score(bx))
     gt = load_json(seq.scene_dir / "scene_gt.json", "BOP scene_gt.json")
     info = load_json(seq.scene_dir / "scene_gt_info.json", "BOP scene_gt_info.json")
     # the stand-in's jitter (boxes.centre_noise / scale_noise), one generator per job: the same boxes on a rerun
@@ -154,10 +156,10 @@ def _candidates(cfg: DictConfig, seq: BopSequence, job: Job) -> dict:
     for im_id in seq.im_ids:
         boxes = []
         for rec, inf in zip(gt[str(im_id)], info[str(im_id)]):
+            shift, scale = rng.normal(size=2), rng.normal()  # drawn for every annotation: jitter not tied to visibility
             if int(rec["obj_id"]) != job.obj_id or float(inf["visib_fract"]) < float(bx.min_visib_fract):
                 continue
             box = bop_box_to_xyxy(inf[f"bbox_{bx.kind}"])
-            shift, scale = rng.normal(size=2), rng.normal()
             if box is None or min(box[2:] - box[:2]) < MIN_BOX_SIDE_PX:
                 continue
             if bx.centre_noise or bx.scale_noise:

@@ -89,20 +89,25 @@ def _factors_for(cfg) -> dict:
     return lookup_factors(cfg, obj, view, encoder, book, int(cfg.codebook.eval_n))
 
 
-def _depth_profile_for(cfg, track_common: list[str], seed: int) -> dict:
-    """The trained encoder's :func:`sequence_depth_profile` on the first tracking sequence (rendered, or read
-    from the sequence cache)."""
+def _depth_profile_for(cfg, common: list[str], track_overrides: list[str], seed: int) -> dict | None:
+    """The trained encoder's :func:`sequence_depth_profile` on the first tracking sequence (the overrides in the
+    tracking runs' order, so the same sequence; rendered, or read from the sequence cache); None, with a
+    message, when the object is hidden in every profiled frame."""
     from datamodules.synthetic import synthetic_scene
     from rbpf.api import load_models
     from trainers.demo import compose_config
     from trainers.jobs import build_object
     from trainers.track import sequence_config
 
-    tcfg = compose_config("track", track_common + ["data=synthetic", f"data.seed={seed}"])
+    tcfg = compose_config("track", common + ["data=synthetic", f"data.seed={seed}"] + track_overrides)
     obj = build_object(tcfg.object)
     encoder, book = load_models(cfg.paths.models, obj)
     scene = synthetic_scene(sequence_config(tcfg), obj, tcfg.paths.sequences)
-    return sequence_depth_profile(encoder, book, scene)
+    try:
+        return sequence_depth_profile(encoder, book, scene, min_visib_fract=float(tcfg.boxes.min_visib_fract))
+    except ValueError as exc:
+        print(f"[generalisation] {obj.name}: no depth profile: {exc}", flush=True)
+        return None
 
 
 def _score_key(symmetric: bool) -> str:
@@ -114,9 +119,10 @@ DEPTH_FACTORS = (0.55, 0.65, 0.75, 0.85, 0.93, 1.0, 1.07, 1.15, 1.3)
 
 
 def sequence_depth_profile(encoder, book, scene_dir, obj_id: int = 1, frames=(0, 10, 20, 30),
-                           factors=DEPTH_FACTORS) -> dict:
+                           factors=DEPTH_FACTORS, min_visib_fract: float = 0.1) -> dict:
     """:func:`rbpf.codebook.depth_profile` at the true translation of ``obj_id`` in ``frames`` of a BOP scene:
     where the RGB filter's translation likelihood puts the object's depth (1 = the truth, below 1 nearer).
+    Frames where less than ``min_visib_fract`` of the object is visible are left out.
 
     Returns:
         ``factors``; ``mean_best`` (best similarity per factor, mean over the frames); ``peak`` per frame (the
@@ -135,14 +141,14 @@ def sequence_depth_profile(encoder, book, scene_dir, obj_id: int = 1, frames=(0,
             continue
         frame = seq[i]
         ann = next((a for a in frame.objects if a.obj_id == obj_id), None)
-        if ann is None:
+        if ann is None or (ann.visib_fract is not None and ann.visib_fract < min_visib_fract):
             continue
         best = depth_profile(encoder, book, frame.image, frame.intrinsics.tensor(torch.float32),
                              torch.as_tensor(ann.pose[:3, 3], dtype=torch.float32), f)
         profiles.append(best.numpy())
         peaks.append(float(factors[int(best.argmax())]))
     if not profiles:
-        raise ValueError(f"{scene_dir}: object {obj_id} is in none of the frames {list(frames)}")
+        raise ValueError(f"{scene_dir}: object {obj_id} is visible in none of the frames {list(frames)}")
     return {"factors": [float(v) for v in factors], "mean_best": [round(float(v), 4) for v in np.mean(profiles, axis=0)],
             "peak": peaks, "peak_median": round(float(np.median(peaks)), 3)}
 
@@ -174,8 +180,8 @@ def run_object(name: str, preset: str, seeds: list[int], train_overrides: list[s
     row["symmetric"] = bool(symmetric)
     key = _score_key(symmetric)
     row["factors"] = _factors_for(cfg)
-    row["depth_profile"] = _depth_profile_for(cfg, common + track_overrides, seeds[0] if seeds else 0)
-    row["depth_peak"] = row["depth_profile"]["peak_median"]
+    row["depth_profile"] = _depth_profile_for(cfg, common, track_overrides, seeds[0]) if track_variants and seeds else None
+    row["depth_peak"] = row["depth_profile"]["peak_median"] if row["depth_profile"] else None
     for variant in track_variants:
         aucs, lost = [], []
         for seed in seeds:

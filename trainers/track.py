@@ -8,7 +8,7 @@ Flow: the object (``conf/object``), the encoder + codebook of ``paths.models`` (
 sequence (synthetic ones are rendered once into ``paths.sequences/<object>/<hash>/`` and re-used), the filter
 (``conf/filter`` + ``conf/preset/track``), every frame tracked with re-initialisation from the next frame's
 box after a failure. Boxes come from the dataset's annotated 2D box (a detector stand-in), the first frame's
-box, or a detections file (``boxes`` in ``conf/track.yaml``); ground-truth poses are used only for evaluation
+box, or a detections file (the ``boxes`` config group, ``conf/boxes``); ground-truth poses are used only for evaluation
 (and by the benchmark-only ``plusplus`` source ``noisy_gt``), and a sequence without them (``data=video``) gets
 poses and diagnostics only.
 
@@ -141,9 +141,14 @@ def build_boxes(cfg: DictConfig, scene_id: int, obj_id: int):
         return StandInBoxes(bx.min_visib_fract, bx.centre_noise, bx.scale_noise, bx.seed)
     if source == "first":
         return FirstFrameBox([float(v) for v in bx.first])
-    table = read_best_detections(bx.file, source, scene_id, obj_id, float(bx.min_score))
+    table = read_best_detections(bx.file, source, scene_id, obj_id, min_score(bx))
     log.info("boxes: %d images with a detection in %s", len(table), bx.file)
     return DetectionBoxes(table)
+
+
+def min_score(bx) -> float:
+    """``boxes.min_score`` as a threshold: null keeps every detection."""
+    return float("-inf") if bx.min_score is None else float(bx.min_score)
 
 
 def validate_boxes(bx, sources=BOX_SOURCES, error=None) -> None:
@@ -158,9 +163,12 @@ def validate_boxes(bx, sources=BOX_SOURCES, error=None) -> None:
             raise error(f"boxes.file: missing {bx.file} (boxes={bx.source})")
     if bx.source == "first" and (bx.first is None or len(bx.first) != 4):
         raise error(f"boxes=first needs boxes.first=[x0,y0,x1,y1] (pixels), got {bx.first}")
-    if float(bx.min_score) < 0:
-        raise error(f"boxes.min_score must be >= 0, got {bx.min_score}")
-    StandInBoxes(bx.min_visib_fract, bx.centre_noise, bx.scale_noise, bx.seed)
+    if bx.min_score is not None and not isinstance(bx.min_score, (int, float)):
+        raise error(f"boxes.min_score must be a number or null (every detection), got {bx.min_score!r}")
+    try:
+        StandInBoxes(bx.min_visib_fract, bx.centre_noise, bx.scale_noise, bx.seed)
+    except (TypeError, ValueError) as exc:
+        raise error(str(exc)) from None
 
 
 def validate(cfg: DictConfig) -> None:

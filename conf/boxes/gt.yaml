@@ -12,5 +12,5 @@ centre_noise: 0.0         # std of the box-centre shift per axis, share of the b
 scale_noise: 0.0          # std of the relative change of the box size
 seed: ${seed}
 file: null                # bop_detections / csv: the detections file
-min_score: 0.0            # bop_detections / csv: detections scoring below this are ignored
+min_score: null           # bop_detections / csv: detections scoring below this are ignored (null: none)
 first: null               # first: [x0, y0, x1, y1] pixels
