@@ -3,7 +3,7 @@
 # rendered views and occluder sprites pooled (a share re-rendered every step) and composed anew every step
 # over photos and procedural backgrounds with clutter, BatchNorm, the code-consistency loss, Adam 5e-4 with
 # warm-up and cosine decay. ~9 min (built-in object) to ~15 min (a 15k-face scan) on 2 idle cores with AMX bf16;
-# ~36 min in fp32 on a 2-core AVX2-only CPU (extrapolated from ~0.9 s per step; no native bf16 there, so the
+# ~37 min with the codebook in fp32 on a 2-core AVX2-only CPU (measured by make demo; no native bf16 there, so the
 # trainer's precision falls back to 32-true).
 threads: auto             # bf16 on the CPU: 1 (the render worker needs the other core; 2 threads + a worker on 2 AMX
                           # cores thrash); fp32 (no native bf16): every core (0.67 → 0.97 steps/s on 2 AVX2 cores)
