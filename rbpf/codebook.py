@@ -294,12 +294,13 @@ def inplane_boxes(points: Tensor, grid: EulerGrid, focal: float, z0: float, c0: 
 
     Shape: points (P, 3) → (M, 4) float64, in the grid's bin order
     """
-    from rbpf.rotations import _axis_rotation
+    from rbpf.rotations import euler_to_matrix
 
     n_a, n_e, n_g = grid.shape
     az, el, ip = grid.axes(torch.float64)
     pts = points.to(torch.float64)
-    out_of_plane = (_axis_rotation(el, 0)[None] @ _axis_rotation(az, 1)[:, None]).reshape(-1, 3, 3)  # (a, e)
+    a, e = torch.meshgrid(az, el, indexing="ij")  # azimuth-major, as the grid's bins
+    out_of_plane = euler_to_matrix(torch.stack((a, e, torch.zeros_like(a)), -1)).reshape(-1, 3, 3)  # Rx(e) Ry(a)
     cos, sin = torch.cos(ip), torch.sin(ip)
     # u - c0 = cos g · x - sin g · y, v - c0 = sin g · x + cos g · y for the projection (x, y) at g = 0
     turn = torch.stack((torch.cat((cos, sin)), torch.cat((-sin, cos))))  # (2, 2 n_g): columns u then v

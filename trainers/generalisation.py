@@ -78,30 +78,15 @@ def lookup_factors(cfg, obj, view, encoder, book, n: int = 200, seed: int = 7) -
     return out
 
 
-def _factors_for(cfg) -> dict:
-    from rbpf.api import load_models
-    from trainers.jobs import build_object
-    from trainers.train import build_view
-
-    obj = build_object(cfg.object)
-    view = build_view(cfg, obj)
-    encoder, book = load_models(cfg.paths.models, obj)
-    return lookup_factors(cfg, obj, view, encoder, book, int(cfg.codebook.eval_n))
-
-
-def _depth_profile_for(cfg, common: list[str], track_overrides: list[str], seed: int) -> dict | None:
+def _depth_profile_for(common: list[str], track_overrides: list[str], seed: int, obj, encoder, book) -> dict | None:
     """The trained encoder's :func:`sequence_depth_profile` on the first tracking sequence (the overrides in the
     tracking runs' order, so the same sequence; rendered, or read from the sequence cache); None, with a
     message, when the object is hidden in every profiled frame."""
     from datamodules.synthetic import synthetic_scene
-    from rbpf.api import load_models
     from trainers.demo import compose_config
-    from trainers.jobs import build_object
     from trainers.track import sequence_config
 
     tcfg = compose_config("track", common + ["data=synthetic", f"data.seed={seed}"] + track_overrides)
-    obj = build_object(tcfg.object)
-    encoder, book = load_models(cfg.paths.models, obj)
     scene = synthetic_scene(sequence_config(tcfg), obj, tcfg.paths.sequences)
     try:
         return sequence_depth_profile(encoder, book, scene, min_visib_fract=float(tcfg.boxes.min_visib_fract))
@@ -156,9 +141,11 @@ def sequence_depth_profile(encoder, book, scene_dir, obj_id: int = 1, frames=(0,
 def run_object(name: str, preset: str, seeds: list[int], train_overrides: list[str], track_overrides: list[str],
                out: Path, track_variants=VARIANTS) -> dict:
     """Train (or reuse) and evaluate one object; returns its row of the table."""
+    from rbpf.api import load_models
     from trainers.demo import compose_config
+    from trainers.jobs import build_object
     from trainers.track import track
-    from trainers.train import train
+    from trainers.train import build_view, train
 
     common = [f"object={name}", f"preset={preset}"]
     cfg = compose_config("train", common + train_overrides)
@@ -179,8 +166,11 @@ def run_object(name: str, preset: str, seeds: list[int], train_overrides: list[s
     symmetric = cfg.object.symmetry is not None and cfg.object.symmetry.get("kind", "none") != "none"
     row["symmetric"] = bool(symmetric)
     key = _score_key(symmetric)
-    row["factors"] = _factors_for(cfg)
-    row["depth_profile"] = _depth_profile_for(cfg, common, track_overrides, seeds[0]) if track_variants and seeds else None
+    obj = build_object(cfg.object)  # the trained encoder and codebook, loaded once for the factors and the profile
+    encoder, book = load_models(cfg.paths.models, obj)
+    row["factors"] = lookup_factors(cfg, obj, build_view(cfg, obj), encoder, book, int(cfg.codebook.eval_n))
+    row["depth_profile"] = (_depth_profile_for(common, track_overrides, seeds[0], obj, encoder, book)
+                            if track_variants and seeds else None)
     row["depth_peak"] = row["depth_profile"]["peak_median"] if row["depth_profile"] else None
     for variant in track_variants:
         aucs, lost = [], []
