@@ -1,7 +1,10 @@
 """YCB-Video reader against the real sample frame in ../shared/assets/ycb_video_sample."""
 
+import json
+import shutil
 from pathlib import Path
 
+import imageio.v3 as iio
 import numpy as np
 import pytest
 import scipy.io
@@ -125,3 +128,45 @@ def test_the_ycb_video_reader_and_the_bop_reader_agree_on_the_sample(frame, tmp_
     np.testing.assert_allclose(other.depth, frame.depth, rtol=1e-6)
     # the amodal box of -box.txt survives BOP's pixel-index rounding to within a pixel
     np.testing.assert_allclose(other.objects[2].box, frame.annotation(21).box, atol=1.0)
+
+
+def test_the_bop_reader_reads_a_bop_scene_written_by_hand_from_the_raw_meta(frame, tmp_path):
+    """The same frame as a BOP scene written here from scipy's raw ``-meta.mat`` by the BOP format's own rules
+    (``cam_R_m2c`` row-major, ``cam_t_m2c`` in mm, ``cam_K`` row-major, depth in units of ``depth_scale`` mm),
+    without datamodules.ycbv: the BOP reader and the YCB-Video reader then agree on poses, K and depth."""
+    from datamodules.bop import BopSequence
+
+    raw = scipy.io.loadmat(META)
+    scene = tmp_path / "test" / "000000"
+    (scene / "rgb").mkdir(parents=True)
+    (scene / "depth").mkdir()
+    shutil.copyfile(SAMPLE / "data" / "0000" / "000001-color.png", scene / "rgb" / "000001.png")
+    shutil.copyfile(SAMPLE / "data" / "0000" / "000001-depth.png", scene / "depth" / "000001.png")
+    ids = [int(c) for c in raw["cls_indexes"].reshape(-1)]
+    gt = [{"obj_id": i, "cam_R_m2c": raw["poses"][:3, :3, k].reshape(-1).tolist(),  # numpy: row-major
+           "cam_t_m2c": (raw["poses"][:3, 3, k] * 1000.0).tolist()} for k, i in enumerate(ids)]
+    boxes = [[float(v) for v in line.split()[1:]]  # "<class> x0 y0 x1 y1", one row per object of the meta
+             for line in (SAMPLE / "data" / "0000" / "000001-box.txt").read_text().splitlines()]
+    # BOP's box: the first pixel's index and the index span (pixel i covers [i - 0.5, i + 0.5])
+    info = [{"bbox_obj": [round(x0), round(y0), round(x1) - round(x0), round(y1) - round(y0)],
+             "bbox_visib": [-1, -1, -1, -1],
+             "visib_fract": 1.0} for x0, y0, x1, y1 in boxes]
+    camera = {"cam_K": raw["intrinsic_matrix"].reshape(-1).tolist(),
+              "depth_scale": 1000.0 / float(raw["factor_depth"].reshape(-1)[0])}  # raw / factor_depth = metres
+    for name, table in (("scene_gt", gt), ("scene_gt_info", info), ("scene_camera", camera)):
+        (scene / f"{name}.json").write_text(json.dumps({"1": table}))
+
+    other = BopSequence.from_scene_dir(scene, load_masks=False)[0]
+    np.testing.assert_array_equal(other.intrinsics.K, frame.intrinsics.K)
+    assert [a.obj_id for a in other.objects] == [a.obj_id for a in frame.objects] == [8, 14, 21]
+    for k, (a, b) in enumerate(zip(other.objects, frame.objects)):
+        np.testing.assert_allclose(a.pose[:3, :], raw["poses"][:, :, k], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.pose, b.pose, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.box, b.box, atol=1.0)  # BOP's integer box, within a pixel of -box.txt
+    np.testing.assert_allclose(other.depth, frame.depth, rtol=1e-6)
+    # and one pixel by hand: the depth at the first object's projected origin is the raw value / factor_depth
+    K, (x, y, z) = raw["intrinsic_matrix"], raw["poses"][:3, 3, 0]
+    u, v = int(round(K[0, 0] * x / z + K[0, 2])), int(round(K[1, 1] * y / z + K[1, 2]))
+    raw_depth = iio.imread(SAMPLE / "data" / "0000" / "000001-depth.png")
+    assert raw_depth[v, u] > 0
+    assert other.depth[v, u] == pytest.approx(raw_depth[v, u] / float(raw["factor_depth"].reshape(-1)[0]), rel=1e-6)
