@@ -30,7 +30,7 @@ from rbpf.metrics import (
 from rbpf.rotations import EulerGrid, egocentric_to_allocentric
 
 __all__ = ["FrameRecord", "CoverageSpec", "SequenceEvaluation", "frame_coverage", "evaluate_sequence", "vsd_errors",
-           "match_instances"]
+           "match_instances", "match_below_threshold"]
 
 #: Percentiles (in %) and angle thresholds (degrees) of the paper's rotation-coverage figure.
 DEFAULT_PERCENTILES = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
@@ -217,3 +217,47 @@ def match_instances(estimates: Sequence[tuple | None], gt_poses: Sequence[np.nda
         d = [adds(points, R, t, gt_poses[g][:3, :3], gt_poses[g][:3, 3]) for g in free]
         match[free[int(np.argmin(d))]] = i
     return match
+
+
+def match_below_threshold(errors: np.ndarray, scores: Sequence[float], threshold: float = 0.3,
+                          valid: Sequence[bool] | None = None) -> tuple[list[int | None], np.ndarray]:
+    """Estimates matched to ground-truth instances as sixd_toolkit / bop_toolkit ``match_poses`` match them for
+    one error (e.g. VSD), and the error each instance is then scored with.
+
+    In order of decreasing score, only the ``n_gt`` best estimates, each estimate takes the valid, not yet matched
+    instance with the smallest error below ``threshold``. A matched instance is scored with its estimate's error;
+    an unmatched one with the smallest error of the kept estimates that matched nothing (never below
+    ``threshold`` for a valid instance: such an estimate would have taken it), 1 without one.
+
+    Args:
+        errors: ``errors[e, g]``, estimate ``e`` against instance ``g``.
+        scores: per estimate its confidence.
+        threshold: the error below which a match is correct (VSD: 0.3).
+        valid: per instance whether it is scored (sixd: visible fraction ≥ 0.1); invalid ones are never matched.
+
+    Returns:
+        per instance the index of its estimate or None, and per instance its error.
+
+    Shape: errors (E, G), scores (E,) → G, (G,)
+    """
+    errors = np.asarray(errors, dtype=np.float64)
+    if errors.ndim != 2 or errors.shape[0] != len(scores):
+        raise ValueError(f"errors must be (estimates, instances) with one row per score ({len(scores)}), "
+                         f"got shape {errors.shape}")
+    n_gt = errors.shape[1]
+    valid = np.ones(n_gt, bool) if valid is None else np.asarray(valid, bool)
+    if valid.shape != (n_gt,):
+        raise ValueError(f"valid must have one flag per instance ({n_gt}), got shape {valid.shape}")
+    kept = sorted(range(len(scores)), key=lambda e: -float(scores[e]))[:n_gt]
+    match: list[int | None] = [None] * n_gt
+    used = set()
+    for e in kept:
+        free = [g for g in range(n_gt) if valid[g] and match[g] is None and errors[e, g] < threshold]
+        if free:
+            g = min(free, key=lambda g: errors[e, g])
+            match[g] = e
+            used.add(e)
+    left = [e for e in kept if e not in used]
+    scored = np.array([errors[match[g], g] if match[g] is not None else
+                       (min(errors[e, g] for e in left) if left else 1.0) for g in range(n_gt)])
+    return match, scored

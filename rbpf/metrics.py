@@ -21,6 +21,8 @@ from scipy.spatial import cKDTree
 from rbpf.rotations import geodesic_angle, quaternion_angle
 
 __all__ = [
+    "VSD_CORRECT",
+    "VSD_MIN_VISIB",
     "transform_points",
     "add",
     "adds",
@@ -395,7 +397,12 @@ def vsd_bop19(depth_est, depth_gt, depth_test, K, diameter: float, taus: Sequenc
     return _vsd(d_est, d_gt, d_test, delta, taus_abs, cost_type, "bop19")
 
 
-def tless_vsd_recall(errors, visib_fractions, threshold: float = 0.3, min_visib: float = 0.1) -> float:
+#: SIXD-17 / T-LESS protocol: a VSD error below this is correct, and instances less visible are not scored.
+VSD_CORRECT = 0.3
+VSD_MIN_VISIB = 0.1
+
+
+def tless_vsd_recall(errors, visib_fractions, threshold: float = VSD_CORRECT, min_visib: float = VSD_MIN_VISIB) -> float:
     """SIXD-17 / T-LESS recall: share of ground-truth instances with visible fraction ≥ ``min_visib`` whose
     VSD error is < ``threshold``.
 

@@ -14,7 +14,7 @@ import pytest
 from conftest import compose
 from datamodules.bop_protocol import (ScoredFrames, bop_results_name, check_bop_results_csv, parse_bop_results_name,
                                       read_keyframes, read_test_targets, split_jobs)
-from rbpf.evaluation import match_instances
+from rbpf.evaluation import match_below_threshold, match_instances
 from rbpf.tables import object_table, table_markdown, write_tables
 from rbpf.tracking import associate_boxes, box_iou
 
@@ -398,6 +398,27 @@ def test_instances_are_matched_to_the_best_scoring_estimates_first():
     # the 0.9 estimate lies nearest the second instance; the 0.5 one takes the first; None is no estimate
     assert match_instances([est(0.05, 0.5), None, est(0.21, 0.9)], [pose(0.0), pose(0.2)], pts) == [0, 2]
     assert match_instances([est(0.0, 0.5)], [pose(0.0), pose(0.2)], pts) == [0, None]
+
+
+def test_vsd_matches_on_its_own_error_below_the_threshold_as_sixd_toolkit():
+    # errors[e, g]: estimate 1 (score 0.9) goes first and takes its best instance, 1 (0.05); estimate 0 then
+    # takes instance 0 (0.2, below 0.3)
+    errors = np.array([[0.2, 0.25], [0.1, 0.05]])
+    match, scored = match_below_threshold(errors, [0.5, 0.9])
+    assert match == [0, 1] and scored.tolist() == pytest.approx([0.2, 0.05])
+    # the better-scoring estimate chooses first (instance 0), though estimate 0 fits it as well
+    match, scored = match_below_threshold(np.array([[0.1, 0.2], [0.1, 0.9]]), [0.5, 0.9])
+    assert match == [1, 0] and scored.tolist() == pytest.approx([0.1, 0.2])
+    # above the threshold nothing matches: scored with the smallest error of the unmatched kept estimates
+    match, scored = match_below_threshold(np.array([[0.5], [0.4]]), [0.9, 0.8])
+    assert match == [None] and scored.tolist() == pytest.approx([0.5])  # only the best estimate is kept (1 instance)
+    # an instance that is not valid (< 10 % visible) is never matched; no estimate at all scores 1
+    match, scored = match_below_threshold(np.array([[0.05, 0.6]]), [0.9], valid=[False, True])
+    assert match == [None, None] and scored.tolist() == pytest.approx([0.05, 0.6])
+    match, scored = match_below_threshold(np.zeros((0, 2)), [])
+    assert match == [None, None] and scored.tolist() == [1.0, 1.0]
+    with pytest.raises(ValueError, match="one flag per instance"):
+        match_below_threshold(errors, [0.5, 0.9], valid=[True])
 
 
 def test_protocol_files_and_results_names(tmp_path):

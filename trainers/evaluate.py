@@ -43,10 +43,10 @@ from omegaconf import DictConfig, OmegaConf
 from datamodules.bop import BopSequence, bop_box_to_xyxy, bop_object, load_json, model_points, read_models_info
 from datamodules.bop_protocol import (Job, ScoredFrames, bop_results_name, check_bop_results_csv,
                                       scene_instances, split_jobs, write_dataset_csv)
-from rbpf.evaluation import FrameRecord, match_instances, vsd_errors
+from rbpf.evaluation import FrameRecord, match_below_threshold, match_instances, vsd_errors
 from rbpf.filter import FilterConfig
 from rbpf.io import atomic_path, json_safe, write_json
-from rbpf.metrics import add, adds, rotation_error_sym
+from rbpf.metrics import VSD_CORRECT, VSD_MIN_VISIB, add, adds, rotation_error_sym
 from rbpf.objects import pose_to_mesh_frame
 from rbpf.render import LazyRenderer
 from rbpf.tables import YCBV_SYMMETRIC_IDS, object_table, plot_object_curves, table_markdown, write_tables
@@ -247,6 +247,10 @@ def _score(job: Job, truth: dict, estimates: list, eval_obj, points: np.ndarray,
         gts, visib, depth, K = truth[im_id]
         per_target = [e.get(im_id) for e in estimates]
         match = match_instances(per_target, gts, points)
+        if with_vsd:
+            if depth is None:
+                raise EvaluateError("evaluation.vsd needs depth images (dataset.load_depth=true)")
+            vsd = _vsd_matched(per_target, gts, visib, depth, K, eval_obj, renderer_fn, cfg)
         for g, (pose, v) in enumerate(zip(gts, visib)):
             i = match[g]
             row = {"scene_id": job.scene_id, "im_id": im_id, "obj_id": job.obj_id, "instance": g, "target": i,
@@ -258,17 +262,33 @@ def _score(job: Job, truth: dict, estimates: list, eval_obj, points: np.ndarray,
                 row["adds"] = float(adds(points, R, t, pose[:3, :3], pose[:3, 3]))
                 row["rot_err_deg"] = math.degrees(rotation_error_sym(R, pose[:3, :3], symmetry))
             if with_vsd:
-                if depth is None:
-                    raise EvaluateError("evaluation.vsd needs depth images (dataset.load_depth=true)")
-                rec = FrameRecord(im_id, None, None) if i is None else FrameRecord(im_id, per_target[i][0], per_target[i][1])
-
-                def render_depth(T, K=K):
-                    return renderer_fn().render([(eval_obj, T)], K, depth_only=True).depth
-
-                row["vsd"] = float(vsd_errors([rec], pose[None], [depth], render_depth, float(cfg.evaluation.vsd_delta),
-                                              float(cfg.evaluation.vsd_tau), intrinsics=K)[0])
+                row["vsd"] = float(vsd[g])
             rows.append(row)
     return rows
+
+
+def _vsd_matched(per_target: list, gts: list, visib: list, depth: np.ndarray, K, eval_obj, renderer_fn,
+                 cfg: DictConfig) -> np.ndarray:
+    """Per instance its VSD error, the estimates matched to the instances on the VSD error itself as
+    sixd_toolkit matches them (:func:`rbpf.evaluation.match_below_threshold`: below the recall's 0.3, instances at
+    least 10 % visible), not on the ADD-S match of the other metrics."""
+    ests = [e for e in per_target if e is not None]
+    if not ests:
+        return np.ones(len(gts))
+
+    rendered = {}
+
+    def render_depth(T):  # each instance's depth is rendered once, not once per estimate
+        key = np.asarray(T, np.float64).tobytes()
+        if key not in rendered:
+            rendered[key] = renderer_fn().render([(eval_obj, T)], K, depth_only=True).depth
+        return rendered[key]
+
+    errors = np.array([vsd_errors([FrameRecord(0, R, t)] * len(gts), np.asarray(gts), [depth] * len(gts),
+                                  render_depth, float(cfg.evaluation.vsd_delta), float(cfg.evaluation.vsd_tau),
+                                  intrinsics=K) for R, t, _ in ests])
+    valid = [v is None or float(v) >= VSD_MIN_VISIB for v in visib]
+    return match_below_threshold(errors, [float(e[2]) for e in ests], VSD_CORRECT, valid)[1]
 
 
 def _write_tracks(path: Path, job: Job, im_ids, estimates: list, times: list, scored: ScoredFrames) -> None:
