@@ -193,11 +193,11 @@ def evaluate_sequence(records: Sequence[FrameRecord], gt_poses: np.ndarray, poin
 def match_instances(estimates: Sequence[tuple | None], gt_poses: Sequence[np.ndarray], points: np.ndarray) -> list[int | None]:
     """Which target's estimate scores each ground-truth instance of one object in one image.
 
-    Greedy in order of decreasing score, as the BOP evaluation matches, but once for every metric and with no
-    error threshold: each target's estimate takes the not yet matched instance with the smallest ADD-S
-    distance (symmetry-blind identity); an instance left without an estimate is a failure, an estimate left
-    without an instance is not scored. (bop_toolkit's ``match_poses`` matches per metric and only below that
-    metric's correctness threshold, so on images with several instances of one object its scores can differ.)
+    Greedy in order of decreasing score, as the BOP evaluation matches, but with no error threshold (the AUCs
+    integrate over thresholds), once for ADD, ADD-S and the rotation error: each target's estimate takes the
+    not yet matched instance with the smallest ADD-S distance (symmetry-blind identity); an instance left
+    without an estimate is a failure, an estimate left without an instance is not scored. VSD matches on its
+    own error below its threshold instead (:func:`match_below_threshold`).
 
     Args:
         estimates: per target ``(R (3, 3), t (3,), score)`` or None (no estimate in this image).
