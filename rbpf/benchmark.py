@@ -3,7 +3,7 @@
 Times every stage (crop, encode, match, likelihood, blur, resample, estimate, depth render) and the frame
 rate for 50/100/200/400 particles, RGB and RGB-D, fp32 vs bf16 (bf16 only on a device that computes it
 natively: :mod:`rbpf.precision`), at the full 5° grid and the full 128²
-auto-encoder, plus the ``cpu`` preset (64² network with channels (64, 128, 128, 256), 10° grid) at 100
+auto-encoder, plus the ``cpu`` preset's network and grid (:data:`CPU_PRESET_NETWORK`, 10° grid) at 100
 particles, and the encoder's floor (the encoder alone on N RoIs, in TFLOP/s, next to a GEMM of the same
 precision on the same machine). Weights and codebook are random (timing only: costs do not depend on the values, except that
 random weights keep nearly all particles distinct after resampling and their distributions nonzero at most
@@ -42,6 +42,11 @@ from rbpf.io import write_json
 from rbpf.precision import compute_dtype, native_bf16
 from rbpf.rotations import EulerGrid, euler_to_matrix
 from rbpf.tracking import STAGES
+
+#: The ``cpu`` preset's network and codebook grid (conf/preset/train/cpu.yaml; tests/test_config_consistency.py
+#: keeps them equal), timed with random weights beside the full settings.
+CPU_PRESET_NETWORK = {"input_size": 64, "channels": (32, 64, 64, 128), "code_dim": 128}
+CPU_PRESET_GRID_DEG = 10.0
 
 
 def machine() -> dict:
@@ -342,8 +347,8 @@ def main(argv=None) -> dict:
         print(f"{r['setting']:4s} {r['variant']:5s} N={r['particles']:4d} {r['precision']}: {r['fps']:6.2f} fps  "
               f"{r['frame_ms']:8.1f} ms/frame  " + "  ".join(f"{k}={v}" for k, v in r["stages_ms"].items()), flush=True)
 
-    small = AutoEncoder(64, (64, 128, 128, 256), 128).eval()
-    coarse = EulerGrid(10.0)
+    small = AutoEncoder(**CPU_PRESET_NETWORK).eval()
+    coarse = EulerGrid(CPU_PRESET_GRID_DEG)
     small_book = Codebook(torch.nn.functional.normalize(torch.randn(coarse.size, 128), dim=1), coarse,
                           CanonicalView(64, 144.0, 0.8), "random-benchmark-cpu")
     memory = {} if args.no_memory else {
@@ -385,7 +390,7 @@ def main(argv=None) -> dict:
             if variant == "rgbd":  # the same frame with the old per-RoI depth render, for comparison
                 record(run_one(encoder, codebook, n, variant, True, frames, args.device,
                                MeshDepthRenderer(renderer, default_object(), batched=False), setting="full-loop"))
-    # the cpu preset: 64² network (64, 128, 128, 256), code 128, 10° grid
+    # the cpu preset: its 64² network, 10° grid
     frames = _frames(timed + 2, False)
     for bf16 in precisions if not args.memory_only else ():
         record(run_one(small, small_book, 100, "rgb", bf16, frames, args.device, setting="cpu"))
@@ -400,7 +405,8 @@ def main(argv=None) -> dict:
               f"{b['blur_sparse_ms']} ms, 60° support {b['blur_sparse_60_ms']} ms", flush=True)
     report = {"machine": machine(), "grid": grid.to_dict(), "network": "AutoEncoder(128, (128,256,256,512), 128), "
               "random weights (timing only)", "codebook": "random unit codes, 191,808 bins",
-              "cpu_preset": "AutoEncoder(64, (64,128,128,256), 128), 10° grid (24,624 bins)",
+              "cpu_preset": f"AutoEncoder(**{CPU_PRESET_NETWORK}), random weights, {coarse.size:,}-bin grid "
+                            f"({CPU_PRESET_GRID_DEG:g}°)",
               "timed_frames": timed, "encoder_floor": floor, "results": results, "blur": blur,
               "depth_render": depth_render, "memory": memory,
               "note": "timed on a shared machine (other jobs running): figures vary by tens of percent run to run"}

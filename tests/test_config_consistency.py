@@ -139,3 +139,12 @@ def test_the_synthetic_sequence_follows_the_run_seed():
 
     a, b = (sequence_config(compose("track", [f"seed={s}"])) for s in (0, 1))
     assert (a.seed, b.seed) == (0, 1)  # `-m seed=0,1,2` tracks three sequences, not one three times
+
+
+def test_the_benchmark_times_the_cpu_preset_s_own_network_and_grid():
+    from rbpf.benchmark import CPU_PRESET_GRID_DEG, CPU_PRESET_NETWORK
+
+    cfg = compose("train", ["preset=cpu"])
+    assert CPU_PRESET_NETWORK == {"input_size": cfg.model.input_size, "channels": tuple(cfg.model.channels),
+                                  "code_dim": cfg.model.code_dim}
+    assert CPU_PRESET_GRID_DEG == cfg.codebook.grid_step_deg
