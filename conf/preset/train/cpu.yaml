@@ -20,7 +20,9 @@ loss:
   code_zoom_input: true   # and the zoomed-in input (less background) as a hard query: RGB's depth no longer drifts
                           # far (fixture sequence, 900 steps: median translation error 5.0 → 2.7 cm, ADD AUC 51.5 → 64.1)
   # code_wrong_scale stays off (null): at 600-900 steps it cut RGB's translation error on 13 of 16 sequences
-  # (banana, foam brick, built-in object) but raised the fixture's RGB rotation error 6.0° → 9.7° (README)
+  # (banana, foam brick, built-in object), and at 2,400 steps RGB ADD AUC on sequence seed 0 1.9 → 57.9 (banana),
+  # 67.4 → 80.0 (built-in object); but RGB's rotation error then trails the single frame's on 2 of 3 built-in
+  # sequences and on the test fixture's (9.7° vs 9.2°) (README)
 data:
   batch_size: 64
   num_workers: 1
