@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from rbpf.metrics import (
+    VSD_CORRECT,
     accuracy_below,
     add,
     adds,
@@ -219,7 +220,7 @@ def match_instances(estimates: Sequence[tuple | None], gt_poses: Sequence[np.nda
     return match
 
 
-def match_below_threshold(errors: np.ndarray, scores: Sequence[float], threshold: float = 0.3,
+def match_below_threshold(errors: np.ndarray, scores: Sequence[float], threshold: float = VSD_CORRECT,
                           valid: Sequence[bool] | None = None) -> tuple[list[int | None], np.ndarray]:
     """Estimates matched to ground-truth instances as sixd_toolkit / bop_toolkit ``match_poses`` match them for
     one error (e.g. VSD), and the error each instance is then scored with.
@@ -232,7 +233,7 @@ def match_below_threshold(errors: np.ndarray, scores: Sequence[float], threshold
     Args:
         errors: ``errors[e, g]``, estimate ``e`` against instance ``g``.
         scores: per estimate its confidence.
-        threshold: the error below which a match is correct (VSD: 0.3).
+        threshold: the error below which a match is correct (default: VSD's, :data:`rbpf.metrics.VSD_CORRECT`).
         valid: per instance whether it is scored (sixd: visible fraction ≥ 0.1); invalid ones are never matched.
 
     Returns:
