@@ -7,13 +7,17 @@ Intrinsics file (YAML or JSON), one of::
     K: [[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]]
     cam_K: [572.4, 0, 325.3, 0, 573.6, 242.0, 0, 0, 1]  # BOP style, row-major
 
-Convention: ``im_id`` is the frame's position in the video / folder (0-based); depth images are 16-bit PNGs
-(or float TIFFs) in sensor units, metres = raw · ``depth_scale``.
+Convention: ``im_id`` is the frame's position in the video / folder (0-based). A folder's images are in
+natural order of their names (``2.png`` before ``10.png``, as ffmpeg's ``%d.png`` writes them), and so are the
+depth images, paired with the frames by position. Depth images are 16-bit PNGs (or float TIFFs) in sensor
+units, metres = raw · ``depth_scale``.
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -25,10 +29,23 @@ import yaml
 from rbpf.camera import Intrinsics
 from rbpf.frame import Frame
 
-__all__ = ["VideoSequence", "read_intrinsics", "VIDEO_EXTENSIONS", "IMAGE_EXTENSIONS"]
+__all__ = ["VideoSequence", "read_intrinsics", "natural_key", "VIDEO_EXTENSIONS", "IMAGE_EXTENSIONS", "DEPTH_EXTENSIONS"]
 
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+DEPTH_EXTENSIONS = (".png", ".tif", ".tiff")
+
+log = logging.getLogger(__name__)
+
+
+def natural_key(path: Path) -> tuple:
+    """Sort key of a file name with its runs of digits compared as numbers: ``2.png`` < ``10.png``."""
+    return tuple((0, int(part), part) if part.isdigit() else (1, 0, part.lower())
+                 for part in re.split(r"(\d+)", path.name) if part)
+
+
+def _listing(folder: Path, extensions: tuple[str, ...]) -> list[Path]:
+    return sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in extensions), key=natural_key)
 
 
 def read_intrinsics(source, width: int, height: int) -> Intrinsics:
@@ -58,28 +75,44 @@ def read_intrinsics(source, width: int, height: int) -> Intrinsics:
         raise ValueError(f"{where}: expected fx, fy, cx, cy (numbers) or K (3×3) or cam_K (9 numbers); "
                          f"{type(err).__name__}: {err}") from None
     for key, actual in (("width", width), ("height", height)):
-        if key in source and int(source[key]) != actual:
+        if key not in source:
+            continue
+        try:
+            value = int(source[key])
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: {key} must be an integer (pixels), got {source[key]!r}") from None
+        if value != actual:
             raise ValueError(f"{where}: {key} is {source[key]} but the images are {width}x{height}: intrinsics "
                              "of another resolution (scale fx, fy, cx, cy with the image)")
-    return Intrinsics.from_matrix(K, width, height)
+    try:
+        return Intrinsics.from_matrix(K, width, height)
+    except ValueError as err:
+        raise ValueError(f"{where}: {err}") from None
 
 
 class VideoSequence:
     """Frames of a video file or an image folder with intrinsics and optional depth; no annotations.
 
     Args:
-        path: a video file (``.mp4``, ``.avi``, … read by OpenCV) or a folder of images (sorted by name).
+        path: a video file (``.mp4``, ``.avi``, … read by OpenCV) or a folder of images (natural order).
         intrinsics: YAML / JSON file or mapping (see the module docstring).
-        depth: folder of depth images (sorted by name, one per frame), or None.
+        depth: folder of depth images (natural order, one per frame), or None.
         depth_scale: metres per depth unit (0.001 for millimetre PNGs).
         scene_id: the ``scene_id`` written into results.
+        origin_offset: ``ObjectModel.origin_offset`` of a re-centred tracked object (metres): the results
+            writer converts the estimates back to the mesh file's frame with it (zeros: none).
+
+    A video file's frames are counted by decoding it once (its container's frame count is only an estimate).
 
     Shape: frames (H, W, 3) uint8 RGB; depth (H, W) float32 metres
     """
 
     def __init__(self, path: str | Path, intrinsics, depth: str | Path | None = None, depth_scale: float = 0.001,
-                 scene_id: int = 0) -> None:
+                 scene_id: int = 0, origin_offset=None) -> None:
         self.path, self.scene_id = Path(path), int(scene_id)
+        self.origin_offset = np.zeros(3) if origin_offset is None else np.asarray(origin_offset, dtype=np.float64)
+        if self.origin_offset.shape != (3,) or not np.all(np.isfinite(self.origin_offset)):
+            raise ValueError(f"VideoSequence origin_offset must be 3 finite numbers (metres) or null, got {origin_offset!r}")
         if not self.path.exists():
             raise FileNotFoundError(f"missing {self.path}: expected a video file ({', '.join(VIDEO_EXTENSIONS)}) "
                                     "or a folder of images")
@@ -87,7 +120,7 @@ class VideoSequence:
             raise ValueError(f"depth_scale must be > 0 (metres per depth unit), got {depth_scale}")
         self.depth_scale = float(depth_scale)
         if self.path.is_dir():
-            self.images = sorted(p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS)
+            self.images = _listing(self.path, IMAGE_EXTENSIONS)
             if not self.images:
                 raise FileNotFoundError(f"{self.path} holds no images ({', '.join(IMAGE_EXTENSIONS)})")
             self._count = len(self.images)
@@ -98,11 +131,15 @@ class VideoSequence:
                                  f"{VIDEO_EXTENSIONS} or an image folder")
             self.images = None
             cap = self._open()
-            ok, bgr = cap.read()
-            self._count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-            cap.release()
-            if not ok:
-                raise ValueError(f"{self.path}: OpenCV cannot decode this video")
+            try:
+                ok, bgr = cap.read()
+                if not ok:
+                    raise ValueError(f"{self.path}: OpenCV cannot decode this video")
+                self._count = 1
+                while cap.grab():  # the container's CAP_PROP_FRAME_COUNT is an estimate: count them
+                    self._count += 1
+            finally:
+                cap.release()
             first = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         self.height, self.width = first.shape[:2]
         self.K = read_intrinsics(intrinsics, self.width, self.height)
@@ -111,7 +148,7 @@ class VideoSequence:
             folder = Path(depth)
             if not folder.is_dir():
                 raise FileNotFoundError(f"missing {folder}: expected a folder of depth images, one per frame")
-            self.depths = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".png", ".tif", ".tiff"))
+            self.depths = _listing(folder, DEPTH_EXTENSIONS)
             if len(self.depths) < self._count:
                 raise ValueError(f"{folder} has {len(self.depths)} depth images for {self._count} frames")
 
@@ -122,19 +159,39 @@ class VideoSequence:
         return cap
 
     def _read_image(self, index: int) -> np.ndarray:
-        image = iio.imread(self.images[index])
+        path = self.images[index]
+        try:
+            image = iio.imread(path)
+        except Exception as err:  # imageio / PIL raise many types
+            raise ValueError(f"{path}: cannot read this image ({type(err).__name__}: {err})") from None
         if image.ndim == 2:
             image = np.repeat(image[..., None], 3, axis=2)
-        if image.dtype != np.uint8:
-            raise ValueError(f"{self.images[index]}: expected an 8-bit RGB image, got {image.dtype}")
+        if image.ndim != 3 or image.dtype != np.uint8:
+            raise ValueError(f"{path}: expected an 8-bit RGB image, got {image.dtype} of shape {image.shape}")
         return np.ascontiguousarray(image[..., :3])
+
+    def _where(self, index: int) -> str:
+        return str(self.images[index]) if self.images is not None else f"{self.path} frame {index}"
 
     def _frame(self, index: int, image: np.ndarray) -> Frame:
         depth = None
         if self.depths is not None:
-            raw = iio.imread(self.depths[index])
+            path = self.depths[index]
+            try:
+                raw = iio.imread(path)
+            except Exception as err:
+                raise ValueError(f"{path}: cannot read this depth image ({type(err).__name__}: {err})") from None
+            if raw.ndim != 2:
+                raise ValueError(f"{path}: expected a one-channel depth image, got shape {raw.shape}")
+            if raw.dtype.kind == "f" and self.depth_scale == 0.001 and index == 0:
+                log.warning("%s: a float depth image read with depth_scale 0.001 (millimetres); if it holds metres, "
+                            "set data.depth_scale=1", path)
             depth = (raw.astype(np.float64) * self.depth_scale).astype(np.float32)
-        return Frame(image, self.K, depth, [], scene_id=self.scene_id, im_id=index)
+        try:
+            return Frame(image, self.K, depth, [], scene_id=self.scene_id, im_id=index)
+        except ValueError as err:
+            where = self._where(index) + ("" if depth is None else f" (depth {self.depths[index].name})")
+            raise ValueError(f"{where}: {err}") from None
 
     def __len__(self) -> int:
         return self._count

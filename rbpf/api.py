@@ -26,7 +26,8 @@ from rbpf.codebook import Codebook, CodebookMismatchError, codebook_key, codeboo
 from rbpf.filter import FilterConfig, MeshDepthRenderer, PoseRBPF
 from rbpf.filter.single_frame import SingleFrameEstimator
 from rbpf.frame import Frame
-from rbpf.objects import ObjectModel, default_object, load_object, pose_to_mesh_frame
+from rbpf.objects import (OBJECT_CONFIG_SUFFIXES, ObjectModel, default_object, load_object, pose_to_mesh_frame,
+                          read_object_config)
 from rbpf.render import LazyRenderer
 
 __all__ = ["Tracker", "TrackResult", "load_models", "build_tracker", "SINGLE_FRAME_KEYS"]
@@ -150,8 +151,8 @@ class Tracker:
             models_dir: folder with ``encoder.pt`` and ``codebook.pt`` (``paths.models`` of ``trainers.train``).
             variant: ``rgb``, ``rgbd``, ``gt_box`` (a box every frame) or ``single_frame``. (``plusplus`` needs
                 an external pose source: build :class:`rbpf.filter.PoseRBPF` directly.)
-            obj: the object: an :class:`ObjectModel`, an object config mapping (``conf/object/*.yaml``), a mesh
-                path, or None for the built-in default object.
+            obj: the object: an :class:`ObjectModel`, an object config (``conf/object/*.yaml``: the file or its
+                mapping), a mesh path, or None for the built-in default object.
             device: ``cpu`` or ``cuda``.
             settings: :class:`rbpf.filter.FilterConfig` fields (e.g. ``num_particles=100``); the defaults are
                 the dataclass's.
@@ -181,6 +182,8 @@ class Tracker:
             return default_object()
         if isinstance(obj, ObjectModel):
             return obj
+        if isinstance(obj, (str, Path)) and Path(obj).suffix.lower() in OBJECT_CONFIG_SUFFIXES:
+            return load_object(read_object_config(obj))
         if isinstance(obj, (str, Path)):
             return load_object({"name": Path(obj).stem, "path": str(obj)})
         return load_object(dict(obj))

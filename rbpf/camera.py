@@ -59,10 +59,20 @@ class Intrinsics:
 
     @classmethod
     def from_matrix(cls, K, width: int, height: int) -> "Intrinsics":
-        """Build from a 3×3 matrix ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``."""
+        """Build from a 3×3 matrix ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``.
+
+        Raises:
+            ValueError: not 3×3, or not of that form (a transposed matrix, e.g. MATLAB's, has ``cx, cy`` in its
+                last row; a skew above 1e-6 · fx cannot be represented).
+        """
         K = np.asarray(K, dtype=np.float64)
         if K.shape != (3, 3):
             raise ValueError(f"intrinsic matrix must be 3x3, got shape {K.shape}")
+        if not np.allclose(K[2], (0.0, 0.0, 1.0), rtol=0.0, atol=1e-9) or K[1, 0] != 0.0 \
+                or abs(K[0, 1]) > 1e-6 * abs(K[0, 0]):
+            hint = " (transposed? cx, cy belong in the last column)" if np.any(K[2, :2] != 0) else ""
+            raise ValueError(f"intrinsic matrix must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got "
+                             f"{np.array2string(K, separator=', ').replace(chr(10), '')}{hint}")
         return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(width), int(height))
 
     @property

@@ -30,6 +30,8 @@ __all__ = [
     "default_object",
     "distractor_objects",
     "load_object",
+    "read_object_config",
+    "OBJECT_CONFIG_SUFFIXES",
     "pose_to_mesh_frame",
     "pose_to_model_frame",
     "resolve_path",
@@ -43,6 +45,8 @@ _MAX_EXTENT_M = 3.0  # above: refused (almost surely millimetres)
 _LARGE_EXTENT_M = 1.0  # above (up to _MAX_EXTENT_M): a warning
 _SMALL_EXTENT_M = 0.005  # below: a warning (a metre mesh scaled by 0.001?)
 _ORIGIN_WARN_SHARE = 0.1  # warn when the origin lies farther than this share of the diameter from the box centre
+#: File suffixes read as an object config (``conf/object/*.yaml``) rather than as a mesh.
+OBJECT_CONFIG_SUFFIXES = (".yaml", ".yml", ".json")
 _SPEC_KEYS = {"name", "path", "scale", "missing_texture", "uniform_color", "symmetry", "textured", "recentre"}
 
 
@@ -571,6 +575,30 @@ def resolve_path(path: str | Path) -> Path:
     if path.is_absolute() or path.exists():
         return path
     return REPO_ROOT / path
+
+
+def read_object_config(path: str | Path) -> dict:
+    """An object config file (``conf/object/*.yaml``, or JSON) as the mapping :func:`load_object` takes.
+
+    Raises:
+        FileNotFoundError / ValueError: in one line, naming the file: missing, not YAML / JSON, not a mapping,
+        or holding a Hydra interpolation (``${...}``, e.g. ``conf/object/bop.yaml``: compose it with Hydra).
+    """
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"missing {path}: expected an object config (conf/object/<name>.yaml)")
+    try:
+        spec = yaml.safe_load(path.read_text())  # JSON is YAML
+    except yaml.YAMLError as err:
+        raise ValueError(f"{path} is not valid YAML / JSON ({str(err).splitlines()[0]})") from None
+    if not isinstance(spec, dict):
+        raise ValueError(f"{path}: expected a mapping of object keys {sorted(_SPEC_KEYS)}, got {type(spec).__name__}")
+    if "_target_" in spec or any(isinstance(v, str) and "${" in v for v in spec.values()):
+        raise ValueError(f"{path} is a Hydra config (it has ${{...}} or _target_): use it through trainers.* "
+                         "(object=<name>), or pass the object's keys as a mapping")
+    return spec
 
 
 def load_object(spec: Mapping) -> ObjectModel:

@@ -45,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from rbpf.camera import Intrinsics
-from rbpf.objects import REPO_ROOT, ObjectModel, default_object, load_object
+from rbpf.objects import REPO_ROOT, ObjectModel, default_object, load_object, read_object_config
 
 __all__ = [
     "Light",
@@ -722,9 +722,7 @@ def _model_from_arg(obj: str, missing_texture: str | None) -> ObjectModel:
         return default_object()
     conf = REPO_ROOT / "conf" / "object" / f"{obj}.yaml"
     if conf.is_file():
-        import yaml
-
-        spec = yaml.safe_load(conf.read_text())
+        spec = read_object_config(conf)
         if missing_texture is not None:
             spec["missing_texture"] = missing_texture
         return load_object(spec)

@@ -30,6 +30,7 @@ from rbpf.evaluation import CoverageSpec, FrameRecord, frame_coverage
 from rbpf.filter.estimate import Estimate
 from rbpf.frame import Frame, ObjectAnnotation
 from rbpf.io import atomic_path
+from rbpf.objects import pose_to_mesh_frame
 from rbpf.rotations import matrix_to_quaternion
 
 __all__ = ["STAGES", "Tracker", "BoxSource", "StandInBoxes", "FirstFrameBox", "DetectionBoxes", "jitter_box", "box_iou", "associate_boxes", "FrameResult", "Callback", "run_sequence",
@@ -295,23 +296,35 @@ def run_sequence(tracker: Tracker, frames: Sequence[Frame] | Iterable[Frame], bo
 
 
 class DiagnosticsRecorder(Callback):
-    """One row per frame, annotated or not (box, the pose as ``tx ty tz`` metres and quaternion ``qw qx qy qz`` in
-    the model frame, ESS, max similarity, entropy, distinct distributions, lost, re-initialised, visible fraction,
-    step and per-stage milliseconds) → :meth:`write` as CSV."""
+    """One row per frame, annotated or not (box, the pose as ``tx ty tz`` metres and quaternion ``qw qx qy qz``,
+    ESS, max similarity, entropy, distinct distributions, lost, re-initialised, visible fraction, step and
+    per-stage milliseconds) → :meth:`write` as CSV.
+
+    Args:
+        origin_offset: ``ObjectModel.origin_offset`` of a re-centred object: the poses are written in the mesh
+            file's frame, as ``estimates.csv`` is (None: in the model frame, which is then the same).
+    """
 
     COLUMNS = ("frame", "im_id", "has_box", "has_estimate", "tx", "ty", "tz", "qw", "qx", "qy", "qz", "ess",
                "max_similarity", "entropy", "unique", "lost", "reinit", "visib_fract", "step_ms") \
         + tuple(f"{s}_ms" for s in STAGES)
 
-    def __init__(self) -> None:
+    def __init__(self, origin_offset=None) -> None:
         self.rows: list[dict] = []
+        self.origin_offset = None if origin_offset is None or not np.any(origin_offset) \
+            else np.asarray(origin_offset, dtype=np.float64)
 
     def on_frame(self, tracker: Tracker, result: FrameResult) -> None:
         d, ann, rec = result.diagnostics, result.annotation, result.record
         pose = {}
         if rec.R is not None:
             q = matrix_to_quaternion(torch.as_tensor(rec.R, dtype=torch.float64)).tolist()
-            pose = dict(zip(("tx", "ty", "tz"), (round(float(v), 6) for v in rec.t)),
+            t = rec.t
+            if self.origin_offset is not None:
+                T = np.eye(4)
+                T[:3, :3], T[:3, 3] = rec.R, rec.t
+                t = pose_to_mesh_frame(T, self.origin_offset)[:3, 3]
+            pose = dict(zip(("tx", "ty", "tz"), (round(float(v), 6) for v in t)),
                         **dict(zip(("qw", "qx", "qy", "qz"), (round(v, 8) for v in q))))
         self.rows.append({"frame": result.index, "im_id": result.frame.im_id, "has_box": result.box is not None,
                           "has_estimate": result.estimate is not None, **pose, "ess": d.get("ess", ""),

@@ -18,6 +18,7 @@ from rbpf.objects import (
     default_object,
     distractor_objects,
     load_object,
+    read_object_config,
 )
 
 ASSETS = Path(__file__).resolve().parents[1].parent / "shared" / "assets"
@@ -136,6 +137,22 @@ def test_default_config(toy):
     model = load_object(_conf("default"))
     assert model.digest == toy.digest and model.name == "default"
     assert load_object({**_conf("default"), "textured": False}).textured is False
+
+
+def test_an_object_config_file_loads_as_its_mapping_and_a_hydra_one_is_refused(toy, tmp_path):
+    from rbpf.api import Tracker
+
+    path = REPO_ROOT / "conf" / "object" / "default.yaml"
+    assert read_object_config(path) == _conf("default")
+    assert Tracker._object(path).digest == toy.digest  # what the onboard report's Python line passes
+    assert Tracker._object(str(path)).name == "default"
+    with pytest.raises(ValueError, match=r"bop\.yaml is a Hydra config .*_target_"):
+        read_object_config(REPO_ROOT / "conf" / "object" / "bop.yaml")
+    (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
+    with pytest.raises(ValueError, match=r"list\.yaml: expected a mapping of object keys"):
+        read_object_config(tmp_path / "list.yaml")
+    with pytest.raises(FileNotFoundError, match=r"missing .*nope\.yaml: expected an object config"):
+        Tracker._object(tmp_path / "nope.yaml")
 
 
 @needs_assets

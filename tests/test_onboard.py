@@ -27,6 +27,11 @@ def test_onboard_the_builtin_object_end_to_end(tmp_path):
         assert (out / png).stat().st_size > 5000
     spec = (tmp_path / "objects" / "onboard_check.yaml").read_text()
     assert "name: onboard_check" in spec and "recentre: false" in spec
+    from rbpf.api import Tracker  # the report's Python line works as printed: the object config file as obj
+
+    assert f'Tracker.load("{summary["models"]}", obj="{summary["object_config"]}")' in report
+    tracker = Tracker.load(summary["models"], obj=summary["object_config"])
+    assert tracker.object.name == "onboard_check"
 
 
 def test_a_shifted_mesh_is_recentred_and_said_so(tmp_path):

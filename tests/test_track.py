@@ -304,6 +304,35 @@ def test_tracking_a_video_without_annotations_from_detections_with_gaps(tmp_path
     assert _read_video(tmp_path / "run" / "overlay.mp4") == 12  # the streamed overlay plays back
 
 
+@pytest.mark.slow
+def test_a_bad_frame_midway_keeps_the_frames_tracked_and_rgbd_needs_depth(tmp_path, track_overrides, sequence_cache):
+    import imageio.v3 as iio
+    import yaml
+
+    from datamodules.bop import BopSequence
+    from trainers.track import TrackError
+
+    seq = BopSequence.from_scene_dir(next(sequence_cache.rglob("sequence_config.json")).parent, obj_id=1)
+    folder = tmp_path / "frames"  # ffmpeg's %d.png names: 1 .. 4 good, 5 of another resolution
+    folder.mkdir()
+    for i in range(4):
+        iio.imwrite(folder / f"{i + 1}.png", seq[i].image)
+    iio.imwrite(folder / "5.png", seq[4].image[:-8])
+    K = seq[0].intrinsics
+    (tmp_path / "camera.yaml").write_text(yaml.safe_dump({"fx": K.fx, "fy": K.fy, "cx": K.cx, "cy": K.cy}))
+    box = "[" + ",".join(f"{v:.1f}" for v in seq[0].annotation(1).box) + "]"
+    overrides = [o for o in track_overrides if not o.startswith("data")] + [
+        "data=video", f"data.path={folder}", f"data.intrinsics={tmp_path / 'camera.yaml'}", "boxes=first",
+        f"boxes.first={box}", "filter=rgb"]
+    with pytest.raises(ValueError, match=r"frames/5\.png: .*"):
+        track(compose("track", overrides), tmp_path / "run")
+    assert len(read_estimates(tmp_path / "run" / "estimates.partial.csv")) == 4  # frames 1-4 are not lost
+    diag = (tmp_path / "run" / "diagnostics.partial.csv").read_text().splitlines()
+    assert len(diag) == 1 + 4 and not (tmp_path / "run" / "metrics.json").exists()
+    with pytest.raises(TrackError, match=r"filter=rgbd needs depth images: set data.depth="):
+        track(compose("track", overrides + ["filter=rgbd"]), tmp_path / "rgbd")
+
+
 def test_first_frame_box_and_detection_box_sources():
     from rbpf.camera import Intrinsics
     from rbpf.frame import Frame

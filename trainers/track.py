@@ -45,7 +45,7 @@ from rbpf.filter import FilterConfig, NoisyGroundTruthSource, SingleFrameSource
 from rbpf.io import atomic_path, json_safe, write_json, write_text
 from rbpf.render import LazyRenderer
 from rbpf.rotations import egocentric_to_allocentric
-from rbpf.tracking import (DetectionBoxes, DiagnosticsRecorder, DistributionSnapshot, EvaluationRecorder,
+from rbpf.tracking import (Callback, DetectionBoxes, DiagnosticsRecorder, DistributionSnapshot, EvaluationRecorder,
                            FirstFrameBox, OverlayRecorder, StandInBoxes, run_sequence)
 from trainers.jobs import build_object, log_to_loggers, make_loggers, run_task
 
@@ -100,7 +100,8 @@ def open_sequence(cfg: DictConfig, obj, renderer=None):
         obj_id = 1 if cfg.track.obj_id is None else int(cfg.track.obj_id)
         return seq, obj_id, seq.scene_id
     if target.endswith("VideoSequence"):  # a user's own footage: no ground truth, one object
-        seq = hydra.utils.instantiate(cfg.data)
+        offset = [float(v) for v in obj.origin_offset] if obj.origin_offset.any() else None
+        seq = hydra.utils.instantiate(cfg.data, origin_offset=offset)  # estimates.csv: in the mesh file's frame
         return seq, 1 if cfg.track.obj_id is None else int(cfg.track.obj_id), seq.scene_id
     obj_id = int(cfg.track.obj_id if cfg.track.obj_id is not None else data["obj_id"])
     kwargs = {"obj_id": obj_id}
@@ -110,6 +111,16 @@ def open_sequence(cfg: DictConfig, obj, renderer=None):
         kwargs["box"] = cfg.boxes.kind
     seq = hydra.utils.instantiate(cfg.data, **kwargs)
     return seq, obj_id, int(getattr(seq, "scene_id", 0) or 0)
+
+
+class _Tracked(Callback):
+    """The record of every frame as it is tracked (what a failure midway still writes out)."""
+
+    def __init__(self) -> None:
+        self.records: list = []
+
+    def on_frame(self, tracker, result) -> None:
+        self.records.append(result.record)
 
 
 def target_is_synthetic(cfg: DictConfig) -> bool:
@@ -228,13 +239,15 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
     try:
         needs_render = "SequenceConfig" in str(cfg.data.get("_target_", ""))
         seq, obj_id, scene_id = open_sequence(cfg, obj, renderer_fn() if needs_render else None)
+        if variant == "rgbd" and getattr(seq, "depths", True) is None:  # a VideoSequence without data.depth
+            raise TrackError(f"filter=rgbd needs depth images: set data.depth=<folder of depth images> for {seq.path}")
         tracker = build_tracker(cfg, encoder, codebook, obj, obj_id, renderer_fn)
         n = len(seq) if cfg.track.max_frames is None else min(len(seq), int(cfg.track.max_frames))
         if n == 0:
             raise TrackError(f"the sequence {cfg.data.get('_target_')} has no frames")
         spec = CoverageSpec(baseline_sigma_deg=float(cfg.evaluation.baseline_sigma_deg))
         evaluation_cb = EvaluationRecorder(codebook.grid, spec, bool(cfg.evaluation.coverage), bool(cfg.evaluation.vsd))
-        diagnostics = DiagnosticsRecorder()
+        diagnostics = DiagnosticsRecorder(getattr(seq, "origin_offset", None))  # poses as estimates.csv has them
         snapshot = DistributionSnapshot(n // 2 if cfg.evaluation.distribution_frame is None
                                         else int(cfg.evaluation.distribution_frame))
         callbacks = [evaluation_cb, diagnostics, snapshot]
@@ -247,7 +260,16 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
         boxes = build_boxes(cfg, scene_id, obj_id)
         progress = lambda it: tqdm(it, total=n, desc=f"track {obj.name} {variant}", unit="frame",
                                    disable=not cfg.track.progress)
-        results = run_sequence(tracker, seq, boxes, obj_id, callbacks, max_frames=n, progress=progress)
+        tracked = _Tracked()
+        try:
+            results = run_sequence(tracker, seq, boxes, obj_id, [tracked, *callbacks], max_frames=n, progress=progress)
+        except Exception:  # keep the frames tracked so far: their poses and diagnostics, then fail the run
+            write_estimates(run_dir / "estimates.partial.csv", tracked.records, scene_id, obj_id,
+                            getattr(seq, "origin_offset", None))
+            diagnostics.write(run_dir / "diagnostics.partial.csv")
+            log.error("track: failed after %d of %d frames; their poses and diagnostics are in %s/*.partial.csv",
+                      len(tracked.records), n, run_dir)
+            raise
         records = evaluation_cb.records
         evaluation = None
         if records:  # metrics only where ground truth exists

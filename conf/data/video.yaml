@@ -9,3 +9,4 @@ intrinsics: ???         # YAML / JSON: fx, fy, cx, cy (or K 3×3, or cam_K 9 num
 depth: null             # folder of depth images, one per frame (for filter=rgbd)
 depth_scale: 0.001      # metres per depth unit
 scene_id: 0
+origin_offset: null     # set by trainers.track from a re-centred object (object.recentre): results in the mesh's frame

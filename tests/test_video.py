@@ -1,0 +1,115 @@
+"""A user's own footage (datamodules.video) and the poses it reports: frame order, frame count, intrinsics
+checks, one-line errors naming the file, and re-centred objects reported in the mesh file's frame."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import imageio.v3 as iio
+import numpy as np
+import pytest
+import yaml
+
+from datamodules.video import VideoSequence, natural_key, read_intrinsics
+from rbpf.camera import Intrinsics
+
+K_YAML = {"fx": 50.0, "fy": 50.0, "cx": 15.5, "cy": 11.5}
+
+
+def _folder(root: Path, names: list[str], size=(24, 32)) -> Path:
+    """Images whose red channel holds the number in their name (so the order is readable back)."""
+    root.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        image = np.zeros((*size, 3), np.uint8)
+        image[..., 0] = int(Path(name).stem.split("_")[-1])
+        iio.imwrite(root / name, image)
+    return root
+
+
+def test_natural_order_of_names():
+    names = ["10.png", "2.png", "1.png", "frame_11.png", "frame_9.png", "b.png", "A.png"]
+    assert [n for n in sorted(names, key=lambda n: natural_key(Path(n)))] == \
+        ["1.png", "2.png", "10.png", "A.png", "b.png", "frame_9.png", "frame_11.png"]
+
+
+def test_a_folder_is_read_in_natural_order_and_depth_pairs_by_position(tmp_path):
+    # ffmpeg's frames/%d.png: plain sorting would give 1, 10, 11, 2, ...
+    frames = _folder(tmp_path / "rgb", [f"{i}.png" for i in range(1, 12)])
+    depth = tmp_path / "depth"
+    depth.mkdir()
+    for i in range(1, 12):
+        iio.imwrite(depth / f"{i}.png", np.full((24, 32), 100 * i, np.uint16))
+    seq = VideoSequence(frames, K_YAML, depth=depth)
+    read = [(f.im_id, int(f.image[0, 0, 0]), float(f.depth[0, 0])) for f in seq]
+    assert [r[1] for r in read] == list(range(1, 12)) and [r[0] for r in read] == list(range(11))
+    assert [r[2] for r in read] == pytest.approx([0.1 * i for i in range(1, 12)])  # 100 i mm, by position
+
+
+def test_a_video_file_is_counted_by_decoding(tmp_path):
+    path = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (32, 24))
+    for i in range(7):
+        writer.write(np.full((24, 32, 3), 30 * i, np.uint8))
+    writer.release()
+    seq = VideoSequence(path, K_YAML)
+    assert len(seq) == 7 and len(list(seq)) == 7
+
+
+def test_intrinsics_of_the_wrong_form_are_refused_naming_the_file(tmp_path):
+    transposed = tmp_path / "matlab.yaml"
+    transposed.write_text(yaml.safe_dump({"K": [[50, 0, 0], [0, 50, 0], [15.5, 11.5, 1]]}))
+    with pytest.raises(ValueError, match=r"matlab\.yaml: intrinsic matrix must be .*transposed\?"):
+        read_intrinsics(transposed, 32, 24)
+    with pytest.raises(ValueError, match=r"intrinsic matrix must be"):
+        Intrinsics.from_matrix([[50, 2, 15.5], [0, 50, 11.5], [0, 0, 1]], 32, 24)  # skew: not representable
+    width = tmp_path / "width.yaml"
+    width.write_text(yaml.safe_dump({**K_YAML, "width": "abc"}))
+    with pytest.raises(ValueError, match=r"width\.yaml: width must be an integer \(pixels\), got 'abc'"):
+        read_intrinsics(width, 32, 24)
+    exact = Intrinsics.from_matrix([[50, 0, 15.5], [0, 60, 11.5], [0, 0, 1]], 32, 24)
+    assert (exact.fx, exact.fy, exact.cx, exact.cy) == (50.0, 60.0, 15.5, 11.5)
+
+
+def test_a_bad_frame_midway_names_its_file(tmp_path):
+    frames = _folder(tmp_path / "rgb", ["1.png", "2.png"])
+    _folder(frames, ["3.png"], size=(30, 40))  # another resolution
+    (frames / "4.png").write_bytes(b"not a png")
+    seq = VideoSequence(frames, K_YAML)
+    it = iter(seq)
+    assert [next(it).im_id for _ in range(2)] == [0, 1]
+    with pytest.raises(ValueError, match=r"rgb/3\.png: .*"):
+        next(it)
+    with pytest.raises(ValueError, match=r"rgb/4\.png: cannot read this image"):
+        seq._read_image(3)
+
+
+def test_diagnostics_of_a_recentred_object_are_in_the_mesh_frame():
+    from rbpf.evaluation import FrameRecord
+    from rbpf.frame import Frame
+    from rbpf.objects import pose_to_mesh_frame
+    from rbpf.tracking import DiagnosticsRecorder, FrameResult
+
+    R = cv2.Rodrigues(np.array([0.3, -0.2, 0.5]))[0]
+    t, c = np.array([0.05, -0.02, 0.6]), np.array([0.02, -0.01, 0.015])
+    frame = Frame(np.zeros((24, 32, 3), np.uint8), Intrinsics(50, 50, 15.5, 11.5, 32, 24))
+    rows = []
+    for offset in (None, c):
+        diag = DiagnosticsRecorder(offset)
+        diag.on_frame(None, FrameResult(0, frame, None, None, None, FrameRecord(0, R, t), 0.01))
+        rows.append(diag.rows[0])
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    mesh_t = pose_to_mesh_frame(T, c)[:3, 3]  # t - R c, by hand:
+    assert mesh_t == pytest.approx(t - R @ c)
+    assert [rows[0][k] for k in ("tx", "ty", "tz")] == pytest.approx(t, abs=1e-6)
+    assert [rows[1][k] for k in ("tx", "ty", "tz")] == pytest.approx(mesh_t, abs=1e-6)
+    assert [rows[1][k] for k in ("qw", "qx", "qy", "qz")] == [rows[0][k] for k in ("qw", "qx", "qy", "qz")]
+
+
+def test_a_video_sequence_keeps_a_recentred_objects_offset(tmp_path):
+    frames = _folder(tmp_path / "rgb", ["1.png"])
+    assert VideoSequence(frames, K_YAML).origin_offset.tolist() == [0.0, 0.0, 0.0]
+    assert VideoSequence(frames, K_YAML, origin_offset=[0.01, 0, 0]).origin_offset.tolist() == [0.01, 0.0, 0.0]
+    with pytest.raises(ValueError, match=r"VideoSequence origin_offset must be 3 finite numbers"):
+        VideoSequence(frames, K_YAML, origin_offset=[0.01, 0])
