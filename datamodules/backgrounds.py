@@ -23,13 +23,14 @@ Convention:
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-__all__ = ["BackgroundSource", "packaged_photos", "folder_photos", "FAMILIES", "TRAIN_FAMILIES",
+__all__ = ["BackgroundSource", "PhotoArchive", "packaged_photos", "folder_photos", "read_photo", "FAMILIES", "TRAIN_FAMILIES",
            "HELDOUT_FAMILIES", "HELDOUT_PHOTOS", "procedural_background"]
 
 # Files shipped inside the scikit-image wheel (skimage/data/); those needing a pooch download are left out.
@@ -86,17 +87,147 @@ def packaged_photos(split: str = "all") -> list[np.ndarray]:
     return [_as_rgb(iio.imread(f), f.name) for f in files]
 
 
-def folder_photos(folder: str | Path, limit: int | None = None) -> list[np.ndarray]:
-    """All images in ``folder`` (recursively, sorted; at most ``limit``), as RGB uint8."""
-    import imageio.v3 as iio
+def read_photo(path: str | Path) -> np.ndarray:
+    """One photo of a user's folder as RGB uint8: its EXIF orientation applied; grey, grey + alpha, palette,
+    RGBA (alpha dropped) and CMYK converted to RGB; 16-bit grey scaled by 1 / 257 (not stretched to its maximum).
 
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise FileNotFoundError(f"background folder not found: {folder}")
-    files = sorted(p for p in folder.rglob("*") if p.suffix.lower() in _EXTENSIONS)[:limit]
-    if not files:
-        raise FileNotFoundError(f"background folder {folder} holds no images ({', '.join(sorted(_EXTENSIONS))})")
-    return [_as_rgb(iio.imread(p), str(p)) for p in files]
+    Raises:
+        ValueError: in one line naming the file (unreadable, truncated, not an image).
+    """
+    from PIL import Image, ImageOps
+
+    try:
+        with Image.open(path) as im:
+            im = ImageOps.exif_transpose(im)
+            if im.mode.startswith("I"):  # 16-bit (I;16*) or 32-bit integer grey
+                grey = np.clip(np.asarray(im, dtype=np.float64) / 257.0, 0, 255).round().astype(np.uint8)
+                return np.ascontiguousarray(np.repeat(grey[..., None], 3, axis=2))
+            return np.ascontiguousarray(np.asarray(im.convert("RGB")))
+    except Exception as err:  # PIL raises OSError, SyntaxError, ValueError, DecompressionBombError, ...
+        raise ValueError(f"{path}: cannot read this image ({type(err).__name__}: {err})") from None
+
+
+#: A photo's shorter side when its folder is archived: enough for a 128² crop at ``min_scale`` 0.2 (the paper
+#: preset; :meth:`BackgroundSource._photos_for` would downscale a larger one in every worker); larger photos are
+#: downscaled once at archiving.
+ARCHIVE_SHORT_SIDE = 640
+#: Photos with a shorter side below this are skipped at archiving (a random crop needs room).
+MIN_PHOTO_SIDE = 16
+
+
+def _cache_root(cache: str | Path | None) -> Path:
+    if cache:
+        return Path(cache)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "rbpf" / "backgrounds"
+
+
+def _subset(files: list[Path], limit: int | None) -> list[Path]:
+    """``limit`` files spread evenly over the sorted list (all of them when None): a VOC subset spans every
+    year, not only the first names."""
+    if limit is None or int(limit) >= len(files):
+        return files
+    if int(limit) < 1:
+        raise ValueError(f"backgrounds.limit must be >= 1 or null, got {limit}")
+    return [files[int(i)] for i in np.linspace(0, len(files) - 1, int(limit)).round()]
+
+
+class PhotoArchive(Sequence):
+    """The photos of a folder decoded once into one uint8 file that every worker memory-maps: the operating
+    system's page cache holds them once, however many processes train (PASCAL VOC's 17k photos are ~10 GB
+    decoded; a copy per loader worker would not fit).
+
+    :meth:`build` lists ``folder`` recursively (sorted, ``limit`` spread evenly), decodes each photo with
+    :func:`read_photo` (downscaled to :data:`ARCHIVE_SHORT_SIDE`), skips an unreadable or tiny one with a
+    warning naming it, and writes ``<cache>/<key>.u8`` + ``<key>.json``; ``key`` hashes the folder, its file
+    names, sizes and times, and the settings, so an archive is rebuilt when the folder changes and reused
+    otherwise. Items are read-only ``(H, W, 3)`` uint8 views.
+    """
+
+    def __init__(self, data: Path, index: dict) -> None:
+        self.path, self.index = Path(data), index
+        self._data = np.memmap(self.path, dtype=np.uint8, mode="r") if index["shapes"] else np.zeros(0, np.uint8)
+
+    def __len__(self) -> int:
+        return len(self.index["shapes"])
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        h, w = self.index["shapes"][i]
+        start = self.index["offsets"][i]
+        return self._data[start : start + h * w * 3].reshape(h, w, 3)
+
+    @property
+    def skipped(self) -> list[list[str]]:
+        """``[file, reason]`` of every file left out."""
+        return self.index["skipped"]
+
+    @classmethod
+    def build(cls, folder: str | Path, limit: int | None = None, cache: str | Path | None = None) -> "PhotoArchive":
+        """The archive of ``folder`` (built now unless one of the same key exists).
+
+        Raises:
+            FileNotFoundError: no such folder, no image files in it, or none readable.
+        """
+        import hashlib
+        import json
+        import logging
+
+        from rbpf.io import atomic_path, write_json
+
+        log = logging.getLogger(__name__)
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise FileNotFoundError(f"background folder not found: {folder} (data.backgrounds.folder)")
+        files = _subset(sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in _EXTENSIONS), limit)
+        if not files:
+            raise FileNotFoundError(f"background folder {folder} holds no images ({', '.join(sorted(_EXTENSIONS))})")
+        stats = [(str(p.relative_to(folder)), p.stat().st_size, p.stat().st_mtime_ns) for p in files]
+        key = hashlib.sha256(json.dumps([str(folder.resolve()), stats, ARCHIVE_SHORT_SIDE, MIN_PHOTO_SIDE, 1])
+                             .encode()).hexdigest()[:24]
+        root = _cache_root(cache)
+        data, meta = root / f"{key}.u8", root / f"{key}.json"
+        if data.is_file() and meta.is_file():
+            try:
+                return cls(data, json.loads(meta.read_text()))
+            except (ValueError, OSError):
+                pass  # a damaged archive: built again
+        log.info("archiving %d background photos of %s into %s (once)", len(files), folder, data)
+        names, shapes, offsets, skipped, offset = [], [], [], [], 0
+        with atomic_path(data) as tmp, tmp.open("wb") as out:
+            for path, (name, *_) in zip(files, stats):
+                try:
+                    img = read_photo(path)
+                except ValueError as err:
+                    skipped.append([name, str(err).split(": ", 1)[-1]])
+                    continue
+                h, w = img.shape[:2]
+                if min(h, w) < MIN_PHOTO_SIDE:
+                    skipped.append([name, f"{w}x{h} is smaller than {MIN_PHOTO_SIDE} px"])
+                    continue
+                f = ARCHIVE_SHORT_SIDE / min(h, w)
+                if f < 1.0:
+                    img = cv2.resize(img, (max(1, round(w * f)), max(1, round(h * f))), interpolation=cv2.INTER_AREA)
+                out.write(np.ascontiguousarray(img).tobytes())
+                names.append(name)
+                shapes.append(list(img.shape[:2]))
+                offsets.append(offset)
+                offset += img.size
+        for name, reason in skipped:
+            log.warning("background photo %s skipped: %s", folder / name, reason)
+        if not shapes:
+            data.unlink(missing_ok=True)
+            raise FileNotFoundError(f"background folder {folder}: none of its {len(files)} images is readable "
+                                    f"(first: {skipped[0][0]}: {skipped[0][1]})")
+        index = {"folder": str(folder), "files": names, "shapes": shapes, "offsets": offsets, "skipped": skipped}
+        write_json(meta, index)
+        return cls(data, index)
+
+
+def folder_photos(folder: str | Path, limit: int | None = None, cache: str | Path | None = None) -> PhotoArchive:
+    """The images of ``folder`` (recursively, sorted; ``limit`` spread evenly over them) as a
+    :class:`PhotoArchive` of RGB uint8 photos (decoded once, memory-mapped)."""
+    return PhotoArchive.build(folder, limit, cache)
 
 
 # -- procedural families ---------------------------------------------------------------------------------
@@ -288,11 +419,12 @@ class BackgroundSource:
 
     @classmethod
     def from_config(cls, folder: str | None = None, limit: int | None = None, photos: str = "train",
-                    **kwargs) -> "BackgroundSource":
-        """``folder`` of images when given, else the bundled photos of split ``photos`` (``'train'``,
+                    cache: str | None = None, **kwargs) -> "BackgroundSource":
+        """``folder`` of images when given (a :class:`PhotoArchive` in ``cache``, default
+        ``~/.cache/rbpf/backgrounds``), else the bundled photos of split ``photos`` (``'train'``,
         ``'heldout'``, ``'all'``, or ``'none'`` for procedural backgrounds only)."""
         if folder:
-            images = folder_photos(folder, limit)
+            images = folder_photos(folder, limit, cache)
         else:
             images = [] if photos == "none" else packaged_photos(photos)
         return cls(images, **kwargs)

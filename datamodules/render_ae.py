@@ -25,6 +25,7 @@ Convention:
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Iterator
 from functools import lru_cache
@@ -37,13 +38,15 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
-from datamodules.backgrounds import BackgroundSource
+from datamodules.backgrounds import BackgroundSource, folder_photos
 from rbpf.camera import Intrinsics
 from rbpf.codebook import CanonicalView, to_tensor_images
 from rbpf.rotations import quaternion_to_matrix
 
 __all__ = ["AugmentConfig", "SampleParams", "RenderedViews", "Sprites", "RingPool", "ComposedBatch",
            "PairRenderer", "compose", "batch_augment", "background_batch", "fresh_batch", "AEPairStream", "RenderAEDataModule", "benchmark_stream"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -579,6 +582,11 @@ class RenderAEDataModule(pl.LightningDataModule):
         self.val_batches, self.val_seed_offset, self.mp_context = int(val_batches), int(val_seed_offset), mp_context
         self.pool_size, self.pool_refresh = pool_size, pool_refresh
         self.train_stream()  # validates the pool settings now
+        if self.backgrounds and self.backgrounds.get("folder"):  # archived here, once: the workers memory-map it
+            archive = folder_photos(self.backgrounds["folder"], self.backgrounds.get("limit"),
+                                    self.backgrounds.get("cache"))
+            log.info("backgrounds: %d photos of %s (%d skipped), archive %s", len(archive),
+                     self.backgrounds["folder"], len(archive.skipped), archive.path)
 
     def _rank(self) -> int:
         return int(self.trainer.global_rank) if self.trainer is not None else 0

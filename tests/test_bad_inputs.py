@@ -318,7 +318,13 @@ def _train_cfg(tmp_path, *overrides):
 
 @pytest.mark.parametrize("override, match", [("codebook.grid_step_deg=7", "7"),
                                               ("codebook.eval_n=0", "codebook.eval_n must be >= 1"),
-                                              ("trainer.max_steps=0", "trainer.max_steps must be >= 1")])
+                                              ("trainer.max_steps=0", "trainer.max_steps must be >= 1"),
+                                              ("data.batch_size=0", "data.batch_size must be >= 1, got 0"),
+                                              ("data.num_workers=-1", "data.num_workers must be >= 0"),
+                                              ("data.val_batches=0", r"data.val_batches must be >= 1 \(the held-out"),
+                                              ("optim.lr=0", "optim.lr must be a finite number > 0, got 0"),
+                                              ("optim.lr=abc", "optim.lr must be a finite number > 0, got 'abc'"),
+                                              ("optim.warmup_steps=-5", "optim.warmup_steps must be >= 0")])
 def test_bad_training_settings_fail_before_any_work(tmp_path, override, match):
     from trainers.train import train
 

@@ -124,7 +124,8 @@ def test_every_training_config_builds_its_augmentation_and_backgrounds(preset, o
     cfg = compose("train", [f"preset={preset}", f"object={obj}"])
     AugmentConfig(**OmegaConf.to_container(cfg.data.augment, resolve=True))
     bg = OmegaConf.to_container(cfg.data.backgrounds, resolve=True)
-    accepted = set(inspect.signature(BackgroundSource.__init__).parameters) | {"folder", "limit", "photos"}
+    accepted = set(inspect.signature(BackgroundSource.__init__).parameters) | \
+        set(inspect.signature(BackgroundSource.from_config).parameters) - {"kwargs"}
     assert set(bg) <= accepted, f"data.backgrounds keys without a BackgroundSource argument: {set(bg) - accepted}"
 
 

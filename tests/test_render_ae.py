@@ -172,11 +172,11 @@ def test_background_sources(tmp_path):
     crops = [src.sample(rng, 48) for _ in range(4)]
     assert all(c.shape == (48, 48, 3) for c in crops) and not np.array_equal(crops[0], crops[1])
     with pytest.raises(FileNotFoundError, match="holds no images"):
-        folder_photos(tmp_path)
+        folder_photos(tmp_path, cache=tmp_path / "cache")
     import imageio.v3 as iio
 
     iio.imwrite(tmp_path / "a.png", np.full((20, 30), 128, np.uint8))
-    (one,) = folder_photos(tmp_path)
+    (one,) = folder_photos(tmp_path, cache=tmp_path / "cache")
     assert one.shape == (20, 30, 3)
     with pytest.raises(FileNotFoundError, match="not found"):
-        folder_photos(tmp_path / "missing")
+        folder_photos(tmp_path / "missing", cache=tmp_path / "cache")

@@ -190,6 +190,23 @@ def test_each_job_of_a_training_sweep_has_its_own_models_folder():
     assert job_models_dir(base, ["name='a b'", "seed=${x}"]) == base / "name=_a_b_,seed=__x_"
     long = job_models_dir(base, [f"loss.code_zoom=[0.{i},0.9]" for i in range(30)]).name
     assert len(long) == 113 and long.startswith("loss.code_zoom=[0.0,0.9]")
+    # what the whole sweep shares tells no two jobs apart: the README's 21-object training keeps each usual folder
+    paper = ["object=bop", "object.obj_id=3", "preset=paper", "trainer=gpu", "data.backgrounds.folder=/voc/JPEG"]
+    assert job_models_dir(base, paper, swept={"object.obj_id"}) == base
+    assert job_models_dir(base, [*paper, "optim.lr=0.001"], swept={"object.obj_id", "optim.lr"}) == base / "optim.lr=0.001"
+
+
+def test_the_swept_keys_are_read_from_the_sweeps_multirun_yaml(tmp_path):
+    from omegaconf import OmegaConf
+
+    from trainers.train import swept_keys
+
+    assert swept_keys(tmp_path) is None  # no multirun.yaml (another sweeper): every override counts
+    OmegaConf.save(OmegaConf.create({"hydra": {
+        "overrides": {"task": ["object=bop", "object.obj_id=1,2,3", "trainer=gpu", "+data.augment.reshift=true,false",
+                               "optim.lr=range(1,3)", "data.backgrounds.folder=/voc"]},
+        "sweeper": {"params": {"loss.code_weight": "0.1,0.2"}}}}), tmp_path / "multirun.yaml")
+    assert swept_keys(tmp_path) == {"object.obj_id", "data.augment.reshift", "optim.lr", "loss.code_weight"}
 
 
 @pytest.mark.slow
@@ -199,7 +216,7 @@ def test_a_sweep_over_a_training_key_keeps_every_job_s_encoder(tmp_path):
            "data.batch_size=4", f"hydra.sweep.dir={tmp_path / 'sweep'}"]
     subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True, timeout=600)
     folders = sorted((tmp_path / "models" / "default" / "smoke").iterdir())
-    assert [f.name.split("optim.lr=")[1].split(",")[0] for f in folders] == ["0.001", "0.002"]
+    assert [f.name for f in folders] == ["optim.lr=0.001", "optim.lr=0.002"]  # only the swept key names them
     keys = {json.loads((f / "metrics.json").read_text())["train_key"] for f in folders}
     assert len(keys) == 2 and all((f / "encoder.pt").is_file() for f in folders)
     # each job's manifest fingerprints the config Hydra saved (its own models folder is set after), so

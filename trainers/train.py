@@ -13,7 +13,7 @@ config, see :func:`train_key`); with ``reuse=true`` a call whose key matches the
 codebook at ``codebook.path`` loads with its provenance key, trains nothing and returns the saved metrics.
 A training with another key does not overwrite the folder's models: once it has finished, they move to
 ``paths.models/replaced/<their key>/``. In a multirun, each job trains into its own folder below
-``paths.models``, named after the job's overrides (:func:`job_models_dir`), unless the sweep sets
+``paths.models``, named after the overrides the sweep varies (:func:`job_models_dir`), unless the sweep sets
 ``paths.models`` itself.
 """
 
@@ -23,6 +23,7 @@ import fcntl
 import hashlib
 import json
 import logging
+import math
 import os
 import re
 import sys
@@ -53,7 +54,7 @@ from trainers.jobs import Terminated, build_object, make_loggers, run_task
 log = logging.getLogger(__name__)
 
 __all__ = ["main", "train", "train_key", "reusable", "build_view", "resolve_topk", "build_datamodule",
-           "build_module", "build_callbacks", "validate", "models_lock", "job_models_dir", "archive_replaced",
+           "build_module", "build_callbacks", "validate", "models_lock", "job_models_dir", "swept_keys", "archive_replaced",
            "resolve_threads", "training_threads"]
 
 #: Trainer keys that change nothing about the trained weights (left out of the train key).
@@ -75,6 +76,8 @@ def train_key(cfg: DictConfig, obj, with_max_steps: bool = True) -> str:
     if not with_max_steps:
         trainer.pop("max_steps")
     data = {k: v for k, v in c(cfg.data).items() if k not in _NON_DATA_KEYS}
+    if isinstance(data.get("backgrounds"), dict):
+        data["backgrounds"].pop("cache", None)  # where the photos are archived, not which
     blob = {"object": obj.digest, "model": c(cfg.model), "data": data, "trainer": trainer, "optim": c(cfg.optim),
             "loss": c(cfg.loss), "view": c(cfg.view), "seed": int(cfg.seed)}
     for (*parents, leaf), neutral in _NEUTRAL.items():
@@ -95,17 +98,24 @@ _PLACE_GROUPS = ("preset", "preset_name", "paths", "hydra", "reuse", "resume", "
 _MODEL_FILES = ("encoder.pt", "codebook.pt", "metrics.json", "lookup.json")
 
 
-def job_models_dir(models: str | Path, overrides: Sequence[str]) -> Path:
+def _override_key(o: str) -> str:
+    return o.lstrip("+~").split("=", 1)[0]
+
+
+def job_models_dir(models: str | Path, overrides: Sequence[str], swept: set[str] | None = None) -> Path:
     """The models folder of one job of a training sweep: ``models`` / the job's overrides that can change the
     weights, sorted and comma-joined (e.g. ``optim.lr=0.001,trainer.max_steps=4800``); ``models`` itself when
     the job overrides only the object, preset, output places or logging (a sweep over objects keeps each
-    object's usual folder). A name over 120 characters is shortened to its start and a digest.
+    object's usual folder). With ``swept`` (the keys the sweep varies, :func:`swept_keys`), an override the
+    whole sweep shares (``trainer=gpu``, ``data.backgrounds.folder=…``) names no folder either: every job has it,
+    so it tells no two jobs apart. A name over 120 characters is shortened to its start and a digest.
 
     Shape: overrides as Hydra lists them (``key=value``, ``+key=value``, ``group/option=value``)
     """
     def placed(o: str) -> bool:
-        key = o.lstrip("+~").split("=", 1)[0]
-        return key in _PLACE_KEYS or key.split(".", 1)[0].split("/", 1)[0] in _PLACE_GROUPS
+        key = _override_key(o)
+        return key in _PLACE_KEYS or key.split(".", 1)[0].split("/", 1)[0] in _PLACE_GROUPS \
+            or (swept is not None and key not in swept)
 
     kept = sorted(o.lstrip("+~") for o in overrides if not placed(o))
     if not kept:
@@ -114,6 +124,24 @@ def job_models_dir(models: str | Path, overrides: Sequence[str]) -> Path:
     if len(name) > 120:
         name = name[:100] + "-" + hashlib.sha256(name.encode()).hexdigest()[:12]
     return Path(models) / name
+
+
+def swept_keys(sweep_dir: str | Path) -> set[str] | None:
+    """The keys a multirun varies (more than one value: ``a=1,2``, ``range(…)``, ``choice(…)``, or a
+    ``hydra.sweeper.params`` entry), read from the ``multirun.yaml`` Hydra's sweeper saves in ``sweep_dir``
+    before it launches the jobs; None when there is none (another sweeper): then every override counts."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    path = Path(sweep_dir) / "multirun.yaml"
+    try:
+        saved = OmegaConf.load(path)
+        task = [str(o) for o in saved.hydra.overrides.task]
+        params = saved.hydra.sweeper.get("params") or {}
+        task += [f"{k}={v}" for k, v in params.items()]
+        parsed = OverridesParser.create().parse_overrides(task)
+    except Exception:  # missing, unreadable or unparsable: fall back to every override
+        return None
+    return {o.key_or_group for o in parsed if o.is_sweep_override()}
 
 
 def archive_replaced(models: Path, key: str) -> Path | None:
@@ -283,6 +311,18 @@ def validate(cfg: DictConfig) -> None:
         raise ValueError(f"codebook.eval_n must be >= 1, got {cfg.codebook.eval_n}")
     if int(cfg.trainer.max_steps) < 1:
         raise ValueError(f"trainer.max_steps must be >= 1, got {cfg.trainer.max_steps}")
+    for key, value, ok, expected in (
+            ("data.batch_size", cfg.data.batch_size, lambda v: int(v) >= 1, ">= 1"),
+            ("data.num_workers", cfg.data.num_workers, lambda v: int(v) >= 0, ">= 0"),
+            ("data.val_batches", cfg.data.val_batches, lambda v: int(v) >= 1, ">= 1 (the held-out loss)"),
+            ("optim.lr", cfg.optim.lr, lambda v: 0 < float(v) < math.inf, "a finite number > 0"),
+            ("optim.warmup_steps", cfg.optim.get("warmup_steps", 0), lambda v: int(v) >= 0, ">= 0")):
+        try:
+            good = ok(value)
+        except (TypeError, ValueError):
+            good = False
+        if not good:
+            raise ValueError(f"{key} must be {expected}, got {value!r}")
 
 
 def train(cfg: DictConfig, run_dir: str | Path) -> dict:
@@ -460,7 +500,7 @@ def main(cfg: DictConfig) -> None:
     def job(cfg: DictConfig, run_dir: Path) -> dict:
         # after run_task fingerprinted the config as Hydra saved it: a sweep job's own models folder
         if multirun and not any(o.lstrip("+~").startswith("paths.models=") for o in overrides):
-            folder = job_models_dir(cfg.paths.models, overrides)
+            folder = job_models_dir(cfg.paths.models, overrides, swept_keys(hc.sweep.dir))
             if folder != Path(cfg.paths.models):
                 cfg.paths.models = str(folder)
         return train(cfg, run_dir)

@@ -12,7 +12,8 @@ val_batches: 2            # fixed held-out batches (seed + val_seed_offset)
 val_seed_offset: 100000
 backgrounds:              # datamodules.backgrounds.BackgroundSource; null → black
   folder: null            # a folder of photos (PASCAL VOC, COCO, …); null → the photos bundled with installed packages
-  limit: null
+  limit: null             # at most this many photos of the folder, spread evenly over its sorted names
+  cache: null             # where the folder's photos are decoded once (memory-mapped by every worker); null → ~/.cache/rbpf/backgrounds
   photos: train           # bundled photos: train (never the held-out ones) | all | none
   families: [noise, shapes, lines, gradient, stripes, checker]   # procedural families (never grain / cells: held out)
   procedural_prob: 0.0    # share of procedural backgrounds
