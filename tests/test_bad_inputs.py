@@ -359,6 +359,22 @@ def test_a_truncated_last_checkpoint_falls_back_to_the_previous_one(tmp_path, ca
     assert _resume_checkpoint(ckpt, "other") is None  # another configuration: start fresh
 
 
+def test_another_configurations_checkpoints_are_parked_not_overwritten(tmp_path, caplog):
+    from trainers.train import _resume_checkpoint
+
+    ckpt = tmp_path / "checkpoints"  # job 0 of sweep A was killed at step 40; job 0 of sweep B reuses its folder
+    ckpt.mkdir()
+    torch.save({"resume_key": "a" * 64, "global_step": 40}, ckpt / "last.ckpt")
+    with caplog.at_level(logging.WARNING, logger="trainers.train"):
+        assert _resume_checkpoint(ckpt, "b" * 64) is None  # B starts fresh ...
+    assert "belongs to another configuration; kept in" in caplog.text
+    assert not (ckpt / "last.ckpt").exists() and (ckpt / "other" / ("a" * 16) / "last.ckpt").is_file()  # ... A kept
+    torch.save({"resume_key": "b" * 64, "global_step": 7}, ckpt / "last.ckpt")  # B is killed at step 7
+    assert _resume_checkpoint(ckpt, "a" * 64) == (ckpt / "last.ckpt", 40)  # sweep A again: from its step 40
+    assert (ckpt / "other" / ("b" * 16) / "last.ckpt").is_file() and not (ckpt / "other" / ("a" * 16)).exists()
+    assert _resume_checkpoint(ckpt, "b" * 64) == (ckpt / "last.ckpt", 7)  # and B from its step 7
+
+
 def test_train_errors_are_one_line_on_the_command_line(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "trainers.train", "preset=smoke", f"paths.outputs={tmp_path}",
                            "codebook.grid_step_deg=7"], cwd=REPO, capture_output=True, text=True, timeout=120)

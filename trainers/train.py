@@ -272,21 +272,45 @@ def build_callbacks(cfg: DictConfig, ckpt_dir: Path) -> list:
     return out
 
 
+def _checkpoints(ckpt_dir: Path) -> list[Path]:
+    """``last.ckpt`` first, then the step checkpoints, newest first."""
+    return [p for p in [ckpt_dir / "last.ckpt"] + sorted((p for p in ckpt_dir.glob("*.ckpt") if p.name != "last.ckpt"),
+                                                           key=lambda p: p.stat().st_mtime, reverse=True) if p.is_file()]
+
+
 def _resume_checkpoint(ckpt_dir: Path, resume_key: str) -> tuple[Path, int] | None:
     """The newest readable checkpoint of this configuration in ``ckpt_dir`` (``last.ckpt`` first, then the
-    step checkpoints) and its global step, or None. An unreadable one (a kill while it was written) is skipped with a warning, a
-    checkpoint of another configuration is ignored with a warning."""
-    candidates = [ckpt_dir / "last.ckpt"] + sorted((p for p in ckpt_dir.glob("*.ckpt") if p.name != "last.ckpt"),
-                                                   key=lambda p: p.stat().st_mtime, reverse=True)
-    for path in (p for p in candidates if p.is_file()):
+    step checkpoints) and its global step, or None. An unreadable one (a kill while it was written) is skipped with a
+    warning. A checkpoint of another configuration — job N of an earlier sweep, whose run folder job N of this
+    sweep reuses — is not overwritten: it is parked in ``ckpt_dir/other/<its key>/`` (with a warning), and this
+    configuration's parked checkpoints move back first, so re-running either sweep resumes where it stopped."""
+    def key_of(path: Path) -> tuple[str | None, int] | None:
         try:
             blob = torch.load(path, map_location="cpu", weights_only=False)
         except Exception as err:  # truncated / corrupt: fall back to the previous checkpoint
             log.warning("%s is unreadable (%s); trying the previous checkpoint", path, type(err).__name__)
-            continue
-        if blob.get("resume_key") == resume_key:
-            return path, int(blob.get("global_step", 0))
-        log.warning("%s belongs to another configuration; not resuming from it", path)
+            return None
+        return blob.get("resume_key"), int(blob.get("global_step", 0))
+
+    found = {path: key_of(path) for path in _checkpoints(ckpt_dir)}
+    for path, info in found.items():
+        if info is not None and info[0] != resume_key:
+            parked = ckpt_dir / "other" / str(info[0] or "unkeyed")[:16]
+            parked.mkdir(parents=True, exist_ok=True)
+            os.replace(path, parked / path.name)
+            found[path] = None  # the path is free now (a parked checkpoint of this configuration may return to it)
+            log.warning("%s belongs to another configuration; kept in %s, not resumed from", path, parked)
+    mine = ckpt_dir / "other" / resume_key[:16]
+    if mine.is_dir():
+        for path in mine.glob("*.ckpt"):
+            if not (ckpt_dir / path.name).exists():
+                os.replace(path, ckpt_dir / path.name)
+        if not any(mine.glob("*.ckpt")):
+            shutil.rmtree(mine, ignore_errors=True)
+    for path in _checkpoints(ckpt_dir):
+        info = found.get(path) or key_of(path)  # read again where a parked one came back
+        if info is not None and info[0] == resume_key:
+            return path, info[1]
     return None
 
 
@@ -428,7 +452,8 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
     if cfg.get("ckpt_path"):
         resume = (Path(cfg.ckpt_path), int(load_torch(cfg.ckpt_path, "ckpt_path checkpoint").get("global_step", 0)))
     else:
-        resume = _resume_checkpoint(ckpt_dir, module.resume_key) if cfg.resume else None
+        resume = _resume_checkpoint(ckpt_dir, module.resume_key)  # parks another configuration's checkpoints
+        resume = resume if cfg.resume else None
     ckpt_path = str(resume[0]) if resume is not None else None
     dm.resume_step = resume[1] if resume is not None else 0
     metrics_path = run_dir / "metrics.json"
