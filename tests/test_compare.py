@@ -77,6 +77,41 @@ def test_killed_rerun_stale_and_corrupt_runs_are_not_trusted(tmp_path):
     assert main([str(tmp_path)]) == 0
 
 
+def test_jobs_of_an_earlier_sweep_into_the_same_folder_are_left_out(tmp_path):
+    from trainers.jobs import read_manifest, write_manifest
+
+    def sweep(n: int, started_ns: int, auc: float) -> None:
+        for i in range(n):
+            job = tmp_path / str(i)
+            if job.exists():
+                import shutil
+
+                shutil.rmtree(job)
+            _job(tmp_path, i, ["filter=rgb", f"seed={i}"], {"add_auc": auc})
+            m = read_manifest(job)
+            write_manifest(job, "complete", m["config_hash"], sweep={"dir": str(tmp_path), "started_ns": started_ns})
+
+    sweep(5, 1_000, auc=10.0)  # seeds 0-4 with an old encoder
+    sweep(3, 2_000, auc=60.0)  # then seeds 0-2 into the same folder: jobs 3, 4 are left from the first
+    runs = collect_runs(tmp_path)
+    assert [r.status for r in runs] == ["ok", "ok", "ok", "superseded", "superseded"]
+    assert "60 ± 0 | 3/5" in summary_table(runs, ["add_auc"])  # the means pool only the last sweep's jobs
+
+
+def test_unreadable_job_files_are_corrupt_runs_not_tracebacks(tmp_path):
+    nulled = _job(tmp_path, 0, ["filter=rgb"], {"add_auc": 1.0})
+    (nulled / "metrics.json").write_text("null")
+    bad_overrides = _job(tmp_path, 1, ["filter=rgb"], {"add_auc": 1.0})
+    (bad_overrides / ".hydra" / "overrides.yaml").write_text("- a: [unclosed\n")
+    bad_config = _job(tmp_path, 2, ["filter=rgb"], {"add_auc": 1.0})
+    (bad_config / ".hydra" / "config.yaml").write_text("key: [unclosed\n")
+    _job(tmp_path, "2026-12-18_10-00", ["filter=rgb"], {"add_auc": 2.0})  # a named folder beside numbered ones
+    runs = collect_runs(tmp_path)
+    assert [r.status for r in runs] == ["corrupt", "corrupt", "corrupt", "ok"]
+    assert "not an object" in runs[0].error and "not a YAML list" in runs[1].error and "config.yaml" in runs[2].error
+    assert main([str(tmp_path)]) == 0
+
+
 def test_constant_overrides_go_above_and_replicates_give_mean_and_std(tmp_path):
     for i, (n, seed, auc) in enumerate([(50, 0, 50.0), (50, 1, 54.0), (50, 2, 58.0), (100, 0, 60.0), (100, 1, 70.0)]):
         _job(tmp_path, i, ["filter=rgb", f"paths.models=/m", f"filter.num_particles={n}", f"seed={seed}"],

@@ -344,3 +344,23 @@ def test_first_frame_box_and_detection_box_sources():
     assert first(frames[0], None).tolist() == [1, 2, 30, 20] and first(frames[1], None) is None
     det = DetectionBoxes({0: [1, 2, 30, 20], 2: [3, 4, 20, 30]})
     assert det(frames[1], None) is None and det(frames[2], None).tolist() == [3, 4, 20, 30]
+
+
+def test_a_failed_sweep_job_lets_the_sweep_go_on_but_ctrl_c_stops_it(tmp_path):
+    from omegaconf import OmegaConf
+
+    from trainers.jobs import Terminated, read_manifest, run_task
+
+    cfg = OmegaConf.create({"a": 1})
+
+    def fails(exc):
+        def fn(cfg, run_dir):
+            raise exc
+        return fn
+
+    assert run_task("track", fails(ValueError("bad")), cfg, tmp_path / "0", multirun=True) == (0, None)
+    for i, (exc, code) in enumerate(((KeyboardInterrupt(), 130), (Terminated("SIGTERM"), 143)), start=1):
+        with pytest.raises(SystemExit) as stop:
+            run_task("track", fails(exc), cfg, tmp_path / str(i), multirun=True)
+        assert stop.value.code == code and read_manifest(tmp_path / str(i))["status"] == "failed"
+        assert run_task("track", fails(exc), cfg, tmp_path / f"single{i}", multirun=False) == (code, None)

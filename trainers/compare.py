@@ -6,8 +6,9 @@ Usage::
 
 Each run folder of a sweep holds ``.hydra/overrides.yaml``, ``.hydra/config.yaml`` and the job's manifest
 ``run.json`` (:mod:`trainers.jobs`). Only a run whose manifest says ``complete`` for the config in its folder
-counts (``ok``); failed, incomplete (killed / running), stale and corrupt runs appear in the table with their
-status and are left out of the plots.
+counts (``ok``); failed, incomplete (killed / running), stale, corrupt and superseded runs (jobs of an earlier
+sweep into the same folder, left behind by a later, smaller one) appear in the table with their status and are
+left out of the plots and the means.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ class Run:
     status: str
     metrics: dict[str, float] = field(default_factory=dict)
     error: str = ""
+    sweep: dict | None = None  # the manifest's sweep identity (trainers.jobs.sweep_identity), if any
 
     @property
     def label(self) -> str:
@@ -57,7 +59,12 @@ def _read_overrides(run_dir: Path) -> dict[str, str]:
     path = run_dir / ".hydra" / "overrides.yaml"
     if not path.is_file():
         return {}
-    items = yaml.safe_load(path.read_text()) or []
+    try:
+        items = yaml.safe_load(path.read_text()) or []
+    except yaml.YAMLError:
+        items = None
+    if not isinstance(items, list):
+        raise ValueError(f"{path} is not a YAML list of overrides")
     out = {}
     for item in items:
         key, _, value = str(item).partition("=")
@@ -75,10 +82,19 @@ def collect_runs(sweep_dir: str | Path) -> list[Run]:
     if not root.is_dir():
         raise FileNotFoundError(f"compare: sweep folder {root} does not exist")
     job_dirs = sorted({p.parent.parent for p in root.rglob(".hydra/overrides.yaml")},
-                      key=lambda p: (len(p.parts), int(p.name) if p.name.isdigit() else p.name))
+                      key=lambda p: (len(p.parts), str(p.parent), (0, int(p.name), "") if p.name.isdigit() else (1, 0, p.name)))
     if not job_dirs:
         raise FileNotFoundError(f"compare: no Hydra job folders (with .hydra/overrides.yaml) under {root}")
-    return [_read_run(job) for job in job_dirs]
+    runs = [_read_run(job) for job in job_dirs]
+    latest: dict[str, int] = {}  # per sweep folder, the start of its last sweep
+    for run in runs:
+        if run.sweep:
+            latest[run.sweep["dir"]] = max(latest.get(run.sweep["dir"], 0), int(run.sweep["started_ns"]))
+    for run in runs:
+        if run.sweep and int(run.sweep["started_ns"]) < latest[run.sweep["dir"]]:
+            run.status, run.metrics = "superseded", {}
+            run.error = "a job of an earlier sweep into the same folder (a later sweep ran there since)"
+    return runs
 
 
 def _read_run(job: Path) -> Run:
@@ -90,20 +106,31 @@ def _read_run(job: Path) -> Run:
 
     from trainers.jobs import config_hash, read_manifest
 
-    overrides = _read_overrides(job)
+    try:
+        overrides = _read_overrides(job)
+    except ValueError as err:
+        return Run(job, {}, "corrupt", error=str(err))
     manifest = read_manifest(job)
+    sweep = manifest.get("sweep") if manifest is not None and isinstance(manifest.get("sweep"), dict) else None
     if manifest is None or manifest.get("status") not in ("complete", "failed"):
-        return Run(job, overrides, "incomplete", error="no finished run.json: killed or still running")
+        return Run(job, overrides, "incomplete", error="no finished run.json: killed or still running", sweep=sweep)
     if manifest["status"] == "failed":
-        return Run(job, overrides, "failed", error=str(manifest.get("error", "")))
+        return Run(job, overrides, "failed", error=str(manifest.get("error", "")), sweep=sweep)
     config = job / ".hydra" / "config.yaml"
-    if config.is_file() and config_hash(OmegaConf.load(config)) != manifest.get("config_hash"):
-        return Run(job, overrides, "stale", error="run.json belongs to another config of this folder")
+    try:
+        stale = config.is_file() and config_hash(OmegaConf.load(config)) != manifest.get("config_hash")
+    except Exception as err:  # yaml / OmegaConf parse errors
+        return Run(job, overrides, "corrupt", error=f".hydra/config.yaml unreadable ({type(err).__name__})", sweep=sweep)
+    if stale:
+        return Run(job, overrides, "stale", error="run.json belongs to another config of this folder", sweep=sweep)
     try:
         metrics = json.loads((job / "metrics.json").read_text())
     except (OSError, ValueError) as err:
-        return Run(job, overrides, "corrupt", error=f"metrics.json unreadable ({type(err).__name__})")
-    return Run(job, overrides, "ok", _flatten(metrics))
+        return Run(job, overrides, "corrupt", error=f"metrics.json unreadable ({type(err).__name__})", sweep=sweep)
+    if not isinstance(metrics, dict):
+        return Run(job, overrides, "corrupt", error=f"metrics.json holds {type(metrics).__name__}, not an object",
+                   sweep=sweep)
+    return Run(job, overrides, "ok", _flatten(metrics), sweep=sweep)
 
 
 def _metric_names(runs: list[Run], metrics: list[str] | None) -> list[str]:

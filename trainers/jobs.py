@@ -25,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from rbpf.io import write_json
 
-__all__ = ["build_object", "make_loggers", "log_to_loggers", "one_line", "config_hash", "MANIFEST", "write_manifest", "read_manifest", "run_task", "FailedJobsExit",
+__all__ = ["build_object", "make_loggers", "log_to_loggers", "one_line", "config_hash", "MANIFEST", "write_manifest", "read_manifest", "run_task", "sweep_identity", "FailedJobsExit",
            "Terminated"]
 
 log = logging.getLogger(__name__)
@@ -76,23 +76,41 @@ def run_task(name: str, fn: Callable[[DictConfig, Path], dict], cfg: DictConfig,
              multirun: bool) -> tuple[int, dict | None]:
     """Run ``fn(cfg, run_dir)`` under the failure policy. Returns ``(exit code, result)``: 0 on success; on
     failure the manifest records the one-line error, which is logged and printed to stderr; a single run then
-    returns 1 (143 for SIGTERM), a multirun job 0 so the sweep goes on (:class:`FailedJobsExit` ends it
-    non-zero)."""
+    returns 1 (143 for SIGTERM, 130 for Ctrl-C), a multirun job 0 so the sweep goes on (:class:`FailedJobsExit`
+    ends it non-zero) — except Ctrl-C and SIGTERM, which stop the sweep (``SystemExit`` 130 / 143). A multirun
+    job's manifest also records its sweep (:func:`sweep_identity`)."""
     run_dir = Path(run_dir)
     digest = config_hash(cfg)
-    write_manifest(run_dir, "running", digest)
+    sweep = sweep_identity() if multirun else {}
+    write_manifest(run_dir, "running", digest, **sweep)
     try:
         result = fn(cfg, run_dir)
     except (Exception, KeyboardInterrupt) as exc:  # every failure of a job, reported in one line
         message = one_line(exc)
-        write_manifest(run_dir, "failed", digest, error=message)
+        write_manifest(run_dir, "failed", digest, error=message, **sweep)
         log.error("%s failed: %s (%s)", name, message, run_dir / MANIFEST)
         print(f"{name}: {message}", file=sys.stderr)  # the one-line error a user reads
-        if multirun:
+        code = 143 if isinstance(exc, Terminated) else 130 if isinstance(exc, KeyboardInterrupt) else 1
+        if multirun and code == 1:
             return 0, None
-        return (143 if isinstance(exc, Terminated) else 130 if isinstance(exc, KeyboardInterrupt) else 1), None
-    write_manifest(run_dir, "complete", digest)
+        if multirun:  # Ctrl-C / SIGTERM stop the whole sweep, not only this job
+            raise SystemExit(code) from None
+        return code, None
+    write_manifest(run_dir, "complete", digest, **sweep)
     return 0, result
+
+
+def sweep_identity() -> dict:
+    """``{"sweep": {"dir", "started_ns"}}`` of the running multirun job: its sweep folder and when the sweep
+    started (the ``multirun.yaml`` Hydra's sweeper writes first); ``{}`` when unknown. A later sweep into the
+    same folder has a later start, so :mod:`trainers.compare` can leave out the jobs of earlier ones."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        folder = Path(HydraConfig.get().sweep.dir).resolve()
+        return {"sweep": {"dir": str(folder), "started_ns": (folder / "multirun.yaml").stat().st_mtime_ns}}
+    except Exception:  # no Hydra config (a direct call) or no multirun.yaml (another sweeper)
+        return {}
 
 
 class FailedJobsExit(Callback):

@@ -230,6 +230,7 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     validate(cfg)
+    loggers = make_loggers(cfg, run_dir)  # a missing logger extra fails now, not after the whole sequence
     torch.manual_seed(int(cfg.seed))
     obj = build_object(cfg.object)
     variant = str(cfg.filter.variant)
@@ -314,8 +315,8 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
                 _plots(run_dir, variant, evaluation, snapshot.snapshot, codebook)
         if overlay is not None and overlay.images:
             viz.write_animation(overlay.images, run_dir / "overlay.gif", fps=float(cfg.output.overlay_fps))
-        log_to_loggers(make_loggers(cfg, run_dir), cfg, metrics, diagnostics.rows)
-        write_json(run_dir / "metrics.json", json_safe(metrics))
+        write_json(run_dir / "metrics.json", json_safe(metrics))  # first: a logger that fails loses nothing
+        log_to_loggers(loggers, cfg, metrics, diagnostics.rows)
         return metrics
     finally:
         renderer_fn.close()
@@ -375,7 +376,7 @@ def run_job(cfg: DictConfig, run_dir: str | Path, multirun: bool) -> tuple[int, 
 @hydra.main(config_path="../conf", config_name="track", version_base="1.3")
 def main(cfg: DictConfig) -> float | None:
     """Returns ``metrics[optimized_metric]`` (NaN for a failed job), the objective of a Hydra sweeper such
-    as Optuna (``hydra/sweeper=optuna``, see conf/experiment/optuna_sigmas.yaml)."""
+    as Optuna (``hydra/sweeper=optuna``, see conf/hparams_search/optuna_sigmas.yaml)."""
     hc = HydraConfig.get()
     code, metrics = run_job(cfg, hc.runtime.output_dir, hc.mode == RunMode.MULTIRUN)
     if code:
