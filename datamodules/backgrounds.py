@@ -162,20 +162,18 @@ class PhotoArchive(Sequence):
         """``[file, reason]`` of every file left out."""
         return self.index["skipped"]
 
-    @classmethod
-    def build(cls, folder: str | Path, limit: int | None = None, cache: str | Path | None = None) -> "PhotoArchive":
-        """The archive of ``folder`` (built now unless one of the same key exists).
+    @staticmethod
+    def key(folder: str | Path, limit: int | None = None) -> tuple[str, list[Path], list[tuple]]:
+        """The archive key of ``folder`` (its files' names, sizes and times, and the settings), its files and
+        their ``(name, size, mtime_ns)``: what the training key holds of a background folder, so adding photos
+        trains anew.
 
         Raises:
-            FileNotFoundError: no such folder, no image files in it, or none readable.
+            FileNotFoundError: no such folder, or no image files in it.
         """
         import hashlib
         import json
-        import logging
 
-        from rbpf.io import atomic_path, write_json
-
-        log = logging.getLogger(__name__)
         folder = Path(folder)
         if not folder.is_dir():
             raise FileNotFoundError(f"background folder not found: {folder} (data.backgrounds.folder)")
@@ -185,6 +183,23 @@ class PhotoArchive(Sequence):
         stats = [(str(p.relative_to(folder)), p.stat().st_size, p.stat().st_mtime_ns) for p in files]
         key = hashlib.sha256(json.dumps([str(folder.resolve()), stats, ARCHIVE_SHORT_SIDE, MIN_PHOTO_SIDE, 1])
                              .encode()).hexdigest()[:24]
+        return key, files, stats
+
+    @classmethod
+    def build(cls, folder: str | Path, limit: int | None = None, cache: str | Path | None = None) -> "PhotoArchive":
+        """The archive of ``folder`` (built now unless one of the same key exists).
+
+        Raises:
+            FileNotFoundError: no such folder, no image files in it, or none readable.
+        """
+        import json
+        import logging
+
+        from rbpf.io import atomic_path, write_json
+
+        log = logging.getLogger(__name__)
+        folder = Path(folder)
+        key, files, stats = cls.key(folder, limit)
         root = _cache_root(cache)
         data, meta = root / f"{key}.u8", root / f"{key}.json"
         if data.is_file() and meta.is_file():

@@ -75,3 +75,21 @@ def test_a_folder_without_readable_images_fails_in_one_line(tmp_path):
     with pytest.raises(ValueError, match=r"backgrounds\.limit must be >= 1"):
         _photo(tmp_path / "b.png", 20, 20, 1)
         PhotoArchive.build(tmp_path, limit=0, cache=tmp_path / "cache")
+
+
+def test_the_training_key_follows_the_background_folders_files(tmp_path):
+    from conftest import compose
+
+    from rbpf.objects import default_object
+    from trainers.train import train_key
+
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    _photo(folder / "a.png", 20, 20, 1)
+    cfg = compose("train", ["preset=smoke", f"data.backgrounds.folder={folder}"])
+    obj = default_object()
+    first = train_key(cfg, obj)
+    assert train_key(compose("train", ["preset=smoke", f"data.backgrounds.folder={folder}",
+                                       f"data.backgrounds.cache={tmp_path / 'elsewhere'}"]), obj) == first
+    _photo(folder / "b.png", 20, 20, 2)  # a photo more: other training data, another key
+    assert train_key(cfg, obj) != first

@@ -78,6 +78,11 @@ def train_key(cfg: DictConfig, obj, with_max_steps: bool = True) -> str:
     data = {k: v for k, v in c(cfg.data).items() if k not in _NON_DATA_KEYS}
     if isinstance(data.get("backgrounds"), dict):
         data["backgrounds"].pop("cache", None)  # where the photos are archived, not which
+        if data["backgrounds"].get("folder"):  # which photos: the folder's files, not only its path
+            from datamodules.backgrounds import PhotoArchive
+
+            data["backgrounds"]["folder_key"] = PhotoArchive.key(data["backgrounds"]["folder"],
+                                                                 data["backgrounds"].get("limit"))[0]
     blob = {"object": obj.digest, "model": c(cfg.model), "data": data, "trainer": trainer, "optim": c(cfg.optim),
             "loss": c(cfg.loss), "view": c(cfg.view), "seed": int(cfg.seed)}
     for (*parents, leaf), neutral in _NEUTRAL.items():
