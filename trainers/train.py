@@ -303,17 +303,18 @@ def _resume_checkpoint(ckpt_dir: Path, resume_key: str) -> tuple[Path, int] | No
             parked = ckpt_dir / "other" / str(info[0] or "unkeyed")[:16]
             parked.mkdir(parents=True, exist_ok=True)
             os.replace(path, parked / path.name)
-            found[path] = None  # the path is free now (a parked checkpoint of this configuration may return to it)
             log.warning("%s belongs to another configuration; kept in %s, not resumed from", path, parked)
     mine = ckpt_dir / "other" / resume_key[:16]
     if mine.is_dir():
         for path in mine.glob("*.ckpt"):
             if not (ckpt_dir / path.name).exists():
                 os.replace(path, ckpt_dir / path.name)
+                found[ckpt_dir / path.name] = (resume_key, int(torch.load(ckpt_dir / path.name, map_location="cpu",
+                                                                          weights_only=False).get("global_step", 0)))
         if not any(mine.glob("*.ckpt")):
             shutil.rmtree(mine, ignore_errors=True)
     for path in _checkpoints(ckpt_dir):
-        info = found.get(path) or key_of(path)  # read again where a parked one came back
+        info = found.get(path)
         if info is not None and info[0] == resume_key:
             return path, info[1]
     return None
