@@ -205,7 +205,7 @@ class PhotoArchive(Sequence):
         if data.is_file() and meta.is_file():
             try:
                 return cls(data, json.loads(meta.read_text()))
-            except (ValueError, OSError):
+            except (ValueError, OSError, KeyError, TypeError):
                 pass  # a damaged archive: built again
         log.info("archiving %d background photos of %s into %s (once)", len(files), folder, data)
         names, shapes, offsets, skipped, offset = [], [], [], [], 0
@@ -428,6 +428,7 @@ class BackgroundSource:
             raise ValueError("BackgroundSource needs at least one photo unless backgrounds.procedural_prob is 1")
         if not 0 < min_scale <= 1:
             raise ValueError(f"backgrounds.min_scale must be in (0, 1], got {min_scale}")
+        self.photos_source = photos
         self.photos, self.min_scale, self.colour_jitter = list(photos), float(min_scale), float(colour_jitter)
         self.families, self.procedural_prob = families, float(procedural_prob)
         self._scaled: dict[int, list[np.ndarray]] = {}
@@ -463,6 +464,8 @@ class BackgroundSource:
     def _photos_for(self, side: int) -> list[np.ndarray]:
         """The photos downscaled (once per output side) so that the smallest crop is still >= ``side``
         pixels: crops then resize from a few hundred pixels instead of the full photo."""
+        if isinstance(self.photos_source, PhotoArchive):  # memory-mapped, already at ARCHIVE_SHORT_SIDE: a copy
+            return self.photos                           # per worker is what the archive avoids; crops resize
         if side not in self._scaled:
             out = []
             for img in self.photos:

@@ -64,6 +64,7 @@ def test_an_archive_skips_bad_files_by_name_and_is_built_once(tmp_path, caplog):
     src = BackgroundSource.from_config(folder=str(folder), cache=str(cache))
     crop = src.sample(np.random.default_rng(0), 32)
     assert crop.shape == (32, 32, 3) and crop.dtype == np.uint8
+    assert all(not p.flags.owndata for p in src._photos_for(32))  # views of the map: no per-worker copies
 
 
 def test_a_folder_without_readable_images_fails_in_one_line(tmp_path):

@@ -359,8 +359,10 @@ def test_a_failed_sweep_job_lets_the_sweep_go_on_but_ctrl_c_stops_it(tmp_path):
         return fn
 
     assert run_task("track", fails(ValueError("bad")), cfg, tmp_path / "0", multirun=True) == (0, None)
-    for i, (exc, code) in enumerate(((KeyboardInterrupt(), 130), (Terminated("SIGTERM"), 143)), start=1):
-        with pytest.raises(SystemExit) as stop:
-            run_task("track", fails(exc), cfg, tmp_path / str(i), multirun=True)
-        assert stop.value.code == code and read_manifest(tmp_path / str(i))["status"] == "failed"
+    # one job's SIGTERM (a SLURM time limit) fails that job; the others go on
+    assert run_task("track", fails(Terminated("SIGTERM")), cfg, tmp_path / "1", multirun=True) == (0, None)
+    with pytest.raises(SystemExit) as stop:
+        run_task("track", fails(KeyboardInterrupt()), cfg, tmp_path / "2", multirun=True)
+    assert stop.value.code == 130 and read_manifest(tmp_path / "2")["status"] == "failed"
+    for i, (exc, code) in enumerate(((KeyboardInterrupt(), 130), (Terminated("SIGTERM"), 143), (ValueError(), 1))):
         assert run_task("track", fails(exc), cfg, tmp_path / f"single{i}", multirun=False) == (code, None)

@@ -46,12 +46,29 @@ def test_a_folder_is_read_in_natural_order_and_depth_pairs_by_position(tmp_path)
     assert [r[2] for r in read] == pytest.approx([0.1 * i for i in range(1, 12)])  # 100 i mm, by position
 
 
-def test_a_video_file_is_counted_by_decoding(tmp_path):
+def test_a_video_file_is_counted_by_decoding(tmp_path, monkeypatch):
+    import datamodules.video as video
+
     path = tmp_path / "clip.avi"
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (32, 24))
     for i in range(7):
         writer.write(np.full((24, 32, 3), 30 * i, np.uint8))
     writer.release()
+
+    real = cv2.VideoCapture
+
+    class Lying:  # a container whose frame count is an underestimate (as some mp4 / webm headers are)
+        def __init__(self, *args):
+            self.cap = real(*args)
+
+        def get(self, prop):
+            return 3.0 if prop == cv2.CAP_PROP_FRAME_COUNT else self.cap.get(prop)
+
+        def __getattr__(self, name):
+            return getattr(self.cap, name)
+
+    monkeypatch.setattr(video.cv2, "VideoCapture", Lying)
+    assert cv2.VideoCapture(str(path)).get(cv2.CAP_PROP_FRAME_COUNT) == 3.0
     seq = VideoSequence(path, K_YAML)
     assert len(seq) == 7 and len(list(seq)) == 7
 

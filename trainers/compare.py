@@ -111,7 +111,9 @@ def _read_run(job: Path) -> Run:
     except ValueError as err:
         return Run(job, {}, "corrupt", error=str(err))
     manifest = read_manifest(job)
-    sweep = manifest.get("sweep") if manifest is not None and isinstance(manifest.get("sweep"), dict) else None
+    sweep = manifest.get("sweep") if manifest is not None else None
+    if not (isinstance(sweep, dict) and isinstance(sweep.get("dir"), str) and isinstance(sweep.get("started_ns"), int)):
+        sweep = None  # absent (older manifests, another sweeper) or malformed: never superseded
     if manifest is None or manifest.get("status") not in ("complete", "failed"):
         return Run(job, overrides, "incomplete", error="no finished run.json: killed or still running", sweep=sweep)
     if manifest["status"] == "failed":

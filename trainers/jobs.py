@@ -77,7 +77,7 @@ def run_task(name: str, fn: Callable[[DictConfig, Path], dict], cfg: DictConfig,
     """Run ``fn(cfg, run_dir)`` under the failure policy. Returns ``(exit code, result)``: 0 on success; on
     failure the manifest records the one-line error, which is logged and printed to stderr; a single run then
     returns 1 (143 for SIGTERM, 130 for Ctrl-C), a multirun job 0 so the sweep goes on (:class:`FailedJobsExit`
-    ends it non-zero) — except Ctrl-C and SIGTERM, which stop the sweep (``SystemExit`` 130 / 143). A multirun
+    ends it non-zero) — except Ctrl-C, which stops the sweep (``SystemExit`` 130). A multirun
     job's manifest also records its sweep (:func:`sweep_identity`)."""
     run_dir = Path(run_dir)
     digest = config_hash(cfg)
@@ -91,9 +91,9 @@ def run_task(name: str, fn: Callable[[DictConfig, Path], dict], cfg: DictConfig,
         log.error("%s failed: %s (%s)", name, message, run_dir / MANIFEST)
         print(f"{name}: {message}", file=sys.stderr)  # the one-line error a user reads
         code = 143 if isinstance(exc, Terminated) else 130 if isinstance(exc, KeyboardInterrupt) else 1
-        if multirun and code == 1:
+        if multirun and not isinstance(exc, KeyboardInterrupt):
             return 0, None
-        if multirun:  # Ctrl-C / SIGTERM stop the whole sweep, not only this job
+        if multirun:  # Ctrl-C stops the whole sweep, not only this job (a SIGTERM, e.g. one SLURM job's limit, does not)
             raise SystemExit(code) from None
         return code, None
     write_manifest(run_dir, "complete", digest, **sweep)

@@ -81,8 +81,10 @@ def train_key(cfg: DictConfig, obj, with_max_steps: bool = True) -> str:
         if data["backgrounds"].get("folder"):  # which photos: the folder's files, not only its path
             from datamodules.backgrounds import PhotoArchive
 
-            data["backgrounds"]["folder_key"] = PhotoArchive.key(data["backgrounds"]["folder"],
-                                                                 data["backgrounds"].get("limit"))[0]
+            stats = PhotoArchive.key(data["backgrounds"]["folder"], data["backgrounds"].get("limit"))[2]
+            # names and sizes, not times: a copy of the same photos keeps the key
+            data["backgrounds"]["folder_files"] = hashlib.sha256(
+                json.dumps([(name, size) for name, size, _ in stats]).encode()).hexdigest()
     blob = {"object": obj.digest, "model": c(cfg.model), "data": data, "trainer": trainer, "optim": c(cfg.optim),
             "loss": c(cfg.loss), "view": c(cfg.view), "seed": int(cfg.seed)}
     for (*parents, leaf), neutral in _NEUTRAL.items():
