@@ -205,8 +205,8 @@ class PhotoArchive(Sequence):
         if data.is_file() and meta.is_file():
             try:
                 return cls(data, json.loads(meta.read_text()))
-            except (ValueError, OSError, KeyError, TypeError):
-                pass  # a damaged archive: built again
+            except (ValueError, OSError, KeyError, TypeError) as err:  # damaged (e.g. a kill mid-write): rebuild
+                log.warning("background archive %s is unreadable (%s); building it again", meta, type(err).__name__)
         log.info("archiving %d background photos of %s into %s (once)", len(files), folder, data)
         names, shapes, offsets, skipped, offset = [], [], [], [], 0
         with atomic_path(data) as tmp, tmp.open("wb") as out:

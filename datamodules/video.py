@@ -26,6 +26,7 @@ import imageio.v3 as iio
 import numpy as np
 import yaml
 
+from datamodules.bop import origin_offset_of
 from rbpf.camera import Intrinsics
 from rbpf.frame import Frame
 
@@ -110,9 +111,7 @@ class VideoSequence:
     def __init__(self, path: str | Path, intrinsics, depth: str | Path | None = None, depth_scale: float = 0.001,
                  scene_id: int = 0, origin_offset=None) -> None:
         self.path, self.scene_id = Path(path), int(scene_id)
-        self.origin_offset = np.zeros(3) if origin_offset is None else np.asarray(origin_offset, dtype=np.float64)
-        if self.origin_offset.shape != (3,) or not np.all(np.isfinite(self.origin_offset)):
-            raise ValueError(f"VideoSequence origin_offset must be 3 finite numbers (metres) or null, got {origin_offset!r}")
+        self.origin_offset = origin_offset_of(origin_offset, 1, "VideoSequence")  # one object per video
         if not self.path.exists():
             raise FileNotFoundError(f"missing {self.path}: expected a video file ({', '.join(VIDEO_EXTENSIONS)}) "
                                     "or a folder of images")
