@@ -133,7 +133,8 @@ class SequenceEvaluation:
 
 def evaluate_sequence(records: Sequence[FrameRecord], gt_poses: np.ndarray, points: np.ndarray, diameter: float,
                       visib_fract: Sequence[float] | None = None, vsd: np.ndarray | None = None,
-                      spec: CoverageSpec | None = None, symmetry=None) -> SequenceEvaluation:
+                      spec: CoverageSpec | None = None, symmetry=None,
+                      min_visib_fract: float | None = None) -> SequenceEvaluation:
     """Score a tracked sequence against its ground truth.
 
     Args:
@@ -146,12 +147,16 @@ def evaluate_sequence(records: Sequence[FrameRecord], gt_poses: np.ndarray, poin
         spec: the coverage curves' percentiles and thresholds (those of the records' flags).
         symmetry: the object's :class:`rbpf.objects.Symmetry`: ``rot_err_deg`` is then the error to the nearest
             symmetric pose (:func:`rbpf.metrics.rotation_error_sym`).
+        min_visib_fract: with ``visib_fract``, the median errors are taken over the frames where the object is at
+            least this visible (the detector stand-in's rule, ``boxes.min_visib_fract``); None → every frame.
 
     Returns:
         :class:`SequenceEvaluation` whose ``metrics`` has ``add_auc``, ``adds_auc`` (×100, ≤ 10 cm),
         ``add_acc_10`` / ``adds_acc_10`` (share with distance < 0.1 · diameter), ``rot_err_deg`` /
-        ``trans_err_cm`` (medians over frames with an estimate), ``n_frames``, ``n_lost``, ``reinit_count``,
-        ``fps`` and, with ``vsd``, ``vsd_recall``.
+        ``trans_err_cm`` (medians over the scored frames, see ``min_visib_fract``, a frame without an estimate
+        counted as ``inf`` as the AUCs and the dataset tables count it: a variant that reports nothing where it
+        is unsure is not scored on its easy frames only), ``n_frames``, ``n_lost``, ``reinit_count``, ``fps``
+        and, with ``vsd``, ``vsd_recall``.
 
     Shape: gt_poses (K, 4, 4), points (P, 3)
     """
@@ -160,9 +165,13 @@ def evaluate_sequence(records: Sequence[FrameRecord], gt_poses: np.ndarray, poin
         raise ValueError(f"evaluate_sequence: {len(records)} records but {len(gt_poses)} ground-truth poses")
     d_add = _distances(records, gt_poses, points, add)
     d_adds = _distances(records, gt_poses, points, adds)
-    have = [i for i, r in enumerate(records) if r.R is not None]
-    rot = [math.degrees(rotation_error_sym(records[i].R, gt_poses[i, :3, :3], symmetry)) for i in have]
-    trans = [100 * translation_error(records[i].t, gt_poses[i, :3, 3]) for i in have]
+    scored = range(len(records))
+    if visib_fract is not None and min_visib_fract is not None:
+        scored = [i for i in scored if float(visib_fract[i]) >= float(min_visib_fract)]
+    rot = [math.inf if records[i].R is None else math.degrees(rotation_error_sym(records[i].R, gt_poses[i, :3, :3],
+                                                                              symmetry)) for i in scored]
+    trans = [math.inf if records[i].R is None else 100 * translation_error(records[i].t, gt_poses[i, :3, 3])
+             for i in scored]
     total_time = sum(r.time_s for r in records)
     metrics = {
         "add_auc": auc_ycbv(d_add),

@@ -9,8 +9,8 @@ for the symmetric ids, ADD otherwise, pooled likewise). T-LESS: VSD recall (erro
 A score row is ``{scene_id, im_id, obj_id, add, adds, rot_err_deg, vsd, visib_fract}`` (metres; degrees for the
 symmetry-aware rotation error, optional; ``inf`` / error 1 where no estimate scored the instance); the tables give
 the median rotation error per object beside the AUCs, an instance without an estimate counted as ``inf`` as the
-AUCs count it (so it reads ``inf`` when most instances have none; the per-sequence metrics of
-:func:`rbpf.evaluation.evaluate_sequence` take the median over the frames that have an estimate instead). Rows of a job that failed carry ``failed: True``: they count as failures (an
+AUCs count it (so it reads ``inf`` when most instances have none), as the per-sequence metrics of
+:func:`rbpf.evaluation.evaluate_sequence` count a visible frame without one. Rows of a job that failed carry ``failed: True``: they count as failures (an
 instance the method did not deliver) and the job is listed under the table, never dropped.
 
 Nothing here reads a config or a dataset.

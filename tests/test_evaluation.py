@@ -31,10 +31,32 @@ def test_evaluate_sequence_hand_values():
     assert m["add_acc_10"] == pytest.approx(0.25)  # only the exact frame is < 1.7 cm
     assert m["n_lost"] == 1 and m["reinit_count"] == 1 and m["n_frames"] == 4
     assert m["fps"] == pytest.approx(2.0)
-    assert m["trans_err_cm"] == pytest.approx(2.0)
+    # the frame without an estimate counts as inf: median of (0, 2, 20, inf) cm = 11 cm; rotations (0, 0, 0, inf)
+    assert m["trans_err_cm"] == pytest.approx(11.0) and m["rot_err_deg"] == pytest.approx(0.0)
     assert np.isinf(ev.add[3])
     with pytest.raises(ValueError, match="records but"):
         evaluate_sequence(records[:2], gt, CUBE, 0.1)
+
+
+def test_median_errors_score_the_visible_frames_and_count_a_missing_estimate_as_a_failure():
+    """A variant that reports nothing where the object is visible is not scored on its easy frames only; a
+    frame where the object is hidden is scored by neither (the detector stand-in's visibility rule)."""
+    gt = np.stack([_pose() for _ in range(5)])
+    R30 = euler_to_matrix(torch.tensor([[0.0, 0.0, math.radians(30.0)]], dtype=torch.float64))[0].numpy()
+    tracker = [FrameRecord(0, np.eye(3), np.array([0, 0, 1.0])),
+               FrameRecord(1, R30, np.array([0.01, 0, 1.0])),
+               FrameRecord(2, R30, np.array([0.01, 0, 1.0])),  # hidden: a prediction, not scored
+               FrameRecord(3, R30, np.array([0.01, 0, 1.0])),
+               FrameRecord(4, np.eye(3), np.array([0, 0, 1.0]))]
+    abstains = [FrameRecord(0, np.eye(3), np.array([0, 0, 1.0])), FrameRecord(1, None, None),
+                FrameRecord(2, None, None), FrameRecord(3, None, None), FrameRecord(4, np.eye(3), np.array([0, 0, 1.0]))]
+    visib = [1.0, 0.5, 0.0, 0.5, 1.0]
+    m = evaluate_sequence(tracker, gt, CUBE, 0.17, visib_fract=visib, min_visib_fract=0.1).metrics
+    assert m["rot_err_deg"] == pytest.approx(15.0) and m["trans_err_cm"] == pytest.approx(0.5)  # (0, 30, 30, 0)
+    m = evaluate_sequence(abstains, gt, CUBE, 0.17, visib_fract=visib, min_visib_fract=0.1).metrics
+    assert math.isinf(m["rot_err_deg"]) and math.isinf(m["trans_err_cm"])  # (0, inf, inf, 0)
+    m = evaluate_sequence(tracker, gt, CUBE, 0.17, visib_fract=visib).metrics  # no rule: every frame
+    assert m["rot_err_deg"] == pytest.approx(30.0) and m["trans_err_cm"] == pytest.approx(1.0)
 
 
 def test_frame_coverage_delta_at_the_truth_covers_and_baseline_centred_covers():

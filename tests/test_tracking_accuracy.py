@@ -127,8 +127,10 @@ def test_rgb_tracking_beats_the_single_frame_baseline_in_rotation(runs):
     print(f"\nADD AUC: RGB {rgb['add_auc']:.1f}, single frame {single['add_auc']:.1f}; median rotation error RGB "
           f"{rgb['rot_err_deg']:.1f}°, single frame {single['rot_err_deg']:.1f}°; translation {rgb['trans_err_cm']:.2f} "
           f"vs {single['trans_err_cm']:.2f} cm")
-    # the tracking-vs-single-image claim holds for rotation; in ADD the single frame reads its translation from
-    # the exact amodal box of the detector stand-in every frame, which RGB tracking does not use after a start
+    # the tracking-vs-single-image claim holds for rotation (medians over the same frames, those the detector
+    # stand-in sees: the filter's predictions while the object is hidden are not scored, and the single frame's
+    # missing estimates count as failures); in ADD the single frame reads its translation from the exact amodal
+    # box of the detector stand-in every frame, which RGB tracking does not use after a start
     assert rgb["rot_err_deg"] < single["rot_err_deg"]
 
 

@@ -338,7 +338,7 @@ def _evaluate(cfg, records, gt, visib, views, obj, renderer_fn, spec):
                                      float(cfg.evaluation.vsd_tau), intrinsics=K)[0])
         vsd = np.asarray(errors)
     return evaluate_sequence(records, gt, obj.points, obj.diameter, visib_fract=visib, vsd=vsd, spec=spec,
-                             symmetry=obj.symmetry)
+                             symmetry=obj.symmetry, min_visib_fract=float(cfg.boxes.min_visib_fract))
 
 
 def _plots(run_dir: Path, variant: str, evaluation, snapshot, codebook) -> None:
