@@ -27,6 +27,8 @@ __all__ = [
     "projected_boxes",
     "box_diagonal",
     "translation_from_box",
+    "box_from_translation",
+    "box_iou",
     "depth_range_from_box",
     "check_box",
 ]
@@ -231,6 +233,32 @@ def translation_from_box(box: Tensor, K: Tensor, ref_box: Tensor, z0: float, f0:
     offset = (ref_centre - c0) * k[..., None] * torch.stack((fx / f, fy / f), -1)
     z = z0 * (f / f0) / k
     return backproject(centre - offset, z, K)
+
+
+def box_from_translation(t: Tensor, K: Tensor, ref_box: Tensor, z0: float, f0: float, c0: float) -> Tensor:
+    """The tight 2D box an object at translation ``t`` has, given the box ``ref_box`` of the same view in the
+    reference camera (distance ``z0`` on the optical axis, focal ``f0``, principal point ``(c0, c0)``): the
+    inverse of :func:`translation_from_box`, scale ``k = z0 · (f / f0) / z`` about the projection of ``t``.
+
+    Shape: t (..., 3); K (3, 3); ref_box (..., 4) → (..., 4)
+    """
+    fx, fy = K[..., 0, 0], K[..., 1, 1]
+    f = 0.5 * (fx + fy)
+    k = (z0 * (f / f0) / t[..., 2])[..., None]
+    axis = torch.stack((fx / f, fy / f), -1)
+    uv = project(t, K)
+    return torch.cat((uv + (ref_box[..., :2] - c0) * k * axis, uv + (ref_box[..., 2:] - c0) * k * axis), -1)
+
+
+def box_iou(a, b) -> float:
+    """Intersection over union of two ``(x0, y0, x1, y1)`` boxes (0 when either is empty)."""
+    a = np.asarray(a.detach().cpu() if isinstance(a, Tensor) else a, dtype=np.float64)
+    b = np.asarray(b.detach().cpu() if isinstance(b, Tensor) else b, dtype=np.float64)
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    inter = max(w, 0.0) * max(h, 0.0)
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / union) if union > 0 else 0.0
 
 
 def depth_range_from_box(box: Tensor, K: Tensor, diagonal_range: tuple[float, float], z0: float, f0: float,

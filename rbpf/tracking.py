@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from rbpf.camera import box_iou
 from rbpf.evaluation import CoverageSpec, FrameRecord, frame_coverage
 from rbpf.filter.estimate import Estimate
 from rbpf.frame import Frame, ObjectAnnotation
@@ -150,16 +151,6 @@ class DetectionBoxes:
 
     def __call__(self, frame: Frame, annotation: ObjectAnnotation | None) -> np.ndarray | None:
         return self.boxes.get(int(frame.im_id))
-
-
-def box_iou(a, b) -> float:
-    """Intersection over union of two ``(x0, y0, x1, y1)`` boxes (0 when either is empty)."""
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    w = min(a[2], b[2]) - max(a[0], b[0])
-    h = min(a[3], b[3]) - max(a[1], b[1])
-    inter = max(w, 0.0) * max(h, 0.0)
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return float(inter / union) if union > 0 else 0.0
 
 
 def associate_boxes(candidates: Mapping[int, Sequence[tuple]], im_ids: Sequence[int], n_targets: int,

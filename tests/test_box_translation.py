@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from rbpf.camera import Intrinsics, projected_boxes, translation_from_box
+from rbpf.camera import Intrinsics, box_from_translation, projected_boxes, translation_from_box
 from rbpf.codebook import CanonicalView, Codebook, inplane_boxes, view_boxes
 from rbpf.filter import box_translation
 from rbpf.filter.sources import box_depth_range, matched_box_translation
@@ -34,6 +34,11 @@ def test_translation_from_box_inverts_the_reference_view_exactly():
     box = (ref - c0) * k + torch.tensor([320.0, 240.0, 320.0, 240.0], dtype=torch.float64)
     t = translation_from_box(box, Kt, ref, z0, f0, c0)
     torch.testing.assert_close(t, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+    # and back: the box the object at t has (the inverse), here and off the axis
+    torch.testing.assert_close(box_from_translation(t, Kt, ref, z0, f0, c0), box)
+    t_off = torch.tensor([0.12, -0.05, 0.8], dtype=torch.float64)
+    back = translation_from_box(box_from_translation(t_off, Kt, ref, z0, f0, c0), Kt, ref, z0, f0, c0)
+    torch.testing.assert_close(back, t_off)
 
 
 def _cases(obj, seed: int):

@@ -96,6 +96,28 @@ def test_lost_flag_and_reinitialisation():
     assert not f.step(frames[2]).diagnostics["initialized"]  # lost, no box → keeps tracking
 
 
+def test_box_check_flags_an_estimate_whose_box_disagrees_with_the_detector():
+    """``box_check_iou``: a detector box far from the box the estimate projects to flags the frame lost and the
+    next box re-starts the filter; the estimate's own projected box agrees (IoU 1) and flags nothing."""
+    from rbpf.camera import box_from_translation
+
+    ae, cb = _parts()
+    boxes = torch.tensor([[7.5, 9.5, 23.5, 21.5]]).expand(cb.grid.size, 4).contiguous()  # every view's box
+    cb = Codebook(cb.codes, cb.grid, cb.view, "test", {}, boxes)
+    frames = _frames(4)
+    f = PoseRBPF(FilterConfig(num_particles=8, init_hypotheses=8, lost_threshold=-1.0, box_check_iou=0.5), ae, cb)
+    f.step(frames[0], BOX)
+    est = f.step(frames[1])  # no box: nothing to check
+    assert not est.lost and "box_iou" not in est.diagnostics
+    own = box_from_translation(est.t.float(), K.tensor(), boxes[0], cb.view.z0, cb.view.focal, (cb.view.size - 1) / 2)
+    assert f.box_agreement(est, frames[1], own.tolist()) == pytest.approx(1.0, abs=1e-5)
+    est = f.step(frames[2], [0.0, 0.0, 20.0, 20.0])  # a detection elsewhere in the image
+    assert est.lost and est.diagnostics["lost"] and est.diagnostics["box_iou"] < 0.5
+    assert f.step(frames[3], BOX).diagnostics["initialized"]
+    with pytest.raises(ValueError, match="box_check_iou"):
+        FilterConfig(box_check_iou=1.5)
+
+
 def test_plusplus_and_resampling_every_frame_off():
     frames = _frames()
     src = NoisyGroundTruthSource(1, rotation_noise_deg=5.0, translation_noise=0.0, seed=0)

@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass, fields
 import torch
 from torch import Tensor
 
-from rbpf.camera import backproject, box_centre_and_size, check_box, roi_boxes
+from rbpf.camera import backproject, box_centre_and_size, box_from_translation, box_iou, check_box, roi_boxes
 from rbpf.codebook import encode_images
 from rbpf.frame import Frame
 from rbpf.filter.estimate import Estimate, mean_translation, rotation_estimate, rotation_summary, summary_entropy
@@ -38,6 +38,7 @@ from rbpf.filter.sources import box_depth_range, matched_box_translation
 from rbpf.filter.state import ParticleState
 from rbpf.filter.variants import observation_models
 from rbpf.precision import compute_dtype
+from rbpf.rotations import egocentric_to_allocentric
 
 
 __all__ = ["FilterConfig", "PoseRBPF", "VARIANTS", "resolve_lost_threshold", "FALLBACK_LOST_THRESHOLD"]
@@ -61,7 +62,10 @@ class FilterConfig:
     ``encoder_batch``: the most RoIs cropped and encoded at once, ``match_dtype``); resampling
     (``resample_method``, ``resample_every_frame``, ``ess_threshold`` · N); estimate and failure
     (``neighbourhood_deg``, ``lost_threshold`` on the max similarity, None → the object-specific threshold
-    calibrated at training time and stored with the codebook); initialisation (``init_hypotheses``;
+    calibrated at training time and stored with the codebook; ``box_check_iou``: in a frame with a detector box,
+    the estimate is also flagged lost when the box its pose projects to, from the matched view's box, overlaps
+    the detector's by less than this IoU, None → no check; not for the variants that read a box every frame);
+    initialisation (``init_hypotheses``;
     ``init_depth``: ``'box'`` → depths over the range the box allows for any rotation of the object (from the
     codebook's view boxes; for ``rgbd`` intersected with the measured depth in the box), ``'range'`` →
     ``init_z_range`` m; ``init_depth_margin``; ``init_centre_jitter`` std as a share of the box size); RGB-D (``depth_size`` px,
@@ -89,6 +93,7 @@ class FilterConfig:
     ess_threshold: float = 0.5
     neighbourhood_deg: float = 30.0
     lost_threshold: float | None = None
+    box_check_iou: float | None = None
     init_hypotheses: int = 100
     init_depth: str = "box"
     init_depth_margin: float = 0.05
@@ -122,6 +127,8 @@ class FilterConfig:
             (0 <= self.init_depth_margin < 1, "init_depth_margin must be in [0, 1)"),
             (self.lost_threshold is None or -1.0 <= self.lost_threshold <= 1.0,
              "lost_threshold must be null (the codebook's calibrated value) or a cosine in [-1, 1]"),
+            (self.box_check_iou is None or 0.0 < self.box_check_iou < 1.0,
+             "box_check_iou must be null (no check) or an IoU in (0, 1)"),
             (self.similarity_sigma > 0 and self.depth_sigma > 0, "similarity_sigma and depth_sigma must be > 0"),
             (self.rotation_sigma_deg >= 0, "rotation_sigma_deg must be >= 0"),
             (self.blur_truncate > 0, "blur_truncate must be > 0 (the blur's radius in σ)"),
@@ -544,7 +551,28 @@ class PoseRBPF:
         self.predict()
         self.update(frame, box if any(m.wants_box for m in self.models) else None)
         self.resample()
-        return self.estimate()
+        est = self.estimate()
+        if (box is not None and self.config.box_check_iou is not None and not est.lost
+                and not any(m.box_every_frame for m in self.models)):
+            iou = self.box_agreement(est, frame, box)
+            est.diagnostics["box_iou"] = iou
+            if iou < self.config.box_check_iou:  # the filter tracks something else: re-start from the next box
+                self.lost = est.lost = est.diagnostics["lost"] = True
+        return est
+
+    def box_agreement(self, est: Estimate, frame: Frame, box) -> float:
+        """IoU of a detector ``box`` with the box ``est`` projects to: the codebook view box of the estimate's
+        allocentric bin at its translation (:func:`rbpf.camera.box_from_translation`); 1.0 for a codebook
+        without view boxes (nothing to compare)."""
+        if self.codebook.boxes is None:
+            return 1.0
+        K = frame.intrinsics.tensor(torch.float32, self.device)
+        t = est.t.to(device=self.device, dtype=torch.float32)
+        R_allo = egocentric_to_allocentric(est.R.to(device=self.device, dtype=torch.float32)[None], t[None])
+        ref = self.codebook.boxes.to(self.device)[self.grid.nearest(R_allo)[0][0]]
+        view = self.view
+        return box_iou(box_from_translation(t, K, ref, view.z0, view.focal, (view.size - 1) / 2),
+                       self._box(box, frame))
 
     #: :class:`rbpf.tracking.Tracker`: an ``initialized`` estimate (re-)starts the filter's state.
     temporal = True
