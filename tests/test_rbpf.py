@@ -116,6 +116,8 @@ def test_box_check_flags_an_estimate_whose_box_disagrees_with_the_detector():
     assert f.step(frames[3], BOX).diagnostics["initialized"]
     with pytest.raises(ValueError, match="box_check_iou"):
         FilterConfig(box_check_iou=1.5)
+    with pytest.warns(UserWarning, match="no view boxes"):  # an old codebook: said, not silently unchecked
+        PoseRBPF(FilterConfig(num_particles=2, lost_threshold=-1.0, box_check_iou=0.5), *_parts())
 
 
 def test_plusplus_and_resampling_every_frame_off():

@@ -233,6 +233,11 @@ class PoseRBPF:
         self.depth_renderer, self.pose_source = depth_renderer, pose_source
         self.grid, self.view = codebook.grid, codebook.view
         self.lost_threshold = resolve_lost_threshold(config.lost_threshold, codebook)
+        if config.box_check_iou is not None and codebook.boxes is None:
+            import warnings
+
+            warnings.warn(f"codebook of {codebook.meta.get('object', '?')} has no view boxes (built before they were "
+                          "stored; rebuild it): filter.box_check_iou checks nothing", stacklevel=2)
         self.generator = torch.Generator().manual_seed(int(config.seed))
         self.blur = rotation_blur_operators(self.grid, config.rotation_sigma_deg, config.blur_truncate,
                                             device=self.device)
