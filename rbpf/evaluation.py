@@ -183,6 +183,9 @@ def evaluate_sequence(records: Sequence[FrameRecord], gt_poses: np.ndarray, poin
         "n_frames": len(records),
         "n_lost": int(sum(r.lost for r in records)),
         "reinit_count": int(sum(r.reinit for r in records)),
+        # with a visibility rule: the share of the scored (visible) frames flagged lost, None when there are none
+        "lost_visible_share": (float(np.mean([records[i].lost for i in scored])) if len(scored) else None)
+        if visib_fract is not None and min_visib_fract is not None else None,
         "fps": len(records) / total_time if total_time > 0 else float("nan"),
     }
     if vsd is not None:

@@ -53,6 +53,7 @@ def test_median_errors_score_the_visible_frames_and_count_a_missing_estimate_as_
     visib = [1.0, 0.5, 0.0, 0.5, 1.0]
     m = evaluate_sequence(tracker, gt, CUBE, 0.17, visib_fract=visib, min_visib_fract=0.1).metrics
     assert m["rot_err_deg"] == pytest.approx(15.0) and m["trans_err_cm"] == pytest.approx(0.5)  # (0, 30, 30, 0)
+    assert m["lost_visible_share"] == 0.0
     m = evaluate_sequence(abstains, gt, CUBE, 0.17, visib_fract=visib, min_visib_fract=0.1).metrics
     assert math.isinf(m["rot_err_deg"]) and math.isinf(m["trans_err_cm"])  # (0, inf, inf, 0)
     m = evaluate_sequence(tracker, gt, CUBE, 0.17, visib_fract=visib).metrics  # no rule: every frame

@@ -276,9 +276,7 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
         if records:  # metrics only where ground truth exists
             evaluation = _evaluate(cfg, records, np.stack(evaluation_cb.gt), evaluation_cb.visib,
                                    evaluation_cb.views, obj, renderer_fn, spec)
-            metrics = dict(evaluation.metrics)
-            boxed = [r for r, v in zip(records, evaluation_cb.visib) if v >= float(cfg.boxes.min_visib_fract)]
-            metrics["lost_visible_share"] = float(np.mean([r.lost for r in boxed])) if boxed else None
+            metrics = dict(evaluation.metrics)  # lost_visible_share: over the frames the median errors score
         else:
             log.info("no ground truth of object %d in the %d tracked frames: poses and diagnostics only", obj_id,
                      len(results))
