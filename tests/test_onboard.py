@@ -2,6 +2,7 @@
 lookup, rgb + rgbd check tracking, one report; and the origin check on a shifted mesh."""
 
 import json
+import shlex
 
 import numpy as np
 import pytest
@@ -22,7 +23,16 @@ def test_onboard_the_builtin_object_end_to_end(tmp_path):
     assert all(np.isfinite(m["add_auc"]) for m in summary["tracking"].values())
     report = (out / "report.md").read_text()
     assert "## Track a real video of it" in report and report.rstrip().endswith("(see the README).")
-    assert "data=video" in report and "object=onboard_check" in report
+    assert "data=video" in report
+    # the printed command resolves the object though its config lies outside conf/object (the report names
+    # the mesh settings instead of a config name Hydra cannot find), and points at the trained models
+    from conftest import compose
+
+    command = next(line for line in report.splitlines() if line.startswith("python -m trainers.track "))
+    placeholders = ("data=", "data.path=", "data.intrinsics=", "boxes.first=")  # the user's clip and box
+    cfg = compose("track", [a for a in shlex.split(command)[3:] if not a.startswith(placeholders)])
+    assert cfg.object.name == "onboard_check" and cfg.object.path is None and cfg.object.recentre is False
+    assert cfg.paths.models == summary["models"] and cfg.boxes.source == "first"
     for png in ("contact_sheet.png", "error_over_frames.png"):
         assert (out / png).stat().st_size > 5000
     spec = (tmp_path / "objects" / "onboard_check.yaml").read_text()

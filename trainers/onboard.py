@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -28,6 +29,7 @@ __all__ = ["main", "onboard", "object_spec"]
 log = logging.getLogger(__name__)
 
 _KEYS = {"mesh", "name", "scale", "recentre", "missing_texture", "symmetry", "preset", "frames", "overwrite"}
+OBJECT_DIR = Path(__file__).resolve().parents[1] / "conf" / "object"  # the config group Hydra reads objects from
 
 
 def object_spec(args: dict) -> tuple[dict, list[str]]:
@@ -154,6 +156,9 @@ def onboard(args: dict, overrides: list[str], out_root: Path, object_dir: Path) 
     value = lambda v: "null" if v is None else str(v).lower() if isinstance(v, bool) else v
     obj_overrides = [f"object.{k}={value(v)}" for k, v in spec.items() if k != "uniform_color"]
     common = ["object=default", f"preset={preset}"] + obj_overrides
+    # the report's tracking command: by name where Hydra finds the config, else the same overrides as here
+    by_name = conf_path.parent.resolve() == OBJECT_DIR
+    track_object = [f"object={name}"] if by_name else ["object=default"] + obj_overrides
     cfg = compose_config("train", common + overrides)
     obj = load_object(spec)
     sheet = contact_sheet(cfg, obj, out / "contact_sheet.png")
@@ -177,6 +182,7 @@ def onboard(args: dict, overrides: list[str], out_root: Path, object_dir: Path) 
     summary = {"object": name, "preset": preset, "object_config": str(conf_path), "notes": notes,
                "diameter_m": obj.diameter, "recentred": bool(spec["recentre"]), "train_s": round(train_s, 1),
                "models": str(cfg.paths.models),
+               "track_args": [*track_object, f"preset={preset}", f"paths.models={cfg.paths.models}"],
                "lookup": {k: lookup.get(k, {}).get("share_within") for k in ("clean", "augmented", "heldout")},
                "spread_p01": metrics.get("spread", {}).get("cosine_p01"), "tracking": tracked,
                "wall_s": round(time.perf_counter() - t_start, 1)}
@@ -207,8 +213,9 @@ def report(s: dict, sheet: Path, plot: Path) -> str:
         lines.append(f"| {variant} | {num(m['add_auc'])} | {num(m['adds_auc'])} | {num(m['rot_err_deg'])} | "
                      f"{num(m['trans_err_cm'])} | {num(m['fps'])} | {m['n_lost']} |")
     lines += ["", f"![error over frames]({plot.name})", "", "## Track a real video of it", "", "```bash",
-              f"python -m trainers.track object={s['object']} preset={s['preset']} data=video data.path=<clip.mp4> "
-              "data.intrinsics=<camera.yaml> boxes=first boxes.first=[x0,y0,x1,y1] output.save_overlay=true",
+              "python -m trainers.track " + " ".join(shlex.quote(a) for a in s["track_args"])
+              + " data=video data.path=<clip.mp4> data.intrinsics=<camera.yaml> boxes=first "
+              "'boxes.first=[x0,y0,x1,y1]' output.save_overlay=true",
               "```", "", "or from Python: `Tracker.load(\"" + s["models"] + "\", obj=\"" + s["object_config"]
               + "\")` (see the README)."]
     return "\n".join(lines) + "\n"
