@@ -23,16 +23,19 @@ PARTICLES = "filter.num_particles=100"
 # before the occlusion (2.0 → 3.9 cm, 0.27 d) within ten frames. The same recipe trained in float32 on an AVX2
 # CPU (no native bf16): RGB ADD AUC 73.9, 0.48 cm before the occlusion and 3.0 cm (0.20 d, 6.2×) after it — so
 # recovery is "within 2.5× the level before, or within 0.3 d" (a very accurate start must not fail it).
+# Trained in bf16 on AVX-512 without AMX (2026-12-20): RGB ADD AUC 72.1 (43 % of the visible frames within a
+# tenth of the diameter), rotation 4.8° against the single frame's 8.4°, RGB-D 82.9, single frame 69.8.
 RGB_ACC_FLOOR = 0.15
 RGB_AUC_FLOOR = 50.0
 RGBD_AUC_FLOOR = 70.0
 RECOVERY_RATIO = 2.5
 RECOVERY_DIAMETERS = 0.3
 RECOVERY_FRAMES = 10
-# The fixture encoder on 100 held-out views (measured: clean 98 %, held-out backgrounds 52 %, calibrated
-# threshold 0.65 with balanced error 0.135); floors with a margin of ~2.5 binomial std.
+# The fixture encoder on 100 held-out views, clean / held-out backgrounds: 98 / 52 % (AMX bf16, threshold 0.65,
+# balanced error 0.135), 99 / 42 % (AVX2 fp32, 2026-12-18), 99 / 42 % (AVX-512 bf16, threshold 0.58, balanced
+# error 0.125, 2026-12-20). Floors below the lowest by ~2 binomial std (0.03 and 0.05 at n = 100).
 CLEAN_LOOKUP_FLOOR = 0.90
-HELDOUT_LOOKUP_FLOOR = 0.40
+HELDOUT_LOOKUP_FLOOR = 0.32
 LOST_CALIBRATION_ERROR = 0.25
 
 def _run(track_overrides, root: Path, name: str, extra: list[str]) -> dict:
