@@ -67,8 +67,9 @@ class FilterConfig:
     the detector's by less than this IoU, None → no check; not for the variants that read a box every frame);
     initialisation (``init_hypotheses``;
     ``init_depth``: ``'box'`` → depths over the range the box allows for any rotation of the object (from the
-    codebook's view boxes; for ``rgbd`` intersected with the measured depth in the box), ``'range'`` →
-    ``init_z_range`` m; ``init_depth_margin``; ``init_centre_jitter`` std as a share of the box size); RGB-D (``depth_size`` px,
+    codebook's view boxes; for ``rgbd`` with depth, half of them around the depth measured in the box instead),
+    ``'range'`` → ``init_z_range`` m; ``init_depth_margin``; ``init_centre_jitter`` std as a share of the box
+    size); RGB-D (``depth_size`` px,
     ``depth_margin`` m, ``depth_tau`` m, ``depth_sigma``); PoseRBPF++ (``plusplus_fraction``,
     ``plusplus_translation_sigma`` m); boxes (``box_fill``: share of the codebook RoI side covered by the
     object's diameter, for ``gt_box`` translations); ``sync_timings`` (synchronise CUDA per stage).
