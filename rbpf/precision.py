@@ -3,7 +3,9 @@
 Elsewhere it is emulated, and slower than float32 by far. Measured on a 2-core AMD EPYC with AVX2 only
 (torch 2.13): the 128² encoder on 50 RoIs takes 7.6 s in bf16 autocast and 1.2 s in float32; a cpu-preset
 training step, 4.6 s against 0.17 s; the codebook matmul of 100 codes against 191,808, 1.8 s against 0.07 s.
-On an AMX machine the same bf16 encoder runs ~5× faster than float32. So every "use bfloat16" setting of rbpf
+On an AMX machine the same bf16 encoder runs ~5× faster than float32; on a 2-core AMD EPYC with AVX-512 BF16 and
+no AMX (2026-12-20) 2× (0.77 s against 1.55 s, 2 threads), and a cpu-preset network step (64², batch 64) 1.4×
+(0.097 s against 0.136 s). So every "use bfloat16" setting of rbpf
 means "use bfloat16 where the device computes it natively", and falls back to float32 elsewhere:
 :func:`compute_dtype` decides, in one place.
 """
