@@ -226,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("settings", nargs="*", help="mesh=… name=… scale=… recentre=… preset=… and KEY=VALUE "
                         "training overrides")
     parser.add_argument("--out", default="outputs/onboard")
-    parser.add_argument("--object-dir", default=str(Path(__file__).resolve().parents[1] / "conf" / "object"))
+    parser.add_argument("--object-dir", default=str(OBJECT_DIR))
     ns = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     args, overrides = {}, []
