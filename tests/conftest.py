@@ -16,7 +16,7 @@ CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 #: The test encoder: the `cpu` preset's recipe (pooled renders, procedural backgrounds, BatchNorm, the
 #: code-consistency loss, cosine schedule) for 900 of its 2,400 steps and on the 15° grid, evaluated on 100
 #: held-out views (which also calibrates its failure threshold): ~4 minutes on 2 idle cores with AMX bf16,
-#: ~10 minutes in bf16 on AVX-512 without AMX (545 s of fitting, 1.65 steps/s, 2026-12-20), ~12 minutes in
+#: ~10 minutes in bf16 on AVX-512 without AMX (631 s of fitting, 1.43 steps/s, clean clone, 2026-12-20), ~12 minutes in
 #: float32 on an AVX2-only CPU (698 s of training from a clean clone, 2026-12-18). ``RBPF_TEST_MODELS=<folder>``
 #: keeps it between sessions (a developer's shortcut: the folder is reused while its train key matches; CI
 #: trains it afresh).

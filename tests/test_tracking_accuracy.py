@@ -33,7 +33,8 @@ RECOVERY_DIAMETERS = 0.3
 RECOVERY_FRAMES = 10
 # The fixture encoder on 100 held-out views, clean / held-out backgrounds: 98 / 52 % (AMX bf16, threshold 0.65,
 # balanced error 0.135), 99 / 42 % (AVX2 fp32, 2026-12-18), 99 / 42 % (AVX-512 bf16, threshold 0.58, balanced
-# error 0.125, 2026-12-20). Floors below the lowest by ~2 binomial std (0.03 and 0.05 at n = 100).
+# error 0.125, 2026-12-20). Floors below the lowest: clean by 8 points, held-out by 10 (~2 binomial std at
+# n = 100, p = 0.42).
 CLEAN_LOOKUP_FLOOR = 0.90
 HELDOUT_LOOKUP_FLOOR = 0.32
 LOST_CALIBRATION_ERROR = 0.25

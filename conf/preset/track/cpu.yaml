@@ -6,8 +6,6 @@ filter:
   # The box check (rbpf.filter.FilterConfig.box_check_iou): where a detector box disagrees with the estimate's
   # projected box (IoU < 0.5) the estimate is lost and re-starts from the box. A small cpu encoder can match a
   # crop at a wrong scale above its calibrated threshold, so the filter may settle at a wrong depth unflagged.
-  # Measured (ADD / ADD-S AUC, README "Filter variants" and the per-object table): RGB 20 sequences, +2.1 to
-  # +53.1 on three, -1.9 on one, 16 the same; RGB-D 20, +2.7 to +16.5 on five, -0.2 on one, 14 the same;
-  # PoseRBPF++ 5, +2.1 and -14.5 on two, 3 the same.
+  # Measured with and without it: README, "Filter variants".
   # The paper has no such check: `filter.box_check_iou=null` turns it off.
   box_check_iou: 0.5
