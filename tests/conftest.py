@@ -1,6 +1,7 @@
 """Shared fixtures: a small auto-encoder of the default object trained from scratch (smoke network, more
 steps), its codebook, and a short synthetic sequence with one full-occlusion span — all in a session tmp dir,
-so the tracking tests are reproducible on a fresh clone (they never read outputs/)."""
+so the tracking tests are reproducible on a fresh clone (they never read outputs/). The encoder trains in a
+subprocess from the end of collection on, while the tests that do not need it run; those that do run last."""
 
 from __future__ import annotations
 
@@ -41,19 +42,72 @@ def compose(config_name: str, overrides: list[str], hydra_config: bool = False):
         return hydra_compose(config_name, overrides=overrides, return_hydra_config=hydra_config)
 
 
-@pytest.fixture(scope="session")
-def trained_models(tmp_path_factory) -> Path:
-    """Folder with ``encoder.pt`` + ``codebook.pt`` of the default object, trained here by trainers.train."""
-    from trainers.train import train
+class _FixtureTraining:
+    """The test encoder's training in a subprocess (``python -m trainers.train`` with :data:`TRAIN_OVERRIDES`),
+    started as soon as collection shows a test needs it: the tests that do not run meanwhile, on the cores the
+    training leaves (one compute thread and a render worker under bf16), and the ones that need it run last."""
 
+    def __init__(self, root: Path, cache: bool) -> None:
+        import subprocess
+        import sys
+
+        self.root = root
+        root.mkdir(parents=True, exist_ok=True)
+        overrides = [o for o in TRAIN_OVERRIDES if not (cache and o == "reuse=false")] + (["reuse=true"] if cache else [])
+        cmd = [sys.executable, "-m", "trainers.train", *overrides, f"paths.outputs={root}",
+               f"paths.models={root / 'models'}", f"paths.bench={root / 'bench'}", f"hydra.run.dir={root / 'run'}"]
+        self.log = root / "train.log"
+        with self.log.open("w") as out:
+            self.proc = subprocess.Popen(cmd, cwd=Path(CONF_DIR).parent, stdout=out, stderr=subprocess.STDOUT)
+
+    def wait(self) -> Path:
+        """The models folder once training has finished; a failed training raises with its log's tail."""
+        code = self.proc.wait()
+        models = self.root / "models"
+        if code or not ((models / "encoder.pt").is_file() and (models / "codebook.pt").is_file()):
+            tail = "\n".join(self.log.read_text(errors="replace").splitlines()[-30:])
+            raise RuntimeError(f"training the test encoder failed (exit code {code}); {self.log} ends:\n{tail}")
+        return models
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:  # a session ended early (-x, Ctrl-C): no orphan training
+            self.proc.terminate()
+            try:
+                self.proc.wait(30)
+            except Exception:
+                self.proc.kill()
+
+
+_TRAINING = pytest.StashKey[_FixtureTraining]()
+
+
+def pytest_collection_modifyitems(session, config, items) -> None:
+    """Start training the test encoder when a collected test needs it, and run those tests last."""
+    needs = [item for item in items if "trained_models" in getattr(item, "fixturenames", ())]
+    if not needs or config.option.collectonly:
+        return
+    ids = {id(item) for item in needs}
+    items[:] = [item for item in items if id(item) not in ids] + needs
     cache = os.environ.get("RBPF_TEST_MODELS")  # opt-in: a folder kept between sessions, reused by train key
-    root = Path(cache) if cache else tmp_path_factory.mktemp("models")
-    overrides = [o for o in TRAIN_OVERRIDES if not (cache and o == "reuse=false")] + (["reuse=true"] if cache else [])
-    cfg = compose("train", overrides + [f"paths.models={root / 'models'}", f"paths.bench={root / 'bench'}"])
-    train(cfg, root / "run")
-    models = root / "models"
-    assert (models / "encoder.pt").is_file() and (models / "codebook.pt").is_file()
-    return models
+    root = Path(cache) if cache else config._tmp_path_factory.mktemp("models")
+    config.stash[_TRAINING] = _FixtureTraining(root, bool(cache))
+
+
+def pytest_unconfigure(config) -> None:
+    training = config.stash.get(_TRAINING, None)
+    if training is not None:
+        training.stop()
+
+
+@pytest.fixture(scope="session")
+def trained_models(request) -> Path:
+    """Folder with ``encoder.pt`` + ``codebook.pt`` of the default object, trained by trainers.train (in the
+    background since collection, see :class:`_FixtureTraining`)."""
+    training = request.config.stash.get(_TRAINING, None)
+    if training is None:  # not started at collection (e.g. the fixture requested dynamically)
+        training = request.config.stash[_TRAINING] = _FixtureTraining(
+            request.config._tmp_path_factory.mktemp("models"), False)
+    return training.wait()
 
 
 @pytest.fixture(scope="session")
