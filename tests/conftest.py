@@ -1,11 +1,13 @@
-"""Shared fixtures: a small auto-encoder of the default object trained from scratch (smoke network, more
-steps), its codebook, and a short synthetic sequence with one full-occlusion span — all in a session tmp dir,
+"""Shared fixtures: a small auto-encoder of the default object trained from scratch (the ``cpu`` recipe for
+900 steps), its codebook, and a short synthetic sequence with one full-occlusion span — all in a session tmp dir,
 so the tracking tests are reproducible on a fresh clone (they never read outputs/). The encoder trains in a
 subprocess from the end of collection on, while the tests that do not need it run; those that do run last."""
 
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -18,9 +20,9 @@ CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 #: code-consistency loss, cosine schedule) for 900 of its 2,400 steps and on the 15° grid, evaluated on 100
 #: held-out views (which also calibrates its failure threshold): ~4 minutes on 2 idle cores with AMX bf16,
 #: ~10 minutes in bf16 on AVX-512 without AMX (631 s of fitting, 1.43 steps/s, clean clone, 2026-12-20), ~12 minutes in
-#: float32 on an AVX2-only CPU (698 s of training from a clean clone, 2026-12-18); trained beside the other tests
-#: (:class:`_FixtureTraining`), ~13 minutes of the suite's 14 on the AVX-512 machine (clean clone, 2026-12-21). ``RBPF_TEST_MODELS=<folder>``
-#: keeps it between sessions (a developer's shortcut: the folder is reused while its train key matches; CI
+#: float32 on an AVX2-only CPU (698 s of training from a clean clone, 2026-12-18); trained beside the other
+#: tests (:class:`_FixtureTraining`), ~13 minutes of the suite's 14 on the AVX-512 machine (clean clone,
+#: 2026-12-21). ``RBPF_TEST_MODELS=<folder>`` keeps it between sessions (a developer's shortcut: the folder is reused while its train key matches; CI
 #: trains it afresh).
 TRAIN_OVERRIDES = ["object=default", "preset=cpu", "trainer.max_steps=900", "trainer.val_check_interval=900",
                    "trainer.enable_progress_bar=false", "codebook.grid_step_deg=15", "codebook.eval_n=100",
@@ -45,13 +47,11 @@ def compose(config_name: str, overrides: list[str], hydra_config: bool = False):
 
 class _FixtureTraining:
     """The test encoder's training in a subprocess (``python -m trainers.train`` with :data:`TRAIN_OVERRIDES`),
-    started as soon as collection shows a test needs it: the tests that do not run meanwhile, on the cores the
-    training leaves (one compute thread and a render worker under bf16), and the ones that need it run last."""
+    started as soon as collection shows a test needs it: the tests that do not need it run meanwhile, on the
+    cores the training leaves (one compute thread and a render worker under bf16), and the ones that do run last.
+    ``cache``: ``root`` is the ``RBPF_TEST_MODELS`` folder, whose encoder is reused while its train key matches."""
 
     def __init__(self, root: Path, cache: bool) -> None:
-        import subprocess
-        import sys
-
         self.root = root
         root.mkdir(parents=True, exist_ok=True)
         overrides = [o for o in TRAIN_OVERRIDES if not (cache and o == "reuse=false")] + (["reuse=true"] if cache else [])
@@ -82,16 +82,24 @@ class _FixtureTraining:
 _TRAINING = pytest.StashKey[_FixtureTraining]()
 
 
+def _start_training(config) -> _FixtureTraining:
+    """Start the test encoder's training into the ``RBPF_TEST_MODELS`` cache when set (opt-in: a folder kept
+    between sessions, reused by train key), else into the session's tmp folder."""
+    cache = os.environ.get("RBPF_TEST_MODELS")
+    root = Path(cache) if cache else config._tmp_path_factory.mktemp("models")
+    training = config.stash[_TRAINING] = _FixtureTraining(root, bool(cache))
+    return training
+
+
+@pytest.hookimpl(trylast=True)  # after -k / -m have deselected: only the tests that will run count
 def pytest_collection_modifyitems(session, config, items) -> None:
-    """Start training the test encoder when a collected test needs it, and run those tests last."""
+    """Start training the test encoder when a selected test needs it, and run those tests last."""
     needs = [item for item in items if "trained_models" in getattr(item, "fixturenames", ())]
     if not needs or config.option.collectonly:
         return
     ids = {id(item) for item in needs}
     items[:] = [item for item in items if id(item) not in ids] + needs
-    cache = os.environ.get("RBPF_TEST_MODELS")  # opt-in: a folder kept between sessions, reused by train key
-    root = Path(cache) if cache else config._tmp_path_factory.mktemp("models")
-    config.stash[_TRAINING] = _FixtureTraining(root, bool(cache))
+    _start_training(config)
 
 
 def pytest_unconfigure(config) -> None:
@@ -106,8 +114,7 @@ def trained_models(request) -> Path:
     background since collection, see :class:`_FixtureTraining`)."""
     training = request.config.stash.get(_TRAINING, None)
     if training is None:  # not started at collection (e.g. the fixture requested dynamically)
-        training = request.config.stash[_TRAINING] = _FixtureTraining(
-            request.config._tmp_path_factory.mktemp("models"), False)
+        training = _start_training(request.config)
     return training.wait()
 
 
