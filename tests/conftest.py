@@ -19,11 +19,11 @@ CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 #: The test encoder: the `cpu` preset's recipe (pooled renders, procedural backgrounds, BatchNorm, the
 #: code-consistency loss, cosine schedule) for 900 of its 2,400 steps and on the 15° grid, evaluated on 100
 #: held-out views (which also calibrates its failure threshold): ~4 minutes on 2 idle cores with AMX bf16,
-#: ~10 minutes in bf16 on AVX-512 without AMX (631 s of fitting, 1.43 steps/s, clean clone, 2026-12-20), ~12 minutes in
-#: float32 on an AVX2-only CPU (698 s of training from a clean clone, 2026-12-18); trained beside the other
-#: tests (:class:`_FixtureTraining`), ~13 minutes of the suite's 14 on the AVX-512 machine (clean clone,
-#: 2026-12-21). ``RBPF_TEST_MODELS=<folder>`` keeps it between sessions (a developer's shortcut: the folder is reused while its train key matches; CI
-#: trains it afresh).
+#: ~10 minutes in bf16 on AVX-512 without AMX (631 s of fitting, 1.43 steps/s, clean clone, 2026-12-20),
+#: ~12 minutes in float32 on an AVX2-only CPU (698 s of training from a clean clone, 2026-12-18); trained beside
+#: the other tests (:class:`_FixtureTraining`), ~13–14.5 minutes of the suite's 14–17 on the AVX-512 machine
+#: (two clean clones, 2026-12-21). ``RBPF_TEST_MODELS=<folder>`` keeps it between sessions (a developer's
+#: shortcut: the folder is reused while its train key matches; CI trains it afresh).
 TRAIN_OVERRIDES = ["object=default", "preset=cpu", "trainer.max_steps=900", "trainer.val_check_interval=900",
                    "trainer.enable_progress_bar=false", "codebook.grid_step_deg=15", "codebook.eval_n=100",
                    "resume=false", "reuse=false"]
@@ -75,7 +75,7 @@ class _FixtureTraining:
             self.proc.terminate()
             try:
                 self.proc.wait(30)
-            except Exception:
+            except subprocess.TimeoutExpired:
                 self.proc.kill()
 
 
