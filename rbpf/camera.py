@@ -29,6 +29,7 @@ __all__ = [
     "translation_from_box",
     "box_from_translation",
     "box_iou",
+    "box_ious",
     "depth_range_from_box",
     "check_box",
 ]
@@ -259,6 +260,19 @@ def box_iou(a, b) -> float:
     inter = max(w, 0.0) * max(h, 0.0)
     union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
     return float(inter / union) if union > 0 else 0.0
+
+
+def box_ious(a: Tensor, b: Tensor) -> Tensor:
+    """:func:`box_iou` of many box pairs at once, broadcast (0 where both are empty).
+
+    Shape: a (..., 4), b (..., 4) ``(x0, y0, x1, y1)`` → (...)
+    """
+    w = (torch.minimum(a[..., 2], b[..., 2]) - torch.maximum(a[..., 0], b[..., 0])).clamp(min=0)
+    h = (torch.minimum(a[..., 3], b[..., 3]) - torch.maximum(a[..., 1], b[..., 1])).clamp(min=0)
+    inter = w * h
+    area = lambda x: (x[..., 2] - x[..., 0]).clamp(min=0) * (x[..., 3] - x[..., 1]).clamp(min=0)  # noqa: E731
+    union = area(a) + area(b) - inter
+    return torch.where(union > 0, inter / union.clamp(min=torch.finfo(union.dtype).tiny), torch.zeros_like(union))
 
 
 def depth_range_from_box(box: Tensor, K: Tensor, diagonal_range: tuple[float, float], z0: float, f0: float,

@@ -72,3 +72,17 @@ def test_bad_intrinsics_name_the_field():
         Intrinsics.from_matrix([[1, 0], [0, 1]], 10, 10)
     with pytest.raises(ValueError, match="x1 > x0"):
         K640.crop((10, 10, 5, 20), 32)
+
+
+def test_box_ious_hand_values_and_agree_with_box_iou():
+    from rbpf.camera import box_iou, box_ious
+
+    a = torch.tensor([[0.0, 0.0, 10.0, 10.0], [0.0, 0.0, 10.0, 10.0], [0.0, 0.0, 10.0, 10.0], [5.0, 5.0, 5.0, 5.0]])
+    b = torch.tensor([[0.0, 0.0, 10.0, 10.0], [5.0, 0.0, 15.0, 10.0], [20.0, 20.0, 30.0, 30.0], [5.0, 5.0, 5.0, 5.0]])
+    iou = box_ious(a, b)
+    assert iou.tolist() == pytest.approx([1.0, 50 / 150, 0.0, 0.0])  # same, half overlap, apart, both empty
+    g = torch.Generator().manual_seed(0)
+    lo = torch.rand(64, 2, generator=g) * 50
+    boxes = torch.cat((lo, lo + 1 + torch.rand(64, 2, generator=g) * 30), 1)
+    ref = torch.tensor([20.0, 15.0, 45.0, 50.0])
+    assert box_ious(boxes, ref.expand_as(boxes)).tolist() == pytest.approx([box_iou(x, ref) for x in boxes], abs=1e-6)

@@ -129,3 +129,12 @@ def test_fused_encoder_matches_the_autoencoder():
     assert not FusedEncoder.supports(torch.nn.Linear(3, 3), "cpu")
     with pytest.raises(ValueError, match="FusedEncoder expects images"):
         FusedEncoder(ae, torch.float32)(torch.rand(2, 3, 16, 16))
+
+
+def test_box_likelihood_hand_values():
+    from rbpf.filter.observation import box_likelihood
+
+    got = box_likelihood(torch.tensor([1.0, 0.9, 0.5]), 0.1)
+    assert got.tolist() == pytest.approx([1.0, math.exp(-0.5), math.exp(-12.5)], rel=1e-5)
+    with pytest.raises(ValueError, match="sigma"):
+        box_likelihood(torch.tensor([1.0]), 0.0)

@@ -120,6 +120,28 @@ def test_box_check_flags_an_estimate_whose_box_disagrees_with_the_detector():
         PoseRBPF(FilterConfig(num_particles=2, lost_threshold=-1.0, box_check_iou=0.5), *_parts())
 
 
+def test_init_box_sigma_starts_at_the_depth_whose_box_matches_the_start_box():
+    """``init_box_sigma``: hypotheses over a wide depth range are scored × the agreement of their projected box
+    with the start box, so the filter starts where the two boxes coincide: every view's box is a 16 px square
+    centred in the 32 px RoI at z0 = 0.4 m (focal 72), so the 60 px start box under focal 300 puts the object at
+    z = 0.4 · (300 / 72) / (60 / 16) = 0.4444 m."""
+    from rbpf.camera import box_from_translation, box_iou
+
+    ae, cb = _parts()
+    boxes = torch.tensor([[7.5, 7.5, 23.5, 23.5]]).expand(cb.grid.size, 4).contiguous()
+    cb = Codebook(cb.codes, cb.grid, cb.view, "test", {}, boxes)
+    z_true = 0.4 * (300.0 / 72.0) / (60.0 / 16.0)
+    for seed in range(3):
+        cfg = FilterConfig(num_particles=8, init_hypotheses=16, lost_threshold=-1.0, init_depth="range",
+                           init_z_range=(0.25, 1.0), init_box_sigma=0.02, seed=seed)
+        est = PoseRBPF(cfg, ae, cb).step(_frames(1)[0], BOX)
+        assert float(est.t[2]) == pytest.approx(z_true, rel=0.01)
+        own = box_from_translation(est.t.float(), K.tensor(), boxes[0], cb.view.z0, cb.view.focal, 15.5)
+        assert box_iou(own, BOX) > 0.97
+    with pytest.raises(ValueError, match="init_box_sigma"):
+        FilterConfig(init_box_sigma=0.0)
+
+
 def test_plusplus_and_resampling_every_frame_off():
     frames = _frames()
     src = NoisyGroundTruthSource(1, rotation_noise_deg=5.0, translation_noise=0.0, seed=0)

@@ -19,8 +19,8 @@ from rbpf.camera import Intrinsics
 from rbpf.precision import compute_dtype, native_bf16
 
 __all__ = ["roi_affine", "crop_rois", "image_tensor", "rotation_likelihood", "gaussian_likelihood_",
-           "translation_likelihood", "rotation_posterior", "depth_likelihood", "FusedEncoder", "MeshDepthRenderer",
-           "LIKELIHOOD_FLOOR_LOG"]
+           "translation_likelihood", "box_likelihood", "rotation_posterior", "depth_likelihood", "FusedEncoder",
+           "MeshDepthRenderer", "LIKELIHOOD_FLOOR_LOG"]
 
 #: the Gaussian exponent is clamped here so every likelihood stays a normal float (no underflow to 0,
 #: no slow denormal exp) and every particle keeps a positive weight: φ ≥ exp(−64).
@@ -122,6 +122,18 @@ def translation_likelihood(likelihood: Tensor) -> Tensor:
     Shape: likelihood (N, M) → (N,)
     """
     return likelihood.sum(dim=1)
+
+
+def box_likelihood(iou: Tensor, sigma: float) -> Tensor:
+    """``φ_box = exp(−(1 − IoU)² / 2σ²)``: how well the 2D box a hypothesis projects to (its matched view's box
+    at its translation) agrees with a detector box; not in the paper, whose initialisation scores hypotheses by
+    their codebook likelihood alone (see ``FilterConfig.init_box_sigma``).
+
+    Shape: iou (N,) → (N,)
+    """
+    if sigma <= 0:
+        raise ValueError(f"box likelihood sigma must be > 0, got {sigma}")
+    return torch.exp(-0.5 * ((1.0 - iou) / sigma) ** 2)
 
 
 def rotation_posterior(likelihood: Tensor, prior: Tensor, prior_index: Tensor, out: Tensor,

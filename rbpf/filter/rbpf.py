@@ -26,12 +26,13 @@ from dataclasses import asdict, dataclass, fields
 import torch
 from torch import Tensor
 
-from rbpf.camera import backproject, box_centre_and_size, box_from_translation, box_iou, check_box, roi_boxes
+from rbpf.camera import (backproject, box_centre_and_size, box_from_translation, box_iou, box_ious, check_box,
+                         roi_boxes)
 from rbpf.codebook import encode_images
 from rbpf.frame import Frame
 from rbpf.filter.estimate import Estimate, mean_translation, rotation_estimate, rotation_summary, summary_entropy
 from rbpf.filter.motion import constant_velocity_prior, rotation_blur_operators, rotation_prior_blur
-from rbpf.filter.observation import (FusedEncoder, crop_rois, gaussian_likelihood_, image_tensor,
+from rbpf.filter.observation import (FusedEncoder, box_likelihood, crop_rois, gaussian_likelihood_, image_tensor,
                                      rotation_likelihood, rotation_posterior, translation_likelihood)
 from rbpf.filter.resample import effective_sample_size, stratified_resample, systematic_resample
 from rbpf.filter.sources import box_depth_range, matched_box_translation
@@ -49,6 +50,8 @@ _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 #: float32 elements of the filter's workspace (16 MB): the bfloat16 matmul's slice of bins, the posterior's
 #: gathered priors, a slice of particles at a time
 _CHUNK_ELEMENTS = 1 << 22
+#: the most likely bins per initial hypothesis whose view boxes ``init_box_sigma`` weighs
+INIT_BOX_BINS = 64
 
 
 @dataclass
@@ -69,7 +72,8 @@ class FilterConfig:
     ``init_depth``: ``'box'`` → depths over the range the box allows for any rotation of the object (from the
     codebook's view boxes; for ``rgbd`` with depth, half of them around the depth measured in the box instead),
     ``'range'`` → ``init_z_range`` m; ``init_depth_margin``; ``init_centre_jitter`` std as a share of the box
-    size); RGB-D (``depth_size`` px,
+    size; ``init_box_sigma``: each hypothesis' score also × ``exp(−(1 − IoU)² / 2σ²)``, the IoU of the box it
+    projects to (its matched view's box) with the start box, None → the paper's codebook score alone); RGB-D (``depth_size`` px,
     ``depth_margin`` m, ``depth_tau`` m, ``depth_sigma``); PoseRBPF++ (``plusplus_fraction``,
     ``plusplus_translation_sigma`` m); boxes (``box_fill``: share of the codebook RoI side covered by the
     object's diameter, for ``gt_box`` translations); ``sync_timings`` (synchronise CUDA per stage).
@@ -100,6 +104,7 @@ class FilterConfig:
     init_depth_margin: float = 0.05
     init_z_range: tuple = (0.3, 1.5)
     init_centre_jitter: float = 0.05
+    init_box_sigma: float | None = None
     depth_size: int = 64
     depth_margin: float = 0.02
     depth_tau: float = 0.05
@@ -135,6 +140,8 @@ class FilterConfig:
             (self.blur_truncate > 0, "blur_truncate must be > 0 (the blur's radius in σ)"),
             (self.depth_margin > 0 and self.depth_tau > 0, "depth_margin and depth_tau must be > 0 (m)"),
             (self.init_centre_jitter >= 0, "init_centre_jitter must be >= 0"),
+            (self.init_box_sigma is None or self.init_box_sigma > 0,
+             "init_box_sigma must be null (codebook score alone) or > 0 (std of 1 - IoU)"),
             (0.0 <= self.plusplus_fraction <= 1.0, "plusplus_fraction must be in [0, 1]"),
             (0.0 <= self.ess_threshold <= 1.0, "ess_threshold must be in [0, 1]"),
             (self.init_hypotheses >= 1 and self.depth_size >= 1, "init_hypotheses and depth_size must be >= 1"),
@@ -374,6 +381,7 @@ class PoseRBPF:
         lik, _, _, top = rotation_likelihood(sims, cfg.similarity_sigma,  # keeps the raw sims for below
                                              out=self._distributions[:h] if fits else None)
         scores = self._times_models(translation_likelihood(lik).double(), frame, boxes, best_bins, K, t0, hypotheses)
+        scores = scores * self._box_agreement_likelihood(hypotheses, lik, box, K)
         best = int(scores.argmax())
         dist = self._distributions  # the state's buffer (it rotates with resampling)
         if self.codebook.boxes is None:  # no view boxes: the diameter rule is no better than the hypotheses
@@ -386,14 +394,37 @@ class PoseRBPF:
         codes_r, boxes_r, t0 = self._codes(image, refined[None], K, t0)
         both = torch.cat((sims[best:best + 1], self.codebook.similarity(codes_r)))
         lik2, _, bins2, top2 = rotation_likelihood(both, cfg.similarity_sigma)  # one φ centre for the pair
+        pair_t = torch.stack((hypotheses[best], refined))
         pair = self._times_models(translation_likelihood(lik2).double(), frame,
-                                  torch.cat((boxes[best:best + 1], boxes_r)), bins2, K, t0,
-                                  torch.stack((hypotheses[best], refined)))
+                                  torch.cat((boxes[best:best + 1], boxes_r)), bins2, K, t0, pair_t)
+        pair = pair * self._box_agreement_likelihood(pair_t, lik2, box, K)
         pick = int(pair.argmax())
         dist[0] = lik2[pick] / lik2[pick].sum()  # lik2 is a new tensor
         self._start((hypotheses[best], refined)[pick])
         self._tick("likelihood", t0)
         return self._started(torch.maximum(top, top2), z_min, z_max)
+
+    def _box_agreement_likelihood(self, t: Tensor, likelihood: Tensor, box: Tensor, K: Tensor) -> Tensor:
+        """``init_box_sigma``: how well each hypothesis agrees with the start ``box``, under its own rotation
+        likelihood: ``Σ_R P(R | Z, t) · φ_box(IoU(box_R(t), box)) / Σ_R P(R | Z, t)`` over its
+        :data:`INIT_BOX_BINS` most likely (allocentric) bins, ``box_R(t)`` the view box of ``R`` at ``t``
+        (:func:`~rbpf.filter.observation.box_likelihood`); ones without ``init_box_sigma`` or view boxes. The
+        codebook score alone hardly tells depths apart when a crop at a wrong scale matches another view almost
+        as well (a small encoder, a box-like object); the box does, and weighing every likely rotation's box
+        keeps one wrong best match (a thin object's end-on views) from deciding the depth.
+
+        Shape: t (H, 3), likelihood (H, M) → (H,) float64
+        """
+        sigma = self.config.init_box_sigma
+        if sigma is None or self.codebook.boxes is None:
+            return torch.ones(len(t), dtype=torch.float64, device=self.device)
+        view = self.view
+        weight, bins = likelihood.topk(min(INIT_BOX_BINS, likelihood.shape[1]), dim=1)
+        ref = self.codebook.boxes.to(self.device)[bins]
+        projected = box_from_translation(t[:, None, :], K, ref, view.z0, view.focal, (view.size - 1) / 2)
+        agree = box_likelihood(box_ious(projected, box.expand_as(projected)), sigma)
+        weight = weight.double()
+        return (weight * agree.double()).sum(dim=1) / weight.sum(dim=1)
 
     def _times_models(self, scores: Tensor, frame: Frame, boxes: Tensor, bins: Tensor, K: Tensor, t0: float,
                       hypotheses: Tensor) -> Tensor:

@@ -9,3 +9,9 @@ filter:
   # Measured with and without it: README, "Filter variants".
   # The paper has no such check: `filter.box_check_iou=null` turns it off.
   box_check_iou: 0.5
+  # The start-box agreement (rbpf.filter.FilterConfig.init_box_sigma): each (re-)initialisation hypothesis is also
+  # scored by how well the box it projects to (its likely views' boxes) overlaps the start box, φ = exp(−(1 −
+  # IoU)² / 2σ²). The small encoder's codebook score alone barely tells a crop at 0.7–0.85 of the true depth from
+  # one at the truth, so RGB started 10–25 cm off and stayed there. Measured with and without it: README,
+  # "Translation from a 2D box". The paper has no such factor: `filter.init_box_sigma=null` turns it off.
+  init_box_sigma: 0.1
