@@ -4,11 +4,11 @@ filter:
   num_particles: 100
   init_hypotheses: 100
   # The box check (rbpf.filter.FilterConfig.box_check_iou): where a detector box disagrees with the estimate's
-  # projected box (IoU < 0.5) the estimate is lost and re-starts from the box. A small cpu encoder can match a
-  # crop at a wrong scale above its calibrated threshold, so the filter may settle at a wrong depth unflagged.
-  # Measured with and without it: README, "Filter variants".
+  # projected box (IoU < 0.7; 0.5 until 2026-12-21) the estimate is lost and re-starts from the box. A small cpu
+  # encoder can match a crop at a wrong scale above its calibrated threshold, so the filter may settle at a wrong
+  # depth unflagged. Measured with and without it, and at 0.5 / 0.6 / 0.7: README, "Filter variants".
   # The paper has no such check: `filter.box_check_iou=null` turns it off.
-  box_check_iou: 0.5
+  box_check_iou: 0.7
   # The start-box agreement (rbpf.filter.FilterConfig.init_box_sigma): each (re-)initialisation hypothesis is also
   # scored by how well the box it projects to (its likely views' boxes) overlaps the start box, φ = exp(−(1 −
   # IoU)² / 2σ²). The small encoder's codebook score alone barely tells a crop at 0.7–0.85 of the true depth from
