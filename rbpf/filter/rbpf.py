@@ -73,8 +73,8 @@ class FilterConfig:
     codebook's view boxes; for ``rgbd`` with depth, half of them around the depth measured in the box instead),
     ``'range'`` → ``init_z_range`` m; ``init_depth_margin``; ``init_centre_jitter`` std as a share of the box
     size; ``init_box_sigma``: each hypothesis' score also × ``exp(−(1 − IoU)² / 2σ²)``, the IoU of the box it
-    projects to (its matched view's box) with the start box, None → the paper's codebook score alone); RGB-D (``depth_size`` px,
-    ``depth_margin`` m, ``depth_tau`` m, ``depth_sigma``); PoseRBPF++ (``plusplus_fraction``,
+    projects to with the start box, averaged over its likely views, None → the paper's codebook score alone);
+    RGB-D (``depth_size`` px, ``depth_margin`` m, ``depth_tau`` m, ``depth_sigma``); PoseRBPF++ (``plusplus_fraction``,
     ``plusplus_translation_sigma`` m); boxes (``box_fill``: share of the codebook RoI side covered by the
     object's diameter, for ``gt_box`` translations); ``sync_timings`` (synchronise CUDA per stage).
     """
@@ -349,9 +349,10 @@ class PoseRBPF:
     def initialize(self, frame: Frame, box) -> Estimate:
         """Initialise from a 2D box: back-project its (jittered) centre at depths uniform in inverse depth
         (i.e. in image scale) over the range the box allows (``init_depth``), score all hypotheses in one batch
-        (``P(Z | T) = Σ_R`` likelihood; × the depth likelihood for ``rgbd``, see :meth:`_init_depths`), then re-place the best one with
-        the box of its best codebook view (:func:`~rbpf.filter.sources.matched_box_translation`) and keep
-        whichever of the two scores higher; its translation and rotation likelihood start all particles.
+        (``P(Z | T) = Σ_R`` likelihood; × the depth likelihood for ``rgbd``, see :meth:`_init_depths`; × the
+        start-box agreement with ``init_box_sigma``, see :meth:`_box_agreement_likelihood`), then re-place the
+        best one with the box of its best codebook view (:func:`~rbpf.filter.sources.matched_box_translation`)
+        and keep whichever of the two scores higher; its translation and rotation likelihood start all particles.
         Returns the estimate of this frame.
 
         Shape: box (4,) ``(x0, y0, x1, y1)`` pixels
@@ -410,8 +411,8 @@ class PoseRBPF:
         :data:`INIT_BOX_BINS` most likely (allocentric) bins, ``box_R(t)`` the view box of ``R`` at ``t``
         (:func:`~rbpf.filter.observation.box_likelihood`); ones without ``init_box_sigma`` or view boxes. The
         codebook score alone hardly tells depths apart when a crop at a wrong scale matches another view almost
-        as well (a small encoder, a box-like object); the box does, and weighing every likely rotation's box
-        keeps one wrong best match (a thin object's end-on views) from deciding the depth.
+        as well (a small encoder, a box-like object); the box does. Every likely rotation's box is weighed, so
+        the depth does not rest on the best match alone.
 
         Shape: t (H, 3), likelihood (H, M) → (H,) float64
         """
