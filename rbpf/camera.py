@@ -252,14 +252,10 @@ def box_from_translation(t: Tensor, K: Tensor, ref_box: Tensor, z0: float, f0: f
 
 
 def box_iou(a, b) -> float:
-    """Intersection over union of two ``(x0, y0, x1, y1)`` boxes (0 when either is empty)."""
-    a = np.asarray(a.detach().cpu() if isinstance(a, Tensor) else a, dtype=np.float64)
-    b = np.asarray(b.detach().cpu() if isinstance(b, Tensor) else b, dtype=np.float64)
-    w = min(a[2], b[2]) - max(a[0], b[0])
-    h = min(a[3], b[3]) - max(a[1], b[1])
-    inter = max(w, 0.0) * max(h, 0.0)
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return float(inter / union) if union > 0 else 0.0
+    """Intersection over union of two ``(x0, y0, x1, y1)`` boxes (0 when either is empty); one pair of
+    :func:`box_ious`."""
+    a, b = (torch.as_tensor(x.detach().cpu() if isinstance(x, Tensor) else x, dtype=torch.float64) for x in (a, b))
+    return float(box_ious(a, b))
 
 
 def box_ious(a: Tensor, b: Tensor) -> Tensor:

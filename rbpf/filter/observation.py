@@ -125,8 +125,8 @@ def translation_likelihood(likelihood: Tensor) -> Tensor:
 
 
 def box_likelihood(iou: Tensor, sigma: float) -> Tensor:
-    """``φ_box = exp(−(1 − IoU)² / 2σ²)``: how well the 2D box a hypothesis projects to (its matched view's box
-    at its translation) agrees with a detector box; not in the paper, whose initialisation scores hypotheses by
+    """``φ_box = exp(−(1 − IoU)² / 2σ²)``: how well the 2D box a hypothesis projects to (a view's box at its
+    translation) agrees with a detector box; not in the paper, whose initialisation scores hypotheses by
     their codebook likelihood alone (see ``FilterConfig.init_box_sigma``).
 
     Shape: iou (N,) → (N,)

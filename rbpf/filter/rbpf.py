@@ -419,10 +419,8 @@ class PoseRBPF:
         sigma = self.config.init_box_sigma
         if sigma is None or self.codebook.boxes is None:
             return torch.ones(len(t), dtype=torch.float64, device=self.device)
-        view = self.view
         weight, bins = likelihood.topk(min(INIT_BOX_BINS, likelihood.shape[1]), dim=1)
-        ref = self.codebook.boxes.to(self.device)[bins]
-        projected = box_from_translation(t[:, None, :], K, ref, view.z0, view.focal, (view.size - 1) / 2)
+        projected = self._view_boxes(t[:, None, :], bins, K)
         agree = box_likelihood(box_ious(projected, box.expand_as(projected)), sigma)
         weight = weight.double()
         return (weight * agree.double()).sum(dim=1) / weight.sum(dim=1)
@@ -607,10 +605,17 @@ class PoseRBPF:
         K = frame.intrinsics.tensor(torch.float32, self.device)
         t = est.t.to(device=self.device, dtype=torch.float32)
         R_allo = egocentric_to_allocentric(est.R.to(device=self.device, dtype=torch.float32)[None], t[None])
-        ref = self.codebook.boxes.to(self.device)[self.grid.nearest(R_allo)[0][0]]
+        return box_iou(self._view_boxes(t, self.grid.nearest(R_allo)[0][0], K), self._box(box, frame))
+
+    def _view_boxes(self, t: Tensor, bins: Tensor, K: Tensor) -> Tensor:
+        """The tight boxes the codebook views ``bins`` (allocentric) project to at translations ``t``
+        (:func:`rbpf.camera.box_from_translation` of their stored view boxes).
+
+        Shape: t (..., 3) broadcast with bins (...) → (..., 4)
+        """
         view = self.view
-        return box_iou(box_from_translation(t, K, ref, view.z0, view.focal, (view.size - 1) / 2),
-                       self._box(box, frame))
+        return box_from_translation(t, K, self.codebook.boxes.to(self.device)[bins], view.z0, view.focal,
+                                    (view.size - 1) / 2)
 
     #: :class:`rbpf.tracking.Tracker`: an ``initialized`` estimate (re-)starts the filter's state.
     temporal = True
