@@ -39,7 +39,7 @@ __all__ = ["STAGES", "Tracker", "BoxSource", "StandInBoxes", "FirstFrameBox", "D
 
 #: Per-stage timings a tracker may report in ``Estimate.diagnostics["timings"]`` (seconds), in table order.
 STAGES = ("crop", "encode", "match", "likelihood", "blur", "motion", "resample", "estimate", "depth_render",
-          "depth_likelihood")
+          "depth_likelihood", "box_likelihood")
 
 
 @runtime_checkable

@@ -142,6 +142,49 @@ def test_init_box_sigma_starts_at_the_depth_whose_box_matches_the_start_box():
         FilterConfig(init_box_sigma=0.0)
 
 
+def test_box_sigma_multiplies_each_weight_by_its_box_agreement_in_frames_with_a_box():
+    """``box_sigma``: with a detector box, each particle's weight is × ``φ(IoU(box_R(t), box))`` under its
+    rotation posterior; every view's box is the same 16 px square here, so the factor is ``φ`` of the one box
+    the particle projects to, whatever its posterior. Particles spread along the box's ray at known depths:
+    the weights with the option equal those without × φ (renormalised), the largest at the depth whose box is
+    the detector's (0.4444 m, see above); without a box in the frame nothing changes."""
+    from rbpf.camera import box_from_translation, box_iou
+
+    ae, cb = _parts()
+    boxes = torch.tensor([[7.5, 7.5, 23.5, 23.5]]).expand(cb.grid.size, 4).contiguous()
+    cb = Codebook(cb.codes, cb.grid, cb.view, "test", {}, boxes)
+    frames = _frames(2)
+    z = torch.linspace(0.36, 0.56, 8)
+    centre = torch.tensor([80.0, 60.0])  # BOX's centre
+    t = torch.stack(((centre[0] - K.cx) / K.fx * z, (centre[1] - K.cy) / K.fy * z, z), dim=1)
+
+    def weights(box_sigma, box):
+        cfg = FilterConfig(num_particles=8, init_hypotheses=4, lost_threshold=-1.0, translation_sigma=(0, 0, 0),
+                           box_sigma=box_sigma)
+        f = PoseRBPF(cfg, ae, cb)
+        f.step(frames[0], BOX)
+        f.state.translations = t.clone()
+        f.state.mean = f.state.prev_mean = t.mean(0)  # no velocity: predict() keeps the translations
+        f.predict()
+        f.update(frames[1], box)
+        assert torch.allclose(f.state.translations, t)
+        return f.state.weights.double()
+
+    plain = weights(None, BOX)
+    iou = torch.stack([torch.as_tensor(box_iou(box_from_translation(ti, K.tensor(), boxes[0], cb.view.z0,
+                                                                     cb.view.focal, 15.5), BOX)) for ti in t])
+    phi = torch.exp(-0.5 * ((1 - iou.double()) / 0.05) ** 2)
+    expected = plain * phi / (plain * phi).sum()
+    got = weights(0.05, BOX)
+    assert torch.allclose(got, expected, rtol=1e-4, atol=1e-12)
+    assert abs(float(t[int(got.argmax()), 2]) - 0.4 * (300.0 / 72.0) / (60.0 / 16.0)) < 0.015
+    assert torch.allclose(weights(0.05, None), plain)  # no box in this frame: the codebook's weights alone
+    with pytest.raises(ValueError, match="box_sigma"):
+        FilterConfig(box_sigma=-1.0)
+    with pytest.warns(UserWarning, match="no view boxes.*filter.box_sigma do nothing"):  # an old codebook
+        PoseRBPF(FilterConfig(num_particles=2, lost_threshold=-1.0, box_sigma=0.1), *_parts())
+
+
 def test_plusplus_and_resampling_every_frame_off():
     frames = _frames()
     src = NoisyGroundTruthSource(1, rotation_noise_deg=5.0, translation_noise=0.0, seed=0)

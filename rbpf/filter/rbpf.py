@@ -50,8 +50,9 @@ _DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 #: float32 elements of the filter's workspace (16 MB): the bfloat16 matmul's slice of bins, the posterior's
 #: gathered priors, a slice of particles at a time
 _CHUNK_ELEMENTS = 1 << 22
-#: the most likely bins per initial hypothesis whose view boxes ``init_box_sigma`` weighs
-INIT_BOX_BINS = 64
+#: the most likely bins per initial hypothesis (``init_box_sigma``) or particle (``box_sigma``) whose view boxes
+#: the box agreement weighs
+BOX_BINS = 64
 
 
 @dataclass
@@ -74,6 +75,9 @@ class FilterConfig:
     ``'range'`` → ``init_z_range`` m; ``init_depth_margin``; ``init_centre_jitter`` std as a share of the box
     size; ``init_box_sigma``: each hypothesis' score also × ``exp(−(1 − IoU)² / 2σ²)``, the IoU of the box it
     projects to with the start box, averaged over its likely views, None → the paper's codebook score alone);
+    the box likelihood (``box_sigma``: in every frame with a detector box, each particle's weight also ×
+    that factor under its rotation posterior, None → none, as in the paper; not for the variants that read a
+    box every frame);
     RGB-D (``depth_size`` px, ``depth_margin`` m, ``depth_tau`` m, ``depth_sigma``); PoseRBPF++ (``plusplus_fraction``,
     ``plusplus_translation_sigma`` m); boxes (``box_fill``: share of the codebook RoI side covered by the
     object's diameter, for ``gt_box`` translations); ``sync_timings`` (synchronise CUDA per stage).
@@ -105,6 +109,7 @@ class FilterConfig:
     init_z_range: tuple = (0.3, 1.5)
     init_centre_jitter: float = 0.05
     init_box_sigma: float | None = None
+    box_sigma: float | None = None
     depth_size: int = 64
     depth_margin: float = 0.02
     depth_tau: float = 0.05
@@ -142,6 +147,8 @@ class FilterConfig:
             (self.init_centre_jitter >= 0, "init_centre_jitter must be >= 0"),
             (self.init_box_sigma is None or self.init_box_sigma > 0,
              "init_box_sigma must be null (codebook score alone) or > 0 (std of 1 - IoU)"),
+            (self.box_sigma is None or self.box_sigma > 0,
+             "box_sigma must be null (no box likelihood) or > 0 (std of 1 - IoU)"),
             (0.0 <= self.plusplus_fraction <= 1.0, "plusplus_fraction must be in [0, 1]"),
             (0.0 <= self.ess_threshold <= 1.0, "ess_threshold must be in [0, 1]"),
             (self.init_hypotheses >= 1 and self.depth_size >= 1, "init_hypotheses and depth_size must be >= 1"),
@@ -241,11 +248,12 @@ class PoseRBPF:
         self.depth_renderer, self.pose_source = depth_renderer, pose_source
         self.grid, self.view = codebook.grid, codebook.view
         self.lost_threshold = resolve_lost_threshold(config.lost_threshold, codebook)
-        if config.box_check_iou is not None and codebook.boxes is None:
+        unused = [k for k in ("box_check_iou", "init_box_sigma", "box_sigma") if getattr(config, k) is not None]
+        if unused and codebook.boxes is None:
             import warnings
 
             warnings.warn(f"codebook of {codebook.meta.get('object', '?')} has no view boxes (built before they were "
-                          "stored; rebuild it): filter.box_check_iou checks nothing", stacklevel=2)
+                          f"stored; rebuild it): filter.{', filter.'.join(unused)} do nothing", stacklevel=2)
         self.generator = torch.Generator().manual_seed(int(config.seed))
         self.blur = rotation_blur_operators(self.grid, config.rotation_sigma_deg, config.blur_truncate,
                                             device=self.device)
@@ -405,21 +413,25 @@ class PoseRBPF:
         self._tick("likelihood", t0)
         return self._started(torch.maximum(top, top2), z_min, z_max)
 
-    def _box_agreement_likelihood(self, t: Tensor, likelihood: Tensor, box: Tensor, K: Tensor) -> Tensor:
+    def _box_agreement_likelihood(self, t: Tensor, likelihood: Tensor, box: Tensor, K: Tensor,
+                                  sigma: float | None = None) -> Tensor:
         """``init_box_sigma``: how well each hypothesis agrees with the start ``box``, under its own rotation
         likelihood: ``Σ_R P(R | Z, t) · φ_box(IoU(box_R(t), box)) / Σ_R P(R | Z, t)`` over its
-        :data:`INIT_BOX_BINS` most likely (allocentric) bins, ``box_R(t)`` the view box of ``R`` at ``t``
+        :data:`BOX_BINS` most likely (allocentric) bins, ``box_R(t)`` the view box of ``R`` at ``t``
         (:func:`~rbpf.filter.observation.box_likelihood`); ones without ``init_box_sigma`` or view boxes. The
         codebook score alone hardly tells depths apart when a crop at a wrong scale matches another view almost
         as well (a small encoder, a box-like object); the box does. Every likely rotation's box is weighed, so
         the depth does not rest on the best match alone.
 
+        ``sigma``: the std of ``1 − IoU``, default ``init_box_sigma`` (the update's box likelihood passes
+        ``box_sigma`` and the particles' rotation posteriors).
+
         Shape: t (H, 3), likelihood (H, M) → (H,) float64
         """
-        sigma = self.config.init_box_sigma
+        sigma = self.config.init_box_sigma if sigma is None else sigma
         if sigma is None or self.codebook.boxes is None:
             return torch.ones(len(t), dtype=torch.float64, device=self.device)
-        weight, bins = likelihood.topk(min(INIT_BOX_BINS, likelihood.shape[1]), dim=1)
+        weight, bins = likelihood.topk(min(BOX_BINS, likelihood.shape[1]), dim=1)
         projected = self._view_boxes(t[:, None, :], bins, K)
         agree = box_likelihood(box_ious(projected, box.expand_as(projected)), sigma)
         weight = weight.double()
@@ -489,7 +501,7 @@ class PoseRBPF:
         t0 = time.perf_counter()
         K = frame.intrinsics.tensor(torch.float32, self.device)
         for m in self.models:  # gt_box: translations from the box; plusplus: particles around a pose
-            m.propose(self, frame, box, K)
+            m.propose(self, frame, box if m.wants_box else None, K)
         t0 = self._tick("motion", t0)
         image = image_tensor(frame.image, self.device)
         codes, boxes, t0 = self._codes(image, st.translations, K, t0)
@@ -511,6 +523,10 @@ class PoseRBPF:
             extra = m.likelihood(self, frame, boxes, best_bin, K, t0)
             if extra is not None:
                 log_w = log_w + torch.log(extra.double())
+        if box is not None and self._box_likelihood_on():  # × the box likelihood under each rotation posterior
+            log_w = log_w + torch.log(self._box_agreement_likelihood(st.translations, lik, self._box(box, frame), K,
+                                                                     cfg.box_sigma))
+            t0 = self._tick("box_likelihood", t0)
         if not cfg.resample_every_frame:
             log_w = log_w + torch.log(st.weights.double())
         st.weights = torch.softmax(log_w, 0).float()
@@ -585,7 +601,7 @@ class PoseRBPF:
         if box is None and any(m.box_every_frame for m in self.models):
             return None
         self.predict()
-        self.update(frame, box if any(m.wants_box for m in self.models) else None)
+        self.update(frame, box if any(m.wants_box for m in self.models) or self._box_likelihood_on() else None)
         self.resample()
         est = self.estimate()
         if (box is not None and self.config.box_check_iou is not None and not est.lost
@@ -595,6 +611,11 @@ class PoseRBPF:
             if iou < self.config.box_check_iou:  # the filter tracks something else: re-start from the next box
                 self.lost = est.lost = est.diagnostics["lost"] = True
         return est
+
+    def _box_likelihood_on(self) -> bool:
+        """``box_sigma`` applies: set, view boxes stored, and no variant that reads a box every frame."""
+        return (self.config.box_sigma is not None and self.codebook.boxes is not None
+                and not any(m.box_every_frame for m in self.models))
 
     def box_agreement(self, est: Estimate, frame: Frame, box) -> float:
         """IoU of a detector ``box`` with the box ``est`` projects to: the codebook view box of the estimate's
