@@ -247,6 +247,8 @@ class PoseRBPF:
             if config.fused_encoder and FusedEncoder.supports(self.encoder, self.device) else None
         self.depth_renderer, self.pose_source = depth_renderer, pose_source
         self.grid, self.view = codebook.grid, codebook.view
+        # the view boxes on the filter's device once (the box check and the box likelihood read them every frame)
+        self._box_table = None if codebook.boxes is None else codebook.boxes.to(self.device)
         self.lost_threshold = resolve_lost_threshold(config.lost_threshold, codebook)
         unused = [k for k in ("box_check_iou", "init_box_sigma", "box_sigma") if getattr(config, k) is not None]
         if unused and codebook.boxes is None:
@@ -415,16 +417,17 @@ class PoseRBPF:
 
     def _box_agreement_likelihood(self, t: Tensor, likelihood: Tensor, box: Tensor, K: Tensor,
                                   sigma: float | None = None) -> Tensor:
-        """``init_box_sigma``: how well each hypothesis agrees with the start ``box``, under its own rotation
-        likelihood: ``Σ_R P(R | Z, t) · φ_box(IoU(box_R(t), box)) / Σ_R P(R | Z, t)`` over its
+        """How well each translation ``t`` agrees with a detector ``box`` under its own rotation weights
+        ``P(R | ·)`` (a row of ``likelihood``): ``Σ_R P(R | ·) φ_box(IoU(box_R(t), box)) / Σ_R P(R | ·)`` over its
         :data:`BOX_BINS` most likely (allocentric) bins, ``box_R(t)`` the view box of ``R`` at ``t``
-        (:func:`~rbpf.filter.observation.box_likelihood`); ones without ``init_box_sigma`` or view boxes. The
-        codebook score alone hardly tells depths apart when a crop at a wrong scale matches another view almost
-        as well (a small encoder, a box-like object); the box does. Every likely rotation's box is weighed, so
-        the depth does not rest on the best match alone.
+        (:func:`~rbpf.filter.observation.box_likelihood`); ones without ``sigma`` or view boxes. The codebook
+        score alone hardly tells depths apart when a crop at a wrong scale matches another view almost as well
+        (a small encoder, a box-like object); the box does. Every likely rotation's box is weighed, so the depth
+        does not rest on the best match alone.
 
-        ``sigma``: the std of ``1 − IoU``, default ``init_box_sigma`` (the update's box likelihood passes
-        ``box_sigma`` and the particles' rotation posteriors).
+        Two callers: (re-)initialisation scores its hypotheses under their rotation likelihoods with
+        ``sigma = init_box_sigma`` (the default); :meth:`update` weighs the particles under their rotation
+        posteriors with ``box_sigma``, the box likelihood ``P(Z_box | t)``.
 
         Shape: t (H, 3), likelihood (H, M) → (H,) float64
         """
@@ -635,7 +638,7 @@ class PoseRBPF:
         Shape: t (..., 3) broadcast with bins (...) → (..., 4)
         """
         view = self.view
-        return box_from_translation(t, K, self.codebook.boxes.to(self.device)[bins], view.z0, view.focal,
+        return box_from_translation(t, K, self._box_table[bins], view.z0, view.focal,
                                     (view.size - 1) / 2)
 
     #: :class:`rbpf.tracking.Tracker`: an ``initialized`` estimate (re-)starts the filter's state.
