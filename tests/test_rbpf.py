@@ -179,6 +179,8 @@ def test_box_sigma_multiplies_each_weight_by_its_box_agreement_in_frames_with_a_
     assert torch.allclose(got, expected, rtol=1e-4, atol=1e-12)
     assert abs(float(t[int(got.argmax()), 2]) - 0.4 * (300.0 / 72.0) / (60.0 / 16.0)) < 0.015
     assert torch.allclose(weights(0.05, None), plain)  # no box in this frame: the codebook's weights alone
+    far = weights(0.01, [0.0, 0.0, 8.0, 8.0])  # a box no particle overlaps, a tiny σ: the floor, not 0 / 0
+    assert torch.isfinite(far).all() and torch.allclose(far, plain)
     with pytest.raises(ValueError, match="box_sigma"):
         FilterConfig(box_sigma=-1.0)
     with pytest.warns(UserWarning, match="no view boxes.*filter.box_sigma do nothing"):  # an old codebook

@@ -127,13 +127,15 @@ def translation_likelihood(likelihood: Tensor) -> Tensor:
 def box_likelihood(iou: Tensor, sigma: float) -> Tensor:
     """``φ_box = exp(−(1 − IoU)² / 2σ²)``: how well the 2D box a hypothesis projects to (a view's box at its
     translation) agrees with a detector box; not in the paper, whose initialisation scores hypotheses by
-    their codebook likelihood alone (see ``FilterConfig.init_box_sigma``).
+    their codebook likelihood alone (see ``FilterConfig.init_box_sigma`` and ``box_sigma``). Clamped at
+    ``exp(LIKELIHOOD_FLOOR_LOG)`` like the other likelihoods, so a detector box that no particle overlaps
+    leaves every weight positive (no 0 / 0) at any σ.
 
     Shape: iou (N,) → (N,)
     """
     if sigma <= 0:
         raise ValueError(f"box likelihood sigma must be > 0, got {sigma}")
-    return torch.exp(-0.5 * ((1.0 - iou) / sigma) ** 2)
+    return torch.exp((-0.5 * ((1.0 - iou) / sigma) ** 2).clamp_min(LIKELIHOOD_FLOOR_LOG))
 
 
 def rotation_posterior(likelihood: Tensor, prior: Tensor, prior_index: Tensor, out: Tensor,
