@@ -137,6 +137,6 @@ def test_box_likelihood_hand_values():
     got = box_likelihood(torch.tensor([1.0, 0.9, 0.5]), 0.1)
     assert got.tolist() == pytest.approx([1.0, math.exp(-0.5), math.exp(-12.5)], rel=1e-5)
     # no overlap at a small σ: exp(−0.5 · (1 / 0.02)²) = exp(−1250) would underflow to 0; the floor is exp(−64)
-    assert box_likelihood(torch.tensor([0.0]), 0.02).item() == pytest.approx(math.exp(-64.0), rel=1e-5)
+    assert box_likelihood(torch.tensor([0.0]), 0.02).item() == pytest.approx(math.exp(-64.0), rel=1e-5, abs=0.0)
     with pytest.raises(ValueError, match="sigma"):
         box_likelihood(torch.tensor([1.0]), 0.0)
