@@ -249,9 +249,15 @@ class PoseRBPF:
         self.grid, self.view = codebook.grid, codebook.view
         # the view boxes on the filter's device once (the box check and the box likelihood read them every frame)
         self._box_table = None if codebook.boxes is None else codebook.boxes.to(self.device)
+        # what the variant does with a frame's box, fixed by the config and the models: needs one every frame
+        # (gt_box); else weighs the particles by it (box_sigma); and whether update() receives it at all
+        self._box_every_frame = any(m.box_every_frame for m in self.models)
+        self._box_likelihood = (config.box_sigma is not None and self._box_table is not None
+                                and not self._box_every_frame)
+        self._update_gets_box = any(m.wants_box for m in self.models) or self._box_likelihood
         self.lost_threshold = resolve_lost_threshold(config.lost_threshold, codebook)
         unused = [k for k in ("box_check_iou", "init_box_sigma", "box_sigma") if getattr(config, k) is not None]
-        if unused and codebook.boxes is None:
+        if unused and self._box_table is None:
             import warnings
 
             warnings.warn(f"codebook of {codebook.meta.get('object', '?')} has no view boxes (built before they were "
@@ -395,7 +401,7 @@ class PoseRBPF:
         scores = scores * self._box_agreement_likelihood(hypotheses, lik, box, K)
         best = int(scores.argmax())
         dist = self._distributions  # the state's buffer (it rotates with resampling)
-        if self.codebook.boxes is None:  # no view boxes: the diameter rule is no better than the hypotheses
+        if self._box_table is None:  # no view boxes: the diameter rule is no better than the hypotheses
             dist[0] = lik[best] / lik[best].sum()  # (row ``best`` is read before row 0 is written)
             self._start(hypotheses[best])
             self._tick("likelihood", t0)
@@ -432,7 +438,7 @@ class PoseRBPF:
         Shape: t (H, 3), likelihood (H, M) → (H,) float64
         """
         sigma = self.config.init_box_sigma if sigma is None else sigma
-        if sigma is None or self.codebook.boxes is None:
+        if sigma is None or self._box_table is None:
             return torch.ones(len(t), dtype=torch.float64, device=self.device)
         weight, bins = likelihood.topk(min(BOX_BINS, likelihood.shape[1]), dim=1)
         projected = self._view_boxes(t[:, None, :], bins, K)
@@ -526,7 +532,7 @@ class PoseRBPF:
             extra = m.likelihood(self, frame, boxes, best_bin, K, t0)
             if extra is not None:
                 log_w = log_w + torch.log(extra.double())
-        if box is not None and self._box_likelihood_on():  # × the box likelihood under each rotation posterior
+        if box is not None and self._box_likelihood:  # × the box likelihood under each rotation posterior
             log_w = log_w + torch.log(self._box_agreement_likelihood(st.translations, lik, self._box(box, frame), K,
                                                                      cfg.box_sigma))
             t0 = self._tick("box_likelihood", t0)
@@ -601,30 +607,25 @@ class PoseRBPF:
         report: no box to start from, or ``gt_box`` without a box."""
         if self.state is None or (self.lost and box is not None):
             return None if box is None else self.initialize(frame, box)
-        if box is None and any(m.box_every_frame for m in self.models):
+        if box is None and self._box_every_frame:
             return None
         self.predict()
-        self.update(frame, box if any(m.wants_box for m in self.models) or self._box_likelihood_on() else None)
+        self.update(frame, box if self._update_gets_box else None)
         self.resample()
         est = self.estimate()
         if (box is not None and self.config.box_check_iou is not None and not est.lost
-                and not any(m.box_every_frame for m in self.models)):
+                and not self._box_every_frame):
             iou = self.box_agreement(est, frame, box)
             est.diagnostics["box_iou"] = iou
             if iou < self.config.box_check_iou:  # the filter tracks something else: re-start from the next box
                 self.lost = est.lost = est.diagnostics["lost"] = True
         return est
 
-    def _box_likelihood_on(self) -> bool:
-        """``box_sigma`` applies: set, view boxes stored, and no variant that reads a box every frame."""
-        return (self.config.box_sigma is not None and self.codebook.boxes is not None
-                and not any(m.box_every_frame for m in self.models))
-
     def box_agreement(self, est: Estimate, frame: Frame, box) -> float:
         """IoU of a detector ``box`` with the box ``est`` projects to: the codebook view box of the estimate's
         allocentric bin at its translation (:func:`rbpf.camera.box_from_translation`); 1.0 for a codebook
         without view boxes (nothing to compare)."""
-        if self.codebook.boxes is None:
+        if self._box_table is None:
             return 1.0
         K = frame.intrinsics.tensor(torch.float32, self.device)
         t = est.t.to(device=self.device, dtype=torch.float32)

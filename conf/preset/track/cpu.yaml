@@ -17,8 +17,8 @@ filter:
   init_box_sigma: 0.1
   # The box likelihood (rbpf.filter.FilterConfig.box_sigma): in every frame with a detector box, each particle's
   # weight is also × that same agreement φ under its rotation posterior, so the box the single frame reads its
-  # translation from is a measurement of the filter too. RGB's translation no longer drifts between box checks
-  # (mean RGB ADD(-S) AUC of the seven per-object encoders 59.6 → 65.8). Measured with and without it, at σ 0.1
-  # and 0.2, and with noisy boxes: README, "Translation from a 2D box". The paper has no such term:
-  # `filter.box_sigma=null` turns it off.
+  # translation from is a measurement of the filter too (mean RGB ADD(-S) AUC of the seven per-object encoders
+  # 59.6 → 65.8). It also holds the filter at a wrong rotation and depth whose box fits, which the box check then
+  # passes (the mustard bottle: 46.6 → 40.9). Measured with and without it, at σ 0.1 and 0.2, and with noisy
+  # boxes: README, "Translation from a 2D box". The paper has no such term: `filter.box_sigma=null` turns it off.
   box_sigma: 0.1
