@@ -1,5 +1,5 @@
 """Shared fixtures: a small auto-encoder of the default object trained from scratch (the ``cpu`` recipe for
-900 steps), its codebook, and a short synthetic sequence with one full-occlusion span — all in a session tmp dir,
+600 steps), its codebook, and a short synthetic sequence with one full-occlusion span — all in a session tmp dir,
 so the tracking tests are reproducible on a fresh clone (they never read outputs/). The encoder trains in a
 subprocess from the end of collection on, while the tests that do not need it run; those that do run last."""
 
@@ -17,14 +17,15 @@ import trainers  # noqa: F401  (registers the structured-config schemas conf/ bu
 CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 #: The test encoder: the `cpu` preset's recipe (pooled renders, procedural backgrounds, BatchNorm, the
-#: code-consistency loss, cosine schedule) for 900 of its 2,400 steps and on the 15° grid, evaluated on 100
-#: held-out views (which also calibrates its failure threshold): ~4 minutes on 2 idle cores with AMX bf16,
-#: ~10 minutes in bf16 on AVX-512 without AMX (631 s of fitting, 1.43 steps/s, clean clone, 2026-12-20),
-#: ~12 minutes in float32 on an AVX2-only CPU (698 s of training from a clean clone, 2026-12-18); trained beside
-#: the other tests (:class:`_FixtureTraining`), ~13–14.5 minutes of the suite's 14–17 on the AVX-512 machine
-#: (two clean clones, 2026-12-21). ``RBPF_TEST_MODELS=<folder>`` keeps it between sessions (a developer's
-#: shortcut: the folder is reused while its train key matches; CI trains it afresh).
-TRAIN_OVERRIDES = ["object=default", "preset=cpu", "trainer.max_steps=900", "trainer.val_check_interval=900",
+#: code-consistency loss, cosine schedule) for 600 of its 2,400 steps and on the 15° grid, evaluated on 100
+#: held-out views (which also calibrates its failure threshold). On the 2-core AVX-512 machine without AMX (bf16),
+#: 2026-12-21: 395 s of fitting (1.52 steps/s) and 487 s in all on idle cores. Trained beside the other tests
+#: (:class:`_FixtureTraining`), it is the suite's longest path: at 900 steps (until 2026-12-21) it ran 12 of a
+#: clean clone's 13-minute test run, with every other test done 2.75 minutes before it (lookup clean / held-out
+#: 99 / 42 %, RGB ADD AUC 73.3); at 600 steps 99 / 44 % and 70.5 (test_tracking_accuracy.py has the rest).
+#: ``RBPF_TEST_MODELS=<folder>`` keeps it between sessions (a developer's shortcut: the folder is reused while
+#: its train key matches; CI trains it afresh).
+TRAIN_OVERRIDES = ["object=default", "preset=cpu", "trainer.max_steps=600", "trainer.val_check_interval=600",
                    "trainer.enable_progress_bar=false", "codebook.grid_step_deg=15", "codebook.eval_n=100",
                    "resume=false", "reuse=false"]
 

@@ -16,7 +16,8 @@ def test_report_table_formats_hand_values():
 def test_demo_smoke_end_to_end(tmp_path):
     out = tmp_path / "demo"
     paths = f"paths.outputs={tmp_path}"
-    code = main(["--preset", "smoke", "--out", str(out), "--train", paths,
+    grid = "codebook.grid_step_deg=30"  # the smoke preset's 15° grid costs 30 s of renders here
+    code = main(["--preset", "smoke", "--out", str(out), "--train", paths, grid,
                  "--track", paths, "track.max_frames=6", "data.n_frames=6", "data.full_occlusion=[]",
                  "data.width=320", "data.height=240", "data.fx=286.2", "data.fy=286.8"])
     assert code == 0
@@ -30,7 +31,7 @@ def test_demo_smoke_end_to_end(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["variants"]) == {"single_frame", "rgb", "rgbd"}
     # a second run reuses the cached encoder (same provenance key) instead of training again
-    assert main(["--preset", "smoke", "--out", str(out), "--variants", "rgb", "--train", paths,
+    assert main(["--preset", "smoke", "--out", str(out), "--variants", "rgb", "--train", paths, grid,
                  "--track", paths, "track.max_frames=3", "data.n_frames=6", "data.full_occlusion=[]",
                  "data.width=320", "data.height=240", "data.fx=286.2", "data.fy=286.8"]) == 0
     assert "Reused the cached encoder" in (out / "report.md").read_text()

@@ -15,7 +15,7 @@ def test_reduced_gpu_check_runs_every_check_on_the_cpu(tmp_path):
         assert not (isinstance(report[name], dict) and "error" in report[name]), (name, report[name])
     assert {(r["variant"], r["particles"]) for r in report["filter"]} == {("rgb", 50), ("rgbd", 50)}
     assert all(r["fps"] > 0 and r["paper_fps"] for r in report["filter"])
-    assert report["codebook"]["views"] == 12 * 7 * 12 and report["codebook"]["build_s"] > 0
+    assert report["codebook"]["views"] == 8 * 5 * 8 and report["codebook"]["build_s"] > 0
     assert report["training"][0]["steps"] == 4 and report["training"][0]["samples_per_s"] > 0
     saved = json.loads((tmp_path / "gpu_check.json").read_text())
     assert saved["filter"] == report["filter"] and (tmp_path / "gpu_check.md").read_text().startswith("# GPU check")

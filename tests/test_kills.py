@@ -14,8 +14,8 @@ import pytest
 from trainers.compare import collect_runs
 
 REPO = Path(__file__).resolve().parents[1]
-TRAIN = ["preset=smoke", "codebook.build=false", "trainer.max_steps=60", "trainer.ckpt_every_n_steps=5",
-         "trainer.val_check_interval=20"]
+TRAIN = ["preset=smoke", "codebook.build=false", "trainer.max_steps=30", "trainer.ckpt_every_n_steps=5",
+         "trainer.val_check_interval=10"]
 
 
 def _train_cmd(out: Path) -> list[str]:
@@ -62,10 +62,10 @@ def test_killed_training_resumes_to_the_loss_of_an_uninterrupted_run(tmp_path, u
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     metrics = _metrics(tmp_path)
     assert metrics["resumed_from"].endswith("last.ckpt") and metrics["start_step"] >= 5
-    assert metrics["global_step"] == uninterrupted["global_step"] == 60
+    assert metrics["global_step"] == uninterrupted["global_step"] == 30
     assert metrics["heldout_loss_initial"] == uninterrupted["heldout_loss_initial"]
-    # measured: uninterrupted 0.409, SIGTERM at step 6 → 0.404, SIGKILL at step 5 → 0.398 (the resumed
-    # stream draws fresh samples, so not bit-identical); floor with a 10 % margin
+    # measured (30 steps): uninterrupted 0.420, SIGTERM at step 6 → 0.416, SIGKILL at step 5 → 0.414 (the
+    # resumed stream draws fresh samples, so not bit-identical); floor with a 10 % margin
     assert metrics["heldout_loss_final"] == pytest.approx(uninterrupted["heldout_loss_final"], rel=0.10)
     assert json.loads((run / "run.json").read_text())["status"] == "complete"
 

@@ -16,9 +16,12 @@ from datamodules.bop import read_estimates
 from trainers.track import track
 
 PARTICLES = "filter.num_particles=100"
-# Floors: the values measured on this machine with the fixture encoder (900 cpu-recipe steps), with margin.
-# Measured (seed 0): RGB ADD < 10 % of the diameter on 30 % of the visible frames, ADD AUC 64.1, median
-# rotation error 6.6°, translation 2.7 cm; RGB-D ADD AUC 86.5; single frame 68.4 (rotation 9.5°); lost at the
+# Floors: the values measured on this machine with the fixture encoder (cpu-recipe steps: 900 until 2026-12-21,
+# 600 since), with margin. The 600-step fixture (AVX-512 bf16, 2026-12-21, the box likelihood on): RGB ADD AUC
+# 70.5 (63 % of the visible frames within a tenth of the diameter), rotation 5.0° against the single frame's
+# 10.3°, translation 0.88 vs 1.60 cm, RGB-D 80.0, single frame 68.0. The 900-step one, measured (seed 0): RGB
+# ADD < 10 % of the diameter on 30 % of the visible frames, ADD AUC 64.1, median rotation error 6.6°, translation
+# 2.7 cm; RGB-D ADD AUC 86.5; single frame 68.4 (rotation 9.5°); lost at the
 # start of the full occlusion (frames 18-23) and re-initialised after it, median ADD back to 1.95× its level
 # before the occlusion (2.0 → 3.9 cm, 0.27 d) within ten frames. The same recipe trained in float32 on an AVX2
 # CPU (no native bf16): RGB ADD AUC 73.9, 0.48 cm before the occlusion and 3.0 cm (0.20 d, 6.2×) after it — so
@@ -33,8 +36,8 @@ RECOVERY_DIAMETERS = 0.3
 RECOVERY_FRAMES = 10
 # The fixture encoder on 100 held-out views, clean / held-out backgrounds: 98 / 52 % (AMX bf16, threshold 0.65,
 # balanced error 0.135), 99 / 42 % (AVX2 fp32, 2026-12-18), 99 / 42 % (AVX-512 bf16, threshold 0.58, balanced
-# error 0.125, 2026-12-20). Floors below the lowest: clean by 8 points, held-out by 10 (~2 binomial std at
-# n = 100, p = 0.42).
+# error 0.125, 2026-12-20); at 600 steps 99 / 44 % (threshold 0.52, balanced error 0.135, 2026-12-21). Floors
+# below the lowest: clean by 8 points, held-out by 10 (~2 binomial std at n = 100, p = 0.42).
 CLEAN_LOOKUP_FLOOR = 0.90
 HELDOUT_LOOKUP_FLOOR = 0.32
 LOST_CALIBRATION_ERROR = 0.25
@@ -85,8 +88,8 @@ def test_fixture_encoder_generalises_to_heldout_backgrounds(trained_models):
 def test_fixture_encoder_puts_the_object_at_its_true_depth(trained_models, sequence_cache):
     """trainers.generalisation.sequence_depth_profile on the test sequence: the RoI of the true translation scores
     best at the true depth (the banana's 600-step encoder peaked at 0.65–0.85 of it, and its RGB filter settled
-    there). Measured with three fixture encoders: median peak 1.0 in each, the mean best similarity at the true
-    depth above that at 0.75× and 1.3× by 0.30 / 0.34 / 0.24; floor 0.12."""
+    there). Measured with three 900-step fixture encoders: median peak 1.0 in each, the mean best similarity at the
+    true depth above that at 0.75× and 1.3× by 0.30 / 0.34 / 0.24; the 600-step one 1.0 and 0.30; floor 0.12."""
     from omegaconf import OmegaConf
 
     from datamodules.synthetic import synthetic_scene

@@ -10,7 +10,7 @@ On one CUDA GPU (≤ 8 minutes) it exercises every CUDA path of the framework an
 4. paper-preset training with online rendering, ``trainer=gpu`` then ``trainer=ddp`` (one device): step time,
    samples/s, peak GPU memory.
 
-Without CUDA it runs a reduced version of the same steps on the CPU (50 particles, a 30° codebook grid, a few
+Without CUDA it runs a reduced version of the same steps on the CPU (50 particles, a 45° codebook grid, a few
 ``smoke`` training steps) so the script itself stays tested (``tests/test_gpu_check.py``); its figures say
 ``reduced``.
 """
@@ -131,7 +131,7 @@ def run_checks(out: Path, reduced: bool) -> dict:
     plan = {
         "renderer": check_renderer,
         "filter": lambda: check_filter(device, [50] if reduced else [50, 100, 200, 400], 2 if reduced else 8),
-        "codebook": lambda: check_codebook(device, 30.0 if reduced else 5.0),
+        "codebook": lambda: check_codebook(device, 45.0 if reduced else 5.0),
         "training": lambda: [check_training(out, "smoke" if reduced else "paper", t, 4 if reduced else 30)
                              for t in (("cpu",) if reduced else ("gpu", "ddp"))],
     }
