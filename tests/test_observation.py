@@ -84,6 +84,22 @@ def test_depth_likelihood_hand_case():
     assert float(nothing[1]) == 0.0
 
 
+def test_free_space_violation_hand_case():
+    """Rendered pixels in front of the measured surface by more than τ over all rendered pixels: an occluder
+    (measured nearer) and a missing measurement (0) never count."""
+    from rbpf.filter.observation import free_space_violation
+
+    rendered = torch.tensor([[[1.00, 1.00], [1.00, 1.00]],     # 4 drawn
+                             [[0.50, 0.50], [0.50, 0.00]]])    # 3 drawn: a pose 0.5 m too near
+    observed = torch.tensor([[[1.01, 1.10], [0.40, 0.00]],    # on the surface, behind by 0.1 > τ, occluder, missing
+                             [[1.00, 1.00], [0.52, 1.00]]])    # the last one not drawn
+    share = free_space_violation(rendered, observed, tau=0.05)
+    assert share.tolist() == pytest.approx([1 / 4, 2 / 3])
+    assert float(free_space_violation(torch.zeros(1, 2, 2), torch.ones(1, 2, 2), 0.05)) == 0.0  # nothing drawn
+    with pytest.raises(ValueError, match="tau"):
+        free_space_violation(rendered, observed, 0.0)
+
+
 def test_gaussian_likelihood_in_place_hand_case():
     from rbpf.filter.observation import gaussian_likelihood_
     sigma = 0.1

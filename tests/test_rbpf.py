@@ -228,6 +228,52 @@ def test_rgbd_runs_with_the_mesh_renderer():
     renderer.close()
 
 
+def test_depth_check_flags_an_estimate_in_front_of_the_measured_surface_but_not_behind_an_occluder():
+    """``depth_check``: the particles' weighted share of rendered pixels in front of the measured depth by more
+    than τ. The default object (diameter ~0.1 m) at 0.3 m before a wall measured at 0.5 m: every rendered pixel is
+    in front of it (share 1), so in a frame with a detector box the estimate is lost with the check, and not
+    without it or without a box (the filter re-starts from a box). At 0.5 m behind an occluder measured at 0.2 m:
+    nothing is in front (share 0), so occlusion never trips it."""
+    from rbpf.objects import default_object
+    try:
+        from rbpf.render import Renderer
+        renderer = Renderer(16, 16)
+    except RuntimeError as exc:
+        pytest.skip(f"no offscreen OpenGL here: {exc}")
+    ae, cb = _parts()
+    centre = torch.tensor([80.0, 60.0])  # BOX's centre
+
+    def step(depth_check, z, wall, box=BOX):
+        cfg = FilterConfig(variant="rgbd", num_particles=6, init_hypotheses=6, depth_size=16, lost_threshold=-1.0,
+                           translation_sigma=(0, 0, 0), depth_check=depth_check)
+        f = PoseRBPF(cfg, ae, cb, depth_renderer=MeshDepthRenderer(renderer, default_object()))
+        first, frame = _frames(2, depth=True)
+        f.step(first, BOX)
+        t = torch.tensor([(centre[0] - K.cx) / K.fx * z, (centre[1] - K.cy) / K.fy * z, z]).expand(6, 3).clone()
+        f.state.translations = t
+        f.state.mean = f.state.prev_mean = t[0]  # no velocity: predict() keeps the translations
+        frame.depth = np.full_like(frame.depth, wall)
+        return f.step(frame, box)
+
+    try:
+        near = step(0.5, 0.3, 0.5)
+        # ~1: the few rendered pixels whose RoI reaches past the image edge have no measurement (measured 0.986)
+        assert near.diagnostics["depth_violation"] == pytest.approx(1.0, abs=0.05) and near.lost
+        assert not step(None, 0.3, 0.5).lost and "depth_violation" not in step(None, 0.3, 0.5).diagnostics
+        hidden = step(0.5, 0.3, 0.5, box=None)  # no box (the detector sees nothing): measured, not acted on
+        assert hidden.diagnostics["depth_violation"] == pytest.approx(1.0, abs=0.05) and not hidden.lost
+        occluded = step(0.5, 0.5, 0.2)
+        assert occluded.diagnostics["depth_violation"] == 0.0 and not occluded.lost
+        rgb = PoseRBPF(FilterConfig(num_particles=6, init_hypotheses=6, lost_threshold=-1.0, depth_check=0.5), ae, cb)
+        f0, f1 = _frames(2)
+        rgb.step(f0, BOX)
+        assert "depth_violation" not in rgb.step(f1, BOX).diagnostics  # nothing measures depth: no check
+    finally:
+        renderer.close()
+    with pytest.raises(ValueError, match="depth_check"):
+        FilterConfig(depth_check=1.0)
+
+
 def test_config_errors_are_clear():
     with pytest.raises(ValueError, match="unknown keys"):
         FilterConfig.from_dict({"num_particle": 3})

@@ -5,8 +5,8 @@ from rbpf.filter.estimate import Estimate, mean_translation, rotation_estimate, 
 from rbpf.filter.motion import (BlurOperators, constant_velocity_prior, gaussian_taps, rotation_blur_operators,
                                 rotation_prior_blur)
 from rbpf.filter.observation import (FusedEncoder, MeshDepthRenderer, crop_rois, depth_likelihood,
-                                     gaussian_likelihood_, image_tensor, roi_affine, rotation_likelihood,
-                                     rotation_posterior, translation_likelihood)
+                                     free_space_violation, gaussian_likelihood_, image_tensor, roi_affine,
+                                     rotation_likelihood, rotation_posterior, translation_likelihood)
 from rbpf.filter.rbpf import VARIANTS, FilterConfig, PoseRBPF
 from rbpf.filter.resample import effective_sample_size, stratified_resample, systematic_resample
 from rbpf.filter.sources import NoisyGroundTruthSource, PoseSource, SingleFrameSource, box_roi, box_translation
@@ -15,7 +15,8 @@ from rbpf.filter.state import ParticleState
 __all__ = [
     "Estimate", "mean_translation", "rotation_estimate", "rotation_summary", "summary_entropy",
     "BlurOperators", "constant_velocity_prior", "gaussian_taps", "rotation_blur_operators", "rotation_prior_blur",
-    "FusedEncoder", "MeshDepthRenderer", "crop_rois", "depth_likelihood", "gaussian_likelihood_", "image_tensor",
+    "FusedEncoder", "MeshDepthRenderer", "crop_rois", "depth_likelihood", "free_space_violation",
+    "gaussian_likelihood_", "image_tensor",
     "roi_affine", "rotation_likelihood",
     "rotation_posterior", "translation_likelihood",
     "VARIANTS", "FilterConfig", "PoseRBPF",

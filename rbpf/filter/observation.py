@@ -19,7 +19,8 @@ from rbpf.camera import Intrinsics
 from rbpf.precision import compute_dtype, native_bf16
 
 __all__ = ["roi_affine", "crop_rois", "image_tensor", "rotation_likelihood", "gaussian_likelihood_",
-           "translation_likelihood", "box_likelihood", "rotation_posterior", "depth_likelihood", "FusedEncoder",
+           "translation_likelihood", "box_likelihood", "rotation_posterior", "depth_likelihood",
+           "free_space_violation", "FusedEncoder",
            "MeshDepthRenderer", "LIKELIHOOD_FLOOR_LOG"]
 
 #: the Gaussian exponent is clamped here so every likelihood stays a normal float (no underflow to 0,
@@ -201,6 +202,24 @@ def depth_likelihood(rendered: Tensor, observed: Tensor, margin: float, tau: flo
     d = (score - score.max()) / sigma
     likelihood = torch.exp((-0.5 * d * d).clamp_min(LIKELIHOOD_FLOOR_LOG))
     return likelihood, score, visibility, discrepancy
+
+
+def free_space_violation(rendered: Tensor, observed: Tensor, tau: float) -> Tensor:
+    """RGB-D failure measure (not in the paper): the share of a particle's rendered pixels that lie in front of
+    the measured surface by more than ``tau``:
+    ``|{p : Ẑ(p) > 0, Z(p) > 0, Ẑ(p) < Z(p) − τ}| / |{p : Ẑ(p) > 0}|``.
+    The camera would see the object there, yet it sees something farther: the object is not where the particle
+    puts it. An occluder only ever makes ``Z`` nearer than ``Ẑ``, so occlusion does not raise it; a pose too near
+    (the wrong scale of a crop matched to a wrong view) raises it towards 1. A particle with nothing rendered
+    scores 0.
+
+    Shape: rendered (N, h, w), observed (N, h, w) metres → (N,)
+    """
+    if tau <= 0:
+        raise ValueError(f"free-space violation needs tau > 0, got {tau}")
+    drawn = rendered > 0
+    front = drawn & (observed > 0) & (rendered < observed - tau)
+    return front.flatten(1).sum(1).float() / drawn.flatten(1).sum(1).clamp_min(1).float()
 
 
 class FusedEncoder:

@@ -68,7 +68,10 @@ class FilterConfig:
     (``neighbourhood_deg``, ``lost_threshold`` on the max similarity, None → the object-specific threshold
     calibrated at training time and stored with the codebook; ``box_check_iou``: in a frame with a detector box,
     the estimate is also flagged lost when the box its pose projects to, from the matched view's box, overlaps
-    the detector's by less than this IoU, None → no check; not for the variants that read a box every frame);
+    the detector's by less than this IoU, None → no check; not for the variants that read a box every frame;
+    ``depth_check``: ``rgbd`` only, in a frame with a detector box the estimate is also flagged lost when the
+    particles' weighted share of rendered pixels in front of the measured depth by more than ``depth_tau``
+    exceeds this, None → no check);
     initialisation (``init_hypotheses``;
     ``init_depth``: ``'box'`` → depths over the range the box allows for any rotation of the object (from the
     codebook's view boxes; for ``rgbd`` with depth, half of them around the depth measured in the box instead),
@@ -103,6 +106,7 @@ class FilterConfig:
     neighbourhood_deg: float = 30.0
     lost_threshold: float | None = None
     box_check_iou: float | None = None
+    depth_check: float | None = None
     init_hypotheses: int = 100
     init_depth: str = "box"
     init_depth_margin: float = 0.05
@@ -140,6 +144,8 @@ class FilterConfig:
              "lost_threshold must be null (the codebook's calibrated value) or a cosine in [-1, 1]"),
             (self.box_check_iou is None or 0.0 < self.box_check_iou < 1.0,
              "box_check_iou must be null (no check) or an IoU in (0, 1)"),
+            (self.depth_check is None or 0.0 < self.depth_check < 1.0,
+             "depth_check must be null (no check) or a share of pixels in (0, 1)"),
             (self.similarity_sigma > 0 and self.depth_sigma > 0, "similarity_sigma and depth_sigma must be > 0"),
             (self.rotation_sigma_deg >= 0, "rotation_sigma_deg must be >= 0"),
             (self.blur_truncate > 0, "blur_truncate must be > 0 (the blur's radius in σ)"),
@@ -544,6 +550,11 @@ class PoseRBPF:
         self.lost = bool(top < self.lost_threshold)
         self._diag = {"ess": float(effective_sample_size(st.weights)), "max_similarity": float(top),
                       "initialized": False}
+        if cfg.depth_check is not None:  # rgbd: how far the measured depth says the object is not there
+            for m in self.models:
+                share = m.contradiction(st.weights)
+                if share is not None:
+                    self._diag["depth_violation"] = share
 
     @torch.no_grad()
     def resample(self) -> bool:
@@ -619,6 +630,9 @@ class PoseRBPF:
             est.diagnostics["box_iou"] = iou
             if iou < self.config.box_check_iou:  # the filter tracks something else: re-start from the next box
                 self.lost = est.lost = est.diagnostics["lost"] = True
+        share = est.diagnostics.get("depth_violation")
+        if box is not None and share is not None and share > self.config.depth_check and not est.lost:
+            self.lost = est.lost = est.diagnostics["lost"] = True  # the object is not there: re-start likewise
         return est
 
     def box_agreement(self, est: Estimate, frame: Frame, box) -> float:

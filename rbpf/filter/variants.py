@@ -24,7 +24,7 @@ from rbpf.frame import Frame
 from rbpf.rotations import allocentric_to_egocentric, egocentric_to_allocentric
 from rbpf.filter.estimate import rotation_summary
 from rbpf.filter.motion import rotation_prior_blur
-from rbpf.filter.observation import crop_rois, depth_likelihood, image_tensor
+from rbpf.filter.observation import crop_rois, depth_likelihood, free_space_violation, image_tensor
 from rbpf.filter.sources import matched_box_translation
 
 __all__ = ["ObservationModel", "DepthLikelihood", "BoxTranslation", "PoseInjection", "observation_models"]
@@ -61,6 +61,11 @@ class ObservationModel:
         """
         return None
 
+    def contradiction(self, weights: Tensor) -> float | None:
+        """How strongly the last update's measurement contradicts the particles, weighted by ``weights`` (0 … 1),
+        or None when the model measures nothing of the kind (see ``FilterConfig.depth_check``)."""
+        return None
+
 
 def _check_observed_depth(observed: Tensor, im_id: int) -> bool:
     """Warn once per run when the depth in the particles' RoIs is missing or implausible (rgbd then silently
@@ -94,6 +99,7 @@ class DepthLikelihood(ObservationModel):
         if renderer is None:
             raise ValueError("filter variant 'rgbd' needs a depth_renderer")
         self.renderer, self.checked = renderer, False
+        self._violation: Tensor | None = None  # the particles' free-space violation in the last update
 
     def depth_prior(self, filt, frame: Frame, box: Tensor) -> tuple[float, float] | None:
         """10th and 50th percentile of the valid (> 0) depth in the central half of the box, or None."""
@@ -126,8 +132,17 @@ class DepthLikelihood(ObservationModel):
         if not self.checked:
             self.checked = _check_observed_depth(observed, frame.im_id)
         lik, _, _, _ = depth_likelihood(rendered, observed, cfg.depth_margin, cfg.depth_tau, cfg.depth_sigma)
+        if not initializing:
+            self._violation = free_space_violation(rendered, observed, cfg.depth_tau)
         filt._tick("depth_likelihood", t0)
         return lik
+
+    def contradiction(self, weights: Tensor) -> float | None:
+        """The weighted free-space violation of the last update's particles
+        (:func:`~rbpf.filter.observation.free_space_violation`), None before the first update."""
+        if self._violation is None:
+            return None
+        return float((weights.double() * self._violation.double()).sum() / weights.double().sum())
 
 
 class BoxTranslation(ObservationModel):

@@ -9,6 +9,14 @@ filter:
   # depth unflagged. Measured with and without it, and at 0.5 / 0.6 / 0.7: README, "Filter variants".
   # The paper has no such check: `filter.box_check_iou=null` turns it off.
   box_check_iou: 0.7
+  # The depth check (rbpf.filter.FilterConfig.depth_check, rgbd only): in a frame with a detector box the estimate
+  # is also lost when over half of the pixels its particles render lie in front of the measured depth by more than
+  # depth_tau (the camera sees farther there: the object is not where they put it; an occluder only ever measures
+  # nearer). A re-start at low visibility could sit 20 cm too near with every box check passed. Measured on the
+  # seven per-object encoders' held-out-background sequences (well-tracked frames: at most 0.38; mean RGB-D AUC of
+  # seeds 0-2 65.3 -> 74.5 banana, 72.4 -> 85.5 mustard bottle, none lower): README, "Filter variants". The paper
+  # has no such check: `filter.depth_check=null` turns it off.
+  depth_check: 0.5
   # The start-box agreement (rbpf.filter.FilterConfig.init_box_sigma): each (re-)initialisation hypothesis is also
   # scored by how well the box it projects to (its likely views' boxes) overlaps the start box, φ = exp(−(1 −
   # IoU)² / 2σ²). The small encoder's codebook score alone barely tells a crop at 0.7–0.85 of the true depth from
