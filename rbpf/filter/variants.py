@@ -132,7 +132,7 @@ class DepthLikelihood(ObservationModel):
         if not self.checked:
             self.checked = _check_observed_depth(observed, frame.im_id)
         lik, _, _, _ = depth_likelihood(rendered, observed, cfg.depth_margin, cfg.depth_tau, cfg.depth_sigma)
-        if not initializing:
+        if not initializing and cfg.depth_check is not None:
             self._violation = free_space_violation(rendered, observed, cfg.depth_tau)
         filt._tick("depth_likelihood", t0)
         return lik
