@@ -39,7 +39,7 @@ __all__ = ["STAGES", "Tracker", "BoxSource", "StandInBoxes", "FirstFrameBox", "D
 
 #: Per-stage timings a tracker may report in ``Estimate.diagnostics["timings"]`` (seconds), in table order.
 STAGES = ("crop", "encode", "match", "likelihood", "blur", "motion", "resample", "estimate", "depth_render",
-          "depth_likelihood", "box_likelihood")
+          "depth_likelihood", "box_likelihood", "redetect")
 
 
 @runtime_checkable
@@ -289,7 +289,8 @@ def run_sequence(tracker: Tracker, frames: Sequence[Frame] | Iterable[Frame], bo
 class DiagnosticsRecorder(Callback):
     """One row per frame, annotated or not (box, the pose as ``tx ty tz`` metres and quaternion ``qw qx qy qz``,
     ESS, max similarity, entropy, distinct distributions, lost, re-initialised, the failure checks' measures
-    where they ran (``box_iou``: ``filter.box_check_iou``; ``depth_violation``: ``filter.depth_check``), visible
+    where they ran (``box_iou``: ``filter.box_check_iou``; ``depth_violation``: ``filter.depth_check``;
+    ``redetect_gain``: ``filter.redetect_every``), visible
     fraction, step and per-stage milliseconds) → :meth:`write` as CSV.
 
     Args:
@@ -298,8 +299,8 @@ class DiagnosticsRecorder(Callback):
     """
 
     COLUMNS = ("frame", "im_id", "has_box", "has_estimate", "tx", "ty", "tz", "qw", "qx", "qy", "qz", "ess",
-               "max_similarity", "entropy", "unique", "lost", "reinit", "box_iou", "depth_violation", "visib_fract",
-               "step_ms") \
+               "max_similarity", "entropy", "unique", "lost", "reinit", "box_iou", "depth_violation", "redetect_gain",
+               "visib_fract", "step_ms") \
         + tuple(f"{s}_ms" for s in STAGES)
 
     def __init__(self, origin_offset=None) -> None:
@@ -324,6 +325,7 @@ class DiagnosticsRecorder(Callback):
                           "max_similarity": d.get("max_similarity", ""), "entropy": d.get("entropy", ""),
                           "unique": d.get("unique", ""), "lost": rec.lost, "reinit": rec.reinit,
                           "box_iou": d.get("box_iou", ""), "depth_violation": d.get("depth_violation", ""),
+                          "redetect_gain": d.get("redetect_gain", ""),
                           "visib_fract": "" if ann is None or ann.visib_fract is None else ann.visib_fract,
                           "step_ms": round(1e3 * result.step_s, 3),
                           **{f"{k}_ms": round(1e3 * v, 3) for k, v in d.get("timings", {}).items() if k in STAGES}})

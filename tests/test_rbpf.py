@@ -274,6 +274,83 @@ def test_depth_check_flags_an_estimate_in_front_of_the_measured_surface_but_not_
         FilterConfig(depth_check=1.0)
 
 
+def test_redetection_flags_a_filter_held_at_a_wrong_depth_but_not_one_at_the_box_s_best_hypothesis():
+    """``redetect_every``: the box's hypotheses are scored again beside the estimate's translation,
+    ``gain = log(max_h score_h / score_est)``. Planted scene: the codebook holds the code of the RoI at 0.5 m on the
+    box ray, where every hypothesis lies (z range [0.5, 0.5], no jitter). A filter there scores as they do: gain 0
+    (the same crop), not lost. Held at 0.3 m on the same ray (its box fits as well: the RoI only grows), its crop
+    matches no code: gain ≫ ``redetect_gain``, lost with the re-detection, not without it, not before the
+    ``redetect_every``-th frame with a box and not in a frame without one. Measuring changes neither the state nor
+    the filter's random stream."""
+    from rbpf.camera import roi_boxes
+    from rbpf.codebook import encode_images
+    from rbpf.filter.observation import crop_rois, image_tensor
+
+    class PixelEncoder(torch.nn.Module):  # a fixed random projection of the centred crop: tells crops apart
+        input_size = 32                   # (a random conv net's codes share one direction: cosine 0.99999)
+
+        def __init__(self):
+            super().__init__()
+            self.register_buffer("W", torch.randn(3 * 32 * 32, 16, generator=torch.Generator().manual_seed(2)))
+
+        def encode(self, x):
+            return (x - x.mean(dim=(1, 2, 3), keepdim=True)).flatten(1) @ self.W
+
+    _, cb = _parts()
+    ae = PixelEncoder()
+    yy, xx = np.meshgrid(np.linspace(0, 1, 120), np.linspace(0, 1, 160), indexing="ij")
+    img = (np.stack([np.sin(6 * xx) ** 2, np.cos(5 * yy) ** 2, xx * yy], -1) * 255).astype(np.uint8)
+    frame = Frame(img, K, None, [], im_id=0)
+    ray = box_translation(torch.tensor(BOX), K.tensor(), cb.view, 1.0)
+    ray = ray / ray[2]
+    roi = roi_boxes(0.5 * ray[None], K.tensor(), cb.view.z0, cb.view.size, cb.view.focal)
+    cb.codes[7] = torch.nn.functional.normalize(encode_images(ae, crop_rois(image_tensor(img), roi, cb.view.size),
+                                                              autocast=False)[0], dim=0)
+
+    def filt(z, **kw):
+        cfg = FilterConfig(num_particles=6, init_hypotheses=8, init_depth="range", init_z_range=(0.5, 0.5),
+                           init_centre_jitter=0.0, translation_sigma=(0.0, 0.0, 0.0), alpha=0.0, lost_threshold=-1.0,
+                           bf16_encoder=False, **kw)
+        f = PoseRBPF(cfg, ae, cb)
+        f.step(frame, BOX)
+        t = (z * ray).expand(6, 3).clone()
+        f.state.translations, f.state.mean, f.state.prev_mean = t, t[0].clone(), t[0].clone()
+        return f
+
+    right = filt(0.5, redetect_every=1).step(frame, BOX)
+    assert right.diagnostics["redetect_gain"] == pytest.approx(0.0, abs=1e-3) and not right.lost
+    assert "redetect" in right.diagnostics["timings"]
+    wrong = filt(0.3, redetect_every=1)
+    before = (wrong.state.translations.clone(), wrong.state.weights.clone(), wrong.generator.get_state())
+    est = wrong.step(frame, BOX)
+    # by hand: cosines of both crops' codes to the codebook, φ = exp(−(s − 1)² / 2σ²) (the top is the planted 1),
+    # floored at e^−64; the gain is the log ratio of their sums
+    phi = []
+    for z in (0.5, 0.3):
+        box = roi_boxes(z * ray[None], K.tensor(), cb.view.z0, cb.view.size, cb.view.focal)
+        code = torch.nn.functional.normalize(ae.encode(crop_rois(image_tensor(img), box, cb.view.size)), dim=1)
+        s = (code @ cb.codes.T)[0].double().numpy()
+        phi.append(np.maximum(np.exp(-((s - 1.0) / 0.05) ** 2 / 2), np.exp(-64.0)).sum())
+    assert est.diagnostics["redetect_gain"] == pytest.approx(np.log(phi[0] / phi[1]), rel=1e-3)
+    assert est.diagnostics["redetect_gain"] > FilterConfig().redetect_gain and est.lost and wrong.lost
+    plain = filt(0.3)  # without re-detection: the same step, nothing measured, not lost
+    plain_est = plain.step(frame, BOX)
+    assert "redetect_gain" not in plain_est.diagnostics and not plain_est.lost
+    assert torch.equal(plain_est.t, est.t) and torch.equal(plain.generator.get_state(), wrong.generator.get_state())
+    state = wrong.state
+    gain = wrong.redetection_gain(est, frame, BOX)  # a measure only: the state stays as it was
+    assert gain == pytest.approx(est.diagnostics["redetect_gain"], rel=1e-6)
+    assert torch.equal(state.translations, before[0]) and torch.equal(state.weights, before[1])
+    second = filt(0.3, redetect_every=2)
+    assert "redetect_gain" not in second.step(frame).diagnostics  # no box: no check, and not counted
+    first = second.step(frame, BOX)
+    assert "redetect_gain" not in first.diagnostics and not first.lost  # the first frame with a box of two
+    assert second.step(frame, BOX).lost
+    for bad in ({"redetect_every": 0}, {"redetect_every": 1.5}, {"redetect_gain": 0.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            FilterConfig(**bad)
+
+
 def test_config_errors_are_clear():
     with pytest.raises(ValueError, match="unknown keys"):
         FilterConfig.from_dict({"num_particle": 3})

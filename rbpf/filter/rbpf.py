@@ -71,7 +71,11 @@ class FilterConfig:
     the detector's by less than this IoU, None → no check; not for the variants that read a box every frame;
     ``depth_check``: ``rgbd`` only, in a frame with a detector box the estimate is also flagged lost when the
     particles' weighted share of rendered pixels in front of the measured depth by more than ``depth_tau``
-    exceeds this, None → no check);
+    exceeds this, None → no check; ``redetect_every``: every this many frames with a detector box since the last
+    (re-)start, the box's initial hypotheses are scored again beside the estimate's translation, and the
+    estimate is flagged lost when the best of them beats it by more than ``redetect_gain`` (natural log of the
+    score ratio; :meth:`PoseRBPF.redetection_gain`), None → never; not for the variants that read a box every
+    frame);
     initialisation (``init_hypotheses``;
     ``init_depth``: ``'box'`` → depths over the range the box allows for any rotation of the object (from the
     codebook's view boxes; for ``rgbd`` with depth, half of them around the depth measured in the box instead),
@@ -107,6 +111,8 @@ class FilterConfig:
     lost_threshold: float | None = None
     box_check_iou: float | None = None
     depth_check: float | None = None
+    redetect_every: int | None = None
+    redetect_gain: float = 3.0
     init_hypotheses: int = 100
     init_depth: str = "box"
     init_depth_margin: float = 0.05
@@ -146,6 +152,9 @@ class FilterConfig:
              "box_check_iou must be null (no check) or an IoU in (0, 1)"),
             (self.depth_check is None or 0.0 < self.depth_check < 1.0,
              "depth_check must be null (no check) or a share of pixels in (0, 1)"),
+            (self.redetect_every is None or (isinstance(self.redetect_every, int) and self.redetect_every >= 1),
+             "redetect_every must be null (no re-detection) or a number of frames with a box >= 1"),
+            (self.redetect_gain > 0, "redetect_gain must be > 0 (a log-likelihood ratio)"),
             (self.similarity_sigma > 0 and self.depth_sigma > 0, "similarity_sigma and depth_sigma must be > 0"),
             (self.rotation_sigma_deg >= 0, "rotation_sigma_deg must be >= 0"),
             (self.blur_truncate > 0, "blur_truncate must be > 0 (the blur's radius in σ)"),
@@ -269,6 +278,8 @@ class PoseRBPF:
             warnings.warn(f"codebook of {codebook.meta.get('object', '?')} has no view boxes (built before they were "
                           f"stored; rebuild it): filter.{', filter.'.join(unused)} do nothing", stacklevel=2)
         self.generator = torch.Generator().manual_seed(int(config.seed))
+        # the re-detection's hypotheses draw from their own stream: measuring never changes what the filter does
+        self._redetect_generator = torch.Generator().manual_seed(int(config.seed) + 1)
         self.blur = rotation_blur_operators(self.grid, config.rotation_sigma_deg, config.blur_truncate,
                                             device=self.device)
         self.quaternions = self.grid.quaternions(torch.float32, self.device)
@@ -286,6 +297,7 @@ class PoseRBPF:
         self._mass: Tensor | None = None
         self._mid_step = False  # from predict() to resample(): the distributions' buffer is spent
         self._previous_R: Tensor | None = None
+        self._boxed_frames = 0
         self._diag: dict = {}
         self._timings: dict = {}
 
@@ -338,7 +350,8 @@ class PoseRBPF:
         return out
 
     # -- filter steps -----------------------------------------------------------------------------------
-    def _init_depths(self, frame: Frame, box: Tensor, K: Tensor, h: int) -> tuple[Tensor, tuple[float, float]]:
+    def _init_depths(self, frame: Frame, box: Tensor, K: Tensor, h: int,
+                     generator: torch.Generator) -> tuple[Tensor, tuple[float, float]]:
         """``h`` depths of the initial hypotheses (see ``FilterConfig.init_depth``), uniform in inverse depth
         (i.e. in image scale) over the range the box allows for any rotation; for ``rgbd`` with depth, half of
         them around the depth measured in the box instead (an occluder in front of the object makes that
@@ -355,7 +368,7 @@ class PoseRBPF:
                 near = max(measured[0] - 0.1 * self._diameter(), 1e-3)
                 far = measured[1] + 0.6 * self._diameter()
                 ranges = [(ranges[0][0], h - h // 2), ((near, far), h // 2)]
-        u = torch.rand(h, generator=self.generator).to(self.device)
+        u = torch.rand(h, generator=generator).to(self.device)
         parts, start = [], 0
         for (lo, hi), count in ranges:
             v = u[start:start + count]
@@ -383,16 +396,29 @@ class PoseRBPF:
         with self._spending_state():  # the hypotheses' scores go into the state's buffers
             return self._initialize(frame, box)
 
+    def _hypotheses(self, frame: Frame, box: Tensor, K: Tensor,
+                    generator: torch.Generator) -> tuple[Tensor, tuple[float, float]]:
+        """The ``init_hypotheses`` translations a box stands for: its centre jittered by ``init_centre_jitter``
+        of its size, back-projected at the depths of :meth:`_init_depths`, drawn from ``generator``. Returns them
+        and the box's depth range.
+
+        Shape: box (4,), K (3, 3) → (H, 3)
+        """
+        cfg = self.config
+        centre, size = box_centre_and_size(box)
+        h = cfg.init_hypotheses
+        z, z_range = self._init_depths(frame, box, K, h, generator)
+        jitter = torch.randn(h, 2, generator=generator).to(self.device)
+        centres = centre + jitter * cfg.init_centre_jitter * size
+        return backproject(centres, z, K), z_range
+
     def _initialize(self, frame: Frame, box: Tensor) -> Estimate:
         cfg = self.config
         self._timings = {}
         t0 = time.perf_counter()
         K = frame.intrinsics.tensor(torch.float32, self.device)
-        centre, size = box_centre_and_size(box)
-        h = cfg.init_hypotheses
-        z, (z_min, z_max) = self._init_depths(frame, box, K, h)
-        centres = centre + self._randn(h, 2) * cfg.init_centre_jitter * size
-        hypotheses = backproject(centres, z, K)
+        hypotheses, (z_min, z_max) = self._hypotheses(frame, box, K, self.generator)
+        h = len(hypotheses)
         image = image_tensor(frame.image, self.device)
         codes, boxes, t0 = self._codes(image, hypotheses, K, t0)
         # the similarities in the priors' buffer, their likelihoods in the distributions' (a previous state is
@@ -466,6 +492,7 @@ class PoseRBPF:
         n = self.config.num_particles
         dist = self._distributions
         self._mid_step, self._mass, self._prior_index = False, None, None
+        self._boxed_frames = 0  # frames with a detector box since this start (re-detection counts them)
         self.state = ParticleState(t.expand(n, 3).clone(), torch.full((n,), 1.0 / n, device=self.device),
                                    dist, torch.zeros(n, dtype=torch.long, device=self.device), 1, t.clone(), t.clone())
 
@@ -624,16 +651,54 @@ class PoseRBPF:
         self.update(frame, box if self._update_gets_box else None)
         self.resample()
         est = self.estimate()
-        if (box is not None and self.config.box_check_iou is not None and not est.lost
-                and not self._box_every_frame):
-            iou = self.box_agreement(est, frame, box)
-            est.diagnostics["box_iou"] = iou
-            if iou < self.config.box_check_iou:  # the filter tracks something else: re-start from the next box
-                self.lost = est.lost = est.diagnostics["lost"] = True
-        share = est.diagnostics.get("depth_violation")
-        if box is not None and share is not None and share > self.config.depth_check and not est.lost:
-            self.lost = est.lost = est.diagnostics["lost"] = True  # the object is not there: re-start likewise
+        if box is not None and not self._box_every_frame:
+            self._check_against_box(est, frame, box)
         return est
+
+    def _check_against_box(self, est: Estimate, frame: Frame, box) -> None:
+        """The failure checks a detector box allows, in order until one fails: the box check
+        (``box_check_iou``), the depth check (``depth_check``, its share measured by the update) and the
+        re-detection (``redetect_every``). A failed one flags ``est`` lost: the next box re-starts the filter.
+        Each writes its measure into the diagnostics (``box_iou``, ``depth_violation``, ``redetect_gain``)."""
+        cfg, d = self.config, est.diagnostics
+        self._boxed_frames += 1
+        failed = est.lost
+        if not failed and cfg.box_check_iou is not None:  # the estimate's box and the detector's disagree
+            d["box_iou"] = self.box_agreement(est, frame, box)
+            failed = d["box_iou"] < cfg.box_check_iou
+        if not failed and d.get("depth_violation") is not None:  # the measured depth says it is not there
+            failed = d["depth_violation"] > cfg.depth_check
+        if not failed and cfg.redetect_every is not None and self._boxed_frames % cfg.redetect_every == 0:
+            t0 = time.perf_counter()
+            d["redetect_gain"] = self.redetection_gain(est, frame, box)  # the box holds a better hypothesis
+            d["timings"]["redetect"] = time.perf_counter() - t0
+            failed = d["redetect_gain"] > cfg.redetect_gain
+        if failed:
+            self.lost = est.lost = d["lost"] = True
+
+    @torch.no_grad()
+    def redetection_gain(self, est: Estimate, frame: Frame, box) -> float:
+        """How much better than the estimate a fresh start from ``box`` would explain the frame: the box's
+        initial hypotheses (:meth:`_hypotheses`, from a generator of their own) and the estimate's translation
+        scored together on the image and the box (``Σ_R`` codebook likelihood with one φ centre × the start-box
+        agreement with ``init_box_sigma``), and ``log(max_h score_h / score_est)``. Rotation-free on purpose:
+        the particles' rotation distributions carry the history that may hold them at a wrong rotation and depth
+        whose box fits. Not the depth likelihood, even for ``rgbd``: its φ′ is centred at the best hypothesis
+        and sharp, so a fresh hypothesis a little better aligned with the surface than the particles' mean
+        would beat a well-tracked estimate (README, "Filter variants"). Writes only scratch buffers (the state
+        stays as it was).
+        """
+        cfg = self.config
+        K = frame.intrinsics.tensor(torch.float32, self.device)
+        box = self._box(box, frame)
+        hypotheses, _ = self._hypotheses(frame, box, K, self._redetect_generator)
+        t = torch.cat((hypotheses, est.t.to(device=self.device, dtype=torch.float32)[None]))
+        codes = self._codes(image_tensor(frame.image, self.device), t, K, time.perf_counter())[0]
+        # between steps the priors' buffer is free (predict() writes it anew): similarities, then likelihoods
+        sims = self.codebook.similarity(codes, out=self._prior[: len(t)] if len(t) <= self._prior.shape[0] else None)
+        lik = rotation_likelihood(sims, cfg.similarity_sigma, out=sims)[0]
+        scores = translation_likelihood(lik).double() * self._box_agreement_likelihood(t, lik, box, K)
+        return float(torch.log(scores[:-1].max() / scores[-1]))
 
     def box_agreement(self, est: Estimate, frame: Frame, box) -> float:
         """IoU of a detector ``box`` with the box ``est`` projects to: the codebook view box of the estimate's
