@@ -62,9 +62,9 @@ output:
 
 hydra:
   run:
-    dir: ${output.dir}/runs/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${output.dir}/runs/${now:%Y-%m-%d_%H-%M-%S-%f}
   sweep:
-    dir: ${output.dir}/runs/multirun-${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${output.dir}/runs/multirun-${now:%Y-%m-%d_%H-%M-%S-%f}
     subdir: ${hydra.job.num}
   callbacks:
     failed_jobs:  # a sweep of shards with a failed job exits non-zero once every shard has run

@@ -48,9 +48,9 @@ output:
 
 hydra:
   run:
-    dir: ${paths.outputs}/track/${object.name}/${filter.variant}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${paths.outputs}/track/${object.name}/${filter.variant}/${now:%Y-%m-%d_%H-%M-%S-%f}
   sweep:
-    dir: ${paths.outputs}/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    dir: ${paths.outputs}/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
     subdir: ${hydra.job.num}
   callbacks:
     failed_jobs:  # a multirun with a failed job exits non-zero once every job has run

@@ -81,6 +81,13 @@ def test_run_and_sweep_folders_follow_the_layout():
     assert cfg.hydra.sweep.dir.startswith("outputs/multirun/")
     assert OmegaConf.to_container(cfg.hydra.sweep)["subdir"] == "${hydra.job.num}"
     assert cfg.hydra.job.chdir is False
+    # two runs started within the same second (a shell loop of `&` jobs) get folders of their own: named to the
+    # microsecond, not the second, so neither overwrites the other's outputs
+    again = compose("track", ["filter=rgbd"], hydra_config=True)
+    assert again.hydra.run.dir != cfg.hydra.run.dir and again.hydra.sweep.dir != cfg.hydra.sweep.dir
+    for name in ("track", "evaluate"):
+        runs = [compose(name, [], hydra_config=True).hydra.run.dir for _ in range(2)]
+        assert runs[0] != runs[1]
 
 
 def test_estimates_csv_round_trip_in_bop_units(tmp_path):

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m trainers.compare outputs/multirun/2026-12-13/10-00-00 [--metric add_auc] [--out DIR]
+    python -m trainers.compare outputs/multirun/2026-12-13/10-00-00-123456 [--metric add_auc] [--out DIR]
 
 Each run folder of a sweep holds ``.hydra/overrides.yaml``, ``.hydra/config.yaml`` and the job's manifest
 ``run.json`` (:mod:`trainers.jobs`). Only a run whose manifest says ``complete`` for the config in its folder
