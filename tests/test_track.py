@@ -150,7 +150,7 @@ def test_track_end_to_end_outputs(track_overrides, tmp_path):
         assert add(obj.points, row["R"], row["t"], gt[:3, :3], gt[:3, 3]) == pytest.approx(d, abs=1e-5)
     lines = (tmp_path / "diagnostics.csv").read_text().splitlines()
     header = lines[0].split(",")
-    assert {"ess", "max_similarity", "entropy", "lost", "reinit", "box_iou", "depth_violation",
+    assert {"ess", "max_similarity", "entropy", "lost", "reinit", "box_iou", "depth_violation", "redetect_gain",
             "step_ms"} <= set(header)
     assert {f"{s}_ms" for s in STAGES} <= set(header) and len(lines) == 9
     assert lines[1].split(",")[header.index("reinit")] == "True"  # the first frame initialises

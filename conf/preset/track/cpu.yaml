@@ -33,12 +33,10 @@ filter:
   # The re-detection (rbpf.filter.FilterConfig.redetect_every / redetect_gain): every 5th frame with a detector box,
   # the box's initial hypotheses are scored again beside the estimate's translation (codebook Σ_R likelihood ×
   # start-box agreement, not the depth likelihood), and the estimate is lost when the best of them explains the
-  # frame e^3 times better. A
-  # filter held at a wrong rotation and depth whose box fits passes the box check; this sees it once the crop at
-  # the true pose scores clearly higher (the mustard bottle's RGB sequence 1: re-started at frame 35 instead of
-  # never). Measured on the seven per-object encoders' RGB runs (sequence seeds 0-4: 3 of 35 better, none worse;
-  # RGB-D, seeds 0-2: all 21 unchanged)
-  # and against every frame and at gain 2.5: README, "Filter variants". The paper has no such check:
-  # `filter.redetect_every=null` turns it off.
+  # frame e^3 times better. A filter held at a wrong rotation and depth whose box fits passes the box check; this
+  # sees it once the crop at the true pose scores clearly higher (the mustard bottle's RGB sequence 1: re-started
+  # at frame 35 instead of never). Measured on the seven per-object encoders' RGB runs (sequence seeds 0-4: 3 of
+  # 35 better, none worse; RGB-D, seeds 0-2: all 21 unchanged), and against checking every frame and gain 2.5:
+  # README, "Filter variants". The paper has no such check: `filter.redetect_every=null` turns it off.
   redetect_every: 5
   redetect_gain: 3.0
