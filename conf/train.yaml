@@ -38,6 +38,7 @@ loss:
   code_wrong_scale: null  # [min, max]: its augmented input at a wrong scale s = 1 − U(min, max): half shrunk by s over
                           # surroundings from another input (a RoI too near), half enlarged by 1/s (too far);
                           # negative queries of every clean view
+  code_hard_share: 1.0     # share of the inputs that get those hard crops (each costs an encoder pass like an input)
   code_queue: 0           # memory bank of the last batches' clean-view codes as extra negatives (0 → none; 1,024 hurt, README)
 
 optim:                    # Adam

@@ -157,11 +157,12 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
         anchors: raw codes of the clean targets (same order).
         targets: the clean target images (to find same-looking views).
         temperature: softmax temperature on cosine similarities.
-        hard_negatives: optional raw codes of one more negative per input (e.g. its own clean view zoomed,
-            see :func:`zoom_images`): the input's code must be closer to its clean view than to that one.
-        hard_queries: optional raw codes of one more query per clean view (e.g. its augmented input zoomed in:
-            the crop a particle too far away sees, with less background): the clean view's code must be closer
-            to its input at the right scale than to that one.
+        hard_negatives: optional raw codes of one more negative for each of the first H inputs (e.g. its own
+            clean view zoomed, see :func:`zoom_images`): the input's code must be closer to its clean view than
+            to that one.
+        hard_queries: optional raw codes of one more query for each of the first H clean views (e.g. its
+            augmented input zoomed in: the crop a particle too far away sees, with less background): the clean
+            view's code must be closer to its input at the right scale than to that one.
         queue_codes: optional codes of clean views of earlier batches (a memory bank, MoCo-style; detached):
             more negatives for every input, so its code must beat thousands of other views, as in a codebook
             lookup, not only the batch's. Entries whose view looks the same as the input's (thumbnail cosine ≥
@@ -175,12 +176,16 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
     Returns:
         scalar loss (float32); ``log B`` for codes that carry no information.
 
-    Shape: codes, anchors (B, D); targets (B, C, H, W); hard_negatives (B, D); queue_codes (Q, D);
+    Shape: codes, anchors (B, D); targets (B, C, H, W); hard_negatives, hard_queries (H ≤ B, D); queue_codes (Q, D);
         queue_thumbs (Q, P); negative_queries (M, D) → ()
     """
     if codes.shape != anchors.shape or codes.ndim != 2 or targets.shape[0] != codes.shape[0]:
         raise ValueError(f"code_consistency_loss needs codes and anchors (B, D) and B targets, got "
                          f"{tuple(codes.shape)}, {tuple(anchors.shape)}, {tuple(targets.shape)}")
+    for name, extra in (("hard_negatives", hard_negatives), ("hard_queries", hard_queries)):
+        if extra is not None and (extra.ndim != 2 or extra.shape[1] != codes.shape[1] or len(extra) > len(codes)):
+            raise ValueError(f"code_consistency_loss needs {name} (H, {codes.shape[1]}) with H <= {len(codes)}, got "
+                             f"{tuple(extra.shape)}")
     if not temperature > 0:
         raise ValueError(f"code_consistency_loss temperature must be > 0, got {temperature}")
     q = nn.functional.normalize(codes.float(), dim=-1)
@@ -195,7 +200,7 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
     back = logits.T
     if hard_queries is not None:
         hq = nn.functional.normalize(hard_queries.float(), dim=-1)
-        back = torch.cat((back, (k * hq).sum(-1, keepdim=True) / temperature), dim=1)
+        back = torch.cat((back, _first_rows((k[:len(hq)] * hq).sum(-1, keepdim=True) / temperature, len(k))), dim=1)
     if negative_queries is not None:
         if negative_queries.ndim != 2 or negative_queries.shape[1] != q.shape[1]:
             raise ValueError(f"code_consistency_loss needs negative_queries (M, {q.shape[1]}), got "
@@ -205,7 +210,7 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
     back = nn.functional.cross_entropy(back, labels)
     if hard_negatives is not None:
         h = nn.functional.normalize(hard_negatives.float(), dim=-1)
-        logits = torch.cat((logits, (q * h).sum(-1, keepdim=True) / temperature), dim=1)
+        logits = torch.cat((logits, _first_rows((q[:len(h)] * h).sum(-1, keepdim=True) / temperature, len(q))), dim=1)
     if queue_codes is not None and len(queue_codes):
         if queue_thumbs is None or len(queue_thumbs) != len(queue_codes) or queue_codes.shape[1] != q.shape[1]:
             raise ValueError(f"code_consistency_loss needs queue_codes (Q, {q.shape[1]}) and Q queue_thumbs, got "
@@ -215,6 +220,13 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
             same_q = view_thumbnails(targets) @ queue_thumbs.float().T >= same_view_cosine
         logits = torch.cat((logits, extra.masked_fill(same_q, float("-inf"))), dim=1)
     return 0.5 * (nn.functional.cross_entropy(logits, labels) + back)
+
+
+def _first_rows(column: Tensor, n: int) -> Tensor:
+    """``column`` (H, 1) padded to (n, 1) with −inf: rows without a hard example add nothing to the softmax."""
+    if len(column) == n:
+        return column
+    return torch.cat((column, column.new_full((n - len(column), 1), float("-inf"))))
 
 
 #: Side of the thumbnails that tell same-looking views apart in the code loss's memory bank.
@@ -266,7 +278,8 @@ def wrong_scale_images(images: Tensor, lo: float, hi: float, generator: torch.Ge
     out = torch.empty_like(images)
     even, odd = slice(0, None, 2), slice(1, None, 2)
     out[even] = zoom_out_images(images[even], s[even], images.roll(-1, 0)[even])
-    out[odd] = zoom_images(images[odd], 1.0 / s[odd])
+    if len(images) > 1:
+        out[odd] = zoom_images(images[odd], 1.0 / s[odd])
     return out
 
 

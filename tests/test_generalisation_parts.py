@@ -212,6 +212,41 @@ def test_the_wrong_scale_queries_train_and_their_option_is_checked():
         AAEModule(model, topk=10, code_wrong_scale=[0.1, 0.4])
 
 
+def test_hard_examples_for_the_first_inputs_only_enter_those_rows():
+    B, H, D, tau = 8, 3, 16, 0.1
+    targets = torch.rand(B, 3, 8, 8, generator=torch.Generator().manual_seed(0))
+    anchors = torch.eye(B, D)
+    with_hard = math.log(2 + (B - 1) * math.exp(-1 / tau))  # a hard example as close as the positive
+    without = math.log(1 + (B - 1) * math.exp(-1 / tau))
+    rows = (H * with_hard + (B - H) * without) / B
+    got = float(code_consistency_loss(anchors, anchors, targets, tau, hard_negatives=anchors[:H]))
+    assert got == pytest.approx(0.5 * (rows + without), abs=1e-5)
+    got = float(code_consistency_loss(anchors, anchors, targets, tau, hard_queries=anchors[:H]))
+    assert got == pytest.approx(0.5 * (without + rows), abs=1e-5)
+    for name in ("hard_negatives", "hard_queries"):
+        with pytest.raises(ValueError, match=name):
+            code_consistency_loss(anchors, anchors, targets, tau, **{name: torch.eye(B + 1, D)})
+
+
+def test_a_share_of_the_batch_gets_the_hard_crops():
+    from trainers.autoencoder import AAEModule
+
+    model = {"input_size": 16, "channels": [4, 4, 4, 4], "code_dim": 8, "norm": "batch"}
+    inp, target = torch.rand(8, 3, 16, 16), torch.rand(8, 3, 16, 16)
+    hard = dict(code_weight=0.2, code_zoom=[0.08, 0.2], code_zoom_input=True, code_wrong_scale=[0.1, 0.4])
+    for share, crops in ((1.0, 8 * 5), (0.5, 8 * 2 + 4 * 3), (0.01, 8 * 2 + 1 * 3)):
+        m = AAEModule(model, topk=10, code_hard_share=share, **hard)
+        seen = []
+        m.model.encoder_conv.register_forward_hook(lambda mod, args, out: seen.append(len(args[0])))
+        _, _, code = m.losses(inp, target)
+        code.backward()
+        assert seen == [crops] and torch.isfinite(code)
+        assert all(torch.isfinite(q.grad).all() for q in m.parameters() if q.grad is not None)
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="code_hard_share"):
+            AAEModule(model, topk=10, code_hard_share=bad, **hard)
+
+
 def test_code_consistency_loss_has_gradients_and_checks_shapes():
     codes = torch.randn(6, 8, requires_grad=True)
     loss = code_consistency_loss(codes, torch.randn(6, 8), torch.rand(6, 3, 4, 4))

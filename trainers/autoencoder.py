@@ -70,6 +70,9 @@ class AAEModule(pl.LightningModule):
             better than its own input at the right one (None → none). ``code_zoom`` only keeps a view's code
             from its own rescaled view; a thin object's crop at the wrong scale still matched *another* view
             best and the RGB filter settled at the wrong depth (README: the banana).
+        code_hard_share: share of the batch's inputs that get those hard crops (``code_zoom``,
+            ``code_zoom_input``, ``code_wrong_scale``), the first ``round(share · B)``; each hard crop costs an
+            encoder pass like an input (1 → every input).
         code_queue: size of a memory bank of the clean views' codes of the last training batches (detached),
             extra negatives of the code loss (0 → the batch's own views only). Kept in checkpoints.
     """
@@ -78,7 +81,8 @@ class AAEModule(pl.LightningModule):
                  channels_last: bool = True, schedule: str = "constant", warmup_steps: int = 0,
                  total_steps: int | None = None, min_lr_ratio: float = 0.0, resume_key: str = "",
                  code_weight: float = 0.0, code_temperature: float = 0.1, code_zoom=None,
-                 code_zoom_input: bool = False, code_queue: int = 0, code_wrong_scale=None) -> None:
+                 code_zoom_input: bool = False, code_queue: int = 0, code_wrong_scale=None,
+                 code_hard_share: float = 1.0) -> None:
         super().__init__()
         if schedule not in ("constant", "cosine"):
             raise ValueError(f"optim.schedule must be 'constant' or 'cosine', got {schedule!r}")
@@ -100,6 +104,9 @@ class AAEModule(pl.LightningModule):
         self.code_wrong_scale = _zoom_range("loss.code_wrong_scale", code_wrong_scale)
         if self.code_wrong_scale is not None and not self.code_weight:
             raise ValueError("loss.code_wrong_scale needs loss.code_weight > 0")
+        if not 0 < code_hard_share <= 1:
+            raise ValueError(f"loss.code_hard_share must be in (0, 1], got {code_hard_share}")
+        self.code_hard_share = float(code_hard_share)
         if code_queue < 0 or (code_queue and not self.code_weight):
             raise ValueError(f"loss.code_queue must be >= 0 and needs loss.code_weight > 0, got {code_queue}")
         self.code_queue = int(code_queue)
@@ -125,17 +132,18 @@ class AAEModule(pl.LightningModule):
             return recon, topk_l2_loss(recon, target, self.topk), None
         parts = [inp, target]
         B = len(inp)
+        H = max(1, round(self.code_hard_share * B))  # the inputs that get hard crops: the first H
         g = torch.Generator().manual_seed(int(self.global_step) * 7919 + int(self.trainer.global_rank if self._trainer else 0))
         if self.code_zoom is not None:
             amount = self.code_zoom[0] + (self.code_zoom[1] - self.code_zoom[0]) * torch.rand(B, generator=g)
             sign = torch.where(torch.rand(B, generator=g) < 0.5, -1.0, 1.0)
-            parts.append(zoom_images(target, (1.0 + sign * amount).to(target.device)))
+            parts.append(zoom_images(target[:H], (1.0 + sign * amount)[:H].to(target.device)))
             if self.code_zoom_input:
-                parts.append(zoom_images(inp, (1.0 + amount).to(inp.device)))
+                parts.append(zoom_images(inp[:H], (1.0 + amount)[:H].to(inp.device)))
         if self.code_wrong_scale is not None:
-            parts.append(wrong_scale_images(inp, *self.code_wrong_scale, g))
+            parts.append(wrong_scale_images(inp[:H], *self.code_wrong_scale, g))
         codes = self.model.encode(self._fmt(torch.cat(parts)))
-        code, anchor, *hard = codes.split(len(inp))
+        code, anchor, *hard = codes.split([B, B] + [H] * (len(parts) - 2))
         wide = hard.pop() if self.code_wrong_scale is not None else None
         recon = self.model.decode(code)
         queued = self._queued(code.device) if self.training else None  # validation: the batch's negatives only
