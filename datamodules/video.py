@@ -3,7 +3,8 @@ small YAML / JSON file — no ground truth. Frames stream one at a time (a video
 
 Intrinsics file (YAML or JSON), one of::
 
-    fx: 572.4   fy: 573.6   cx: 325.3   cy: 242.0      # [width, height: checked against the images]
+    fx: 572.4   fy: 573.6   cx: 325.3   cy: 242.0      # [width, height: of the calibrated images; frames
+                                                       #  resized from them get the intrinsics scaled]
     K: [[572.4, 0, 325.3], [0, 573.6, 242.0], [0, 0, 1]]
     cam_K: [572.4, 0, 325.3, 0, 573.6, 242.0, 0, 0, 1]  # BOP style, row-major
 
@@ -49,6 +50,29 @@ def _listing(folder: Path, extensions: tuple[str, ...]) -> list[Path]:
     return sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in extensions), key=natural_key)
 
 
+def _rescaled_K(K: np.ndarray, size: dict, width: int, height: int, where: str) -> np.ndarray:
+    """``K`` of images of ``size`` (``width``, ``height``) for the same images resized to ``width`` × ``height``.
+
+    Convention: pixel centres at integer coordinates (OpenCV), so a resize by ``s`` maps ``x`` to
+    ``(x + 0.5) · s − 0.5``. Only a resize keeps the intrinsics meaningful: both sides must be given and scale
+    alike (within a pixel of rounding); a crop or another aspect ratio is refused.
+    """
+    if len(size) < 2:
+        key = next(iter(size))
+        raise ValueError(f"{where}: {key} is {size[key]} but the images are {width}x{height}: give both width and "
+                         "height of the calibrated images to have the intrinsics scaled, or the intrinsics of these images")
+    sx, sy = width / size["width"], height / size["height"]
+    if abs(sx - sy) * max(size["width"], size["height"]) > 1.0:
+        raise ValueError(f"{where}: the intrinsics are of {size['width']}x{size['height']} images but these are "
+                         f"{width}x{height}, another aspect ratio (a crop, not a resize): give the intrinsics of these images")
+    K = K.copy()
+    K[0, 0], K[0, 2] = K[0, 0] * sx, (K[0, 2] + 0.5) * sx - 0.5
+    K[1, 1], K[1, 2] = K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5
+    log.info("%s: intrinsics of %dx%d images scaled to the %dx%d frames", where, size["width"], size["height"],
+             width, height)
+    return K
+
+
 def read_intrinsics(source, width: int, height: int) -> Intrinsics:
     """Intrinsics from a YAML / JSON file or a mapping (``fx fy cx cy`` | ``K`` 3×3 | ``cam_K`` 9 numbers).
 
@@ -75,16 +99,17 @@ def read_intrinsics(source, width: int, height: int) -> Intrinsics:
     except (KeyError, ValueError, TypeError) as err:
         raise ValueError(f"{where}: expected fx, fy, cx, cy (numbers) or K (3×3) or cam_K (9 numbers); "
                          f"{type(err).__name__}: {err}") from None
-    for key, actual in (("width", width), ("height", height)):
-        if key not in source:
-            continue
-        try:
-            value = int(source[key])
-        except (TypeError, ValueError):
-            raise ValueError(f"{where}: {key} must be an integer (pixels), got {source[key]!r}") from None
-        if value != actual:
-            raise ValueError(f"{where}: {key} is {source[key]} but the images are {width}x{height}: intrinsics "
-                             "of another resolution (scale fx, fy, cx, cy with the image)")
+    size = {}
+    for key in ("width", "height"):
+        if key in source:
+            try:
+                size[key] = int(source[key])
+            except (TypeError, ValueError):
+                raise ValueError(f"{where}: {key} must be an integer (pixels), got {source[key]!r}") from None
+            if size[key] <= 0:
+                raise ValueError(f"{where}: {key} must be a positive number of pixels, got {source[key]!r}")
+    if size and (size.get("width", width), size.get("height", height)) != (width, height):
+        K = _rescaled_K(K, size, width, height, where)
     try:
         return Intrinsics.from_matrix(K, width, height)
     except ValueError as err:

@@ -88,6 +88,30 @@ def test_intrinsics_of_the_wrong_form_are_refused_naming_the_file(tmp_path):
     assert (exact.fx, exact.fy, exact.cx, exact.cy) == (50.0, 60.0, 15.5, 11.5)
 
 
+def test_intrinsics_of_a_resized_video_are_scaled_and_of_a_crop_refused(tmp_path):
+    calib = {"fx": 600.0, "fy": 610.0, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480}
+    same = read_intrinsics(calib, 640, 480)
+    assert (same.fx, same.fy, same.cx, same.cy) == (600.0, 610.0, 319.5, 239.5)
+    # half the size: focal halves, the centre pixel of 640 × 480 (319.5, 239.5) is the centre of 320 × 240
+    half = read_intrinsics(calib, 320, 240)
+    assert (half.fx, half.fy, half.cx, half.cy) == (300.0, 305.0, 159.5, 119.5)
+    # a point projects to the same relative place: (x + 0.5) / width before and after
+    x = np.array([0.1, -0.05, 1.0])
+    for K, w in ((same, 640), (half, 320)):
+        u = K.fx * x[0] / x[2] + K.cx
+        assert (u + 0.5) / w == pytest.approx((600.0 * 0.1 + 319.5 + 0.5) / 640)
+    f = tmp_path / "hd.yaml"
+    f.write_text(yaml.safe_dump({**calib, "width": 1280, "height": 720}))
+    with pytest.raises(ValueError, match=r"hd\.yaml: the intrinsics are of 1280x720 images but these are 640x480, "
+                                         r"another aspect ratio"):
+        read_intrinsics(f, 640, 480)
+    f.write_text(yaml.safe_dump({"fx": 600.0, "fy": 610.0, "cx": 319.5, "cy": 239.5, "width": 1280}))
+    with pytest.raises(ValueError, match=r"hd\.yaml: width is 1280 but the images are 640x480: give both width and height"):
+        read_intrinsics(f, 640, 480)
+    with pytest.raises(ValueError, match=r"intrinsics: height must be a positive number of pixels, got 0"):
+        read_intrinsics({**calib, "height": 0}, 640, 480)
+
+
 def test_a_bad_frame_midway_names_its_file(tmp_path):
     frames = _folder(tmp_path / "rgb", ["1.png", "2.png"])
     _folder(frames, ["3.png"], size=(30, 40))  # another resolution
