@@ -45,17 +45,6 @@ HELDOUT_PHOTOS = ("coffee.png", "motorcycle_right.png", "gravel.png", "page.png"
 _EXTENSIONS = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 
 
-def _as_rgb(img: np.ndarray, name: str) -> np.ndarray:
-    img = np.asarray(img)
-    if img.dtype != np.uint8:
-        img = (np.clip(img.astype(np.float64) / max(float(img.max()), 1e-12), 0, 1) * 255).astype(np.uint8)
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
-    if img.ndim != 3 or img.shape[2] not in (3, 4):
-        raise ValueError(f"background image {name} has unsupported shape {img.shape}")
-    return np.ascontiguousarray(img[..., :3])
-
-
 def _packaged_files() -> list[Path]:
     import importlib.util
 
@@ -76,15 +65,13 @@ def packaged_photos(split: str = "all") -> list[np.ndarray]:
     Args:
         split: ``'train'`` (all but :data:`HELDOUT_PHOTOS`), ``'heldout'`` (only those) or ``'all'``.
     """
-    import imageio.v3 as iio
-
     if split not in ("train", "heldout", "all"):
         raise ValueError(f"photo split must be 'train', 'heldout' or 'all', got {split!r}")
     files = [f for f in _packaged_files()
              if split == "all" or (f.name in HELDOUT_PHOTOS) == (split == "heldout")]
     if not files:
         raise FileNotFoundError(f"no bundled photos of split {split!r} found (scikit-image, matplotlib)")
-    return [_as_rgb(iio.imread(f), f.name) for f in files]
+    return [read_photo(f) for f in files]
 
 
 def read_photo(path: str | Path) -> np.ndarray:
