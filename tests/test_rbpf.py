@@ -346,6 +346,10 @@ def test_redetection_flags_a_filter_held_at_a_wrong_depth_but_not_one_at_the_box
     first = second.step(frame, BOX)
     assert "redetect_gain" not in first.diagnostics and not first.lost  # the first frame with a box of two
     assert second.step(frame, BOX).lost
+    # its hypotheses' stream is its own: neither this filter's main stream nor that of the next seed
+    seeds = [PoseRBPF(FilterConfig(num_particles=6, seed=s, bf16_encoder=False), ae, cb) for s in (0, 1)]
+    draws = [g.get_state() for g in (seeds[0]._redetect_generator, seeds[0].generator, seeds[1].generator)]
+    assert not torch.equal(draws[0], draws[1]) and not torch.equal(draws[0], draws[2])
     for bad in ({"redetect_every": 0}, {"redetect_every": 1.5}, {"redetect_gain": 0.0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             FilterConfig(**bad)

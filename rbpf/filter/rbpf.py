@@ -23,6 +23,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -278,8 +279,10 @@ class PoseRBPF:
             warnings.warn(f"codebook of {codebook.meta.get('object', '?')} has no view boxes (built before they were "
                           f"stored; rebuild it): filter.{', filter.'.join(unused)} do nothing", stacklevel=2)
         self.generator = torch.Generator().manual_seed(int(config.seed))
-        # the re-detection's hypotheses draw from their own stream: measuring never changes what the filter does
-        self._redetect_generator = torch.Generator().manual_seed(int(config.seed) + 1)
+        # the re-detection's hypotheses draw from their own stream: measuring never changes what the filter does;
+        # spawned from the seed, so it is no other seed's main stream
+        self._redetect_generator = torch.Generator().manual_seed(
+            int(np.random.SeedSequence((int(config.seed), 1)).generate_state(1, np.uint64)[0]))
         self.blur = rotation_blur_operators(self.grid, config.rotation_sigma_deg, config.blur_truncate,
                                             device=self.device)
         self.quaternions = self.grid.quaternions(torch.float32, self.device)
