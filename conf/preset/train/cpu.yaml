@@ -3,8 +3,9 @@
 # rendered views and occluder sprites pooled (a share re-rendered every step) and composed anew every step
 # over photos and procedural backgrounds with clutter, BatchNorm, the code-consistency loss, Adam 5e-4 with
 # warm-up and cosine decay. ~9 min (built-in object) to ~15 min (a 15k-face scan) on 2 idle cores with AMX bf16;
-# ~37 min with the codebook in fp32 on a 2-core AVX2-only CPU (measured by make demo; no native bf16 there, so the
-# trainer's precision falls back to 32-true).
+# 17–20 min of fitting on 2 AVX-512 BF16 cores without AMX (2026-12-21); ~37 min with the codebook in fp32 on a 2-core
+# AVX2-only CPU (measured by make demo before code_hard_share; no native bf16 there, so the trainer's precision falls
+# back to 32-true).
 threads: auto             # bf16 on the CPU: 1 (the render worker needs the other core; 2 threads + a worker on 2 AMX
                           # cores thrash); fp32 (no native bf16): every core (0.67 → 0.97 steps/s on 2 AVX2 cores)
 model:
@@ -22,6 +23,9 @@ loss:
   code_wrong_scale: [0.1, 0.4]  # and that input at a wrong scale (shrunk over another input, or enlarged) as a
                           # negative of every clean view: RGB no longer settles at a wrong depth (2,400 steps, mean ADD
                           # AUC of sequence seeds 0-2: built-in object 45.2 → 71.3, banana 3.1 → 42.9; README)
+  code_hard_share: 0.5     # those three hard crops for half the inputs: 224 encoder crops a step instead of 320, 21 % less
+                          # time per step (fuze 200 steps: 0.590 → 0.465 s), lookup and tracking the same within their
+                          # noise on three objects (README); the fuze's 2,400 steps in 19.8 min instead of 24
 data:
   batch_size: 64
   num_workers: 1
