@@ -22,7 +22,9 @@ CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 #: 2026-12-21: 395 s of fitting (1.52 steps/s) and 487 s in all on idle cores. Trained beside the other tests
 #: (:class:`_FixtureTraining`), it is the suite's longest path: at 900 steps (until 2026-12-21) it ran 12 of a
 #: clean clone's 13-minute test run, with every other test done 2.75 minutes before it (lookup clean / held-out
-#: 99 / 42 %, RGB ADD AUC 73.3); at 600 steps 99 / 44 % and 70.5 (test_tracking_accuracy.py has the rest).
+#: 99 / 42 %, RGB ADD AUC 73.3); at 600 steps 99 / 44 % and 70.5 (test_tracking_accuracy.py has the rest); with the
+#: preset's ``code_hard_share: 0.5`` (2026-12-21, clean clone) lookup clean / augmented / held-out 98 / 62 / 39 %,
+#: 439 s of fitting beside the other tests.
 #: ``RBPF_TEST_MODELS=<folder>`` keeps it between sessions (a developer's shortcut: the folder is reused while
 #: its train key matches; CI trains it afresh).
 TRAIN_OVERRIDES = ["object=default", "preset=cpu", "trainer.max_steps=600", "trainer.val_check_interval=600",
