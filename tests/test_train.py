@@ -194,6 +194,9 @@ def test_each_job_of_a_training_sweep_has_its_own_models_folder():
     paper = ["object=bop", "object.obj_id=3", "preset=paper", "trainer=gpu", "data.backgrounds.folder=/voc/JPEG"]
     assert job_models_dir(base, paper, swept={"object.obj_id"}) == base
     assert job_models_dir(base, [*paper, "optim.lr=0.001"], swept={"object.obj_id", "optim.lr"}) == base / "optim.lr=0.001"
+    # a swept group placed at another package (Hydra names it by its group) names each job's folder
+    assert job_models_dir(base, ["+model@m.x=a"], swept={"model"}) == base / "model_m.x=a"
+    assert job_models_dir(base, ["+model@m.x=a"], swept={"optim.lr"}) == base
 
 
 def test_the_swept_keys_are_read_from_the_sweeps_multirun_yaml(tmp_path):

@@ -109,6 +109,12 @@ def _override_key(o: str) -> str:
     return o.lstrip("+~").split("=", 1)[0]
 
 
+def _swept_name(key: str) -> str:
+    """An override's key as :func:`swept_keys` names it: a config group without its ``@package``
+    (``model@m.x`` → ``model``, as Hydra's ``key_or_group``)."""
+    return key.split("@", 1)[0]
+
+
 def job_models_dir(models: str | Path, overrides: Sequence[str], swept: set[str] | None = None) -> Path:
     """The models folder of one job of a training sweep: ``models`` / the job's overrides that can change the
     weights, sorted and comma-joined (e.g. ``optim.lr=0.001,trainer.max_steps=4800``); ``models`` itself when
@@ -122,7 +128,7 @@ def job_models_dir(models: str | Path, overrides: Sequence[str], swept: set[str]
     def placed(o: str) -> bool:
         key = _override_key(o)
         return key in _PLACE_KEYS or key.split(".", 1)[0].split("/", 1)[0] in _PLACE_GROUPS \
-            or (swept is not None and key not in swept)
+            or (swept is not None and _swept_name(key) not in swept)
 
     kept = sorted(o.lstrip("+~") for o in overrides if not placed(o))
     if not kept:
