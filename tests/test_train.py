@@ -247,3 +247,21 @@ def test_hyper_parameters_are_plain_python_so_checkpoints_load_weights_only():
     assert cfg.loss.code_zoom is not None
     flat = [v for v in module.hparams.values()] + list(module.hparams.get("model", {}).values())
     assert not any(isinstance(v, ListConfig) for v in flat)
+
+
+def test_a_config_saved_before_the_newer_options_builds_the_training_from_before_them():
+    from omegaconf import open_dict
+
+    from rbpf.objects import default_object
+    from trainers.train import _NEUTRAL, build_module
+
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=["preset=cpu"])
+    now = build_module(cfg, default_object()).hparams
+    assert (now.code_hard_share, now.code_wrong_scale) == (0.5, [0.1, 0.4])  # the cpu preset's own values
+    with open_dict(cfg):
+        for *parents, leaf in _NEUTRAL:
+            if parents[0] != "data":
+                del cfg[parents[0]][leaf]
+    old = build_module(cfg, default_object()).hparams
+    assert (old.code_hard_share, old.code_queue, old.code_wrong_scale, old.model["antialias"]) == (1.0, 0, None, False)

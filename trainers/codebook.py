@@ -190,9 +190,11 @@ def bench(cfg: DictConfig, obj, view: CanonicalView, subset: int = 1024) -> dict
     out = {"object": obj.name, "preset": cfg.preset_name,
            "machine_note": f"2 shared CPU cores (other jobs running), EGL, {threads} torch threads; timings noisy",
            "train_samples_per_s_one_worker": samples}
+    from trainers.train import _option
+
     d = cfg.data
     nets = {"preset": (AutoEncoder(int(cfg.model.input_size), list(cfg.model.channels), int(cfg.model.code_dim),
-                                   cfg.model.norm, bool(cfg.model.get("antialias", False))),
+                                   cfg.model.norm, bool(_option(cfg, "model", "antialias"))),
                        int(d.batch_size)),
             "paper_128": (AutoEncoder(128), 16)}
     out["step_time_s"] = {name: {"batch": b, "input_size": m.input_size, "32-true": _step_time(m, b, "32-true"),

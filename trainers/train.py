@@ -199,11 +199,21 @@ def build_datamodule(cfg: DictConfig, obj, view: CanonicalView) -> RenderAEDataM
     return RenderAEDataModule(obj, view, seed=int(cfg.seed), **OmegaConf.to_container(cfg.data, resolve=True))
 
 
+def _option(cfg: DictConfig, *path: str):
+    """``cfg``'s value at ``path``, or for a config saved before that option existed its :data:`_NEUTRAL`
+    value (the one source of those values: the training from before the option)."""
+    node = cfg
+    for key in path[:-1]:
+        node = node[key]
+    return node.get(path[-1], _NEUTRAL[path])
+
+
 def build_module(cfg: DictConfig, obj) -> AAEModule:
     m, o = cfg.model, cfg.optim
     model = {"input_size": int(m.input_size), "channels": list(m.channels), "code_dim": int(m.code_dim),
-             "norm": m.norm, "antialias": bool(m.get("antialias", False))}
+             "norm": m.norm, "antialias": bool(_option(cfg, "model", "antialias"))}
     loss = cfg.loss
+    wrong_scale = _option(cfg, "loss", "code_wrong_scale")
     return AAEModule(
         model, topk=resolve_topk(cfg, obj), lr=float(o.lr), image_every=int(cfg.log.image_every),
         channels_last=bool(m.channels_last), schedule=o.schedule, warmup_steps=int(o.warmup_steps),
@@ -212,9 +222,9 @@ def build_module(cfg: DictConfig, obj) -> AAEModule:
         code_temperature=float(loss.code_temperature),
         # a plain list: a ListConfig in the hyper-parameters breaks weights-only loads
         code_zoom=None if loss.code_zoom is None else [float(v) for v in loss.code_zoom],
-        code_zoom_input=bool(loss.code_zoom_input), code_queue=int(loss.get("code_queue", 0)),
-        code_wrong_scale=None if loss.get("code_wrong_scale") is None else [float(v) for v in loss.code_wrong_scale],
-        code_hard_share=float(loss.get("code_hard_share", 1.0)))
+        code_zoom_input=bool(loss.code_zoom_input), code_queue=int(_option(cfg, "loss", "code_queue")),
+        code_wrong_scale=None if wrong_scale is None else [float(v) for v in wrong_scale],
+        code_hard_share=float(_option(cfg, "loss", "code_hard_share")))
 
 
 @contextmanager
