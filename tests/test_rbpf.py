@@ -87,6 +87,38 @@ def test_gt_box_translation_comes_from_the_box():
     assert torch.allclose(ests[-1].t, expect, atol=1e-5)
 
 
+def test_gt_box_encodes_one_roi_for_all_particles_with_the_same_result(monkeypatch):
+    """Every gt_box particle has the box's translation, so one RoI stands for all of them: the same weights,
+    distributions and estimate as encoding N identical RoIs, from a one-crop encoder batch."""
+    from rbpf.filter.variants import BoxTranslation
+
+    cfg = FilterConfig(variant="gt_box", num_particles=6, init_hypotheses=6, lost_threshold=-1.0,
+                       resample_every_frame=False)
+    ae, cb = _parts()
+    batches, codes = [], PoseRBPF._codes
+
+    def counted(self, image, translations, K, t0):
+        batches.append(len(translations))
+        return codes(self, image, translations, K, t0)
+
+    monkeypatch.setattr(PoseRBPF, "_codes", counted)
+
+    def run():
+        f = PoseRBPF(cfg, ae, cb)
+        ests = [f.step(fr, BOX) for fr in _frames(3)]
+        return ests, f.state.weights.clone(), f.state.distributions[: f.state.num_unique].clone()
+
+    one, w1, d1 = run()
+    shared = batches[-2:]  # the updates of frames 1 and 2 (frame 0 initialises from its hypotheses)
+    monkeypatch.setattr(BoxTranslation, "shared_translation", False)
+    batches.clear()
+    many, wn, dn = run()
+    assert shared == [1, 1] and batches[-2:] == [6, 6]
+    assert torch.allclose(w1, wn) and torch.allclose(d1, dn, rtol=1e-5, atol=1e-12)
+    for a, b in zip(one, many):
+        assert torch.allclose(a.R, b.R, atol=1e-6) and torch.allclose(a.t, b.t)
+
+
 def test_lost_flag_and_reinitialisation():
     ae, cb = _parts()
     f = PoseRBPF(FilterConfig(num_particles=6, init_hypotheses=6, lost_threshold=1.0), ae, cb)

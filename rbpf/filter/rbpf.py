@@ -555,12 +555,17 @@ class PoseRBPF:
             m.propose(self, frame, box if m.wants_box else None, K)
         t0 = self._tick("motion", t0)
         image = image_tensor(frame.image, self.device)
-        codes, boxes, t0 = self._codes(image, st.translations, K, t0)
+        n = st.num_particles
+        shared = any(m.shared_translation for m in self.models)  # gt_box: one RoI stands for all particles
+        codes, boxes, t0 = self._codes(image, st.translations[:1] if shared else st.translations, K, t0)
         # standardised similarities z = s / (σ√2) straight from the matmul (the scale rides on the N queries)
         k = 1.0 / (cfg.similarity_sigma * math.sqrt(2.0))
         query = torch.nn.functional.normalize(codes.float(), dim=-1).mul_(k).to(self.match_dtype)
-        lik = st.distributions[: st.num_particles]  # spent: similarities, likelihoods, then the posterior
-        self._similarities(query, out=lik)
+        lik = st.distributions[:n]  # spent: similarities, likelihoods, then the posterior
+        self._similarities(query, out=lik[: len(query)])
+        if shared:
+            lik[1:] = lik[0]
+            boxes = boxes.expand(n, 4)
         t0 = self._tick("match", t0)
         top_z = lik.amax(dim=1).max()
         top = top_z / k

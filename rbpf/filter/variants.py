@@ -39,11 +39,14 @@ class ObservationModel:
         box_every_frame: the variant needs the 2D box of every frame (no box → no estimate).
         wants_box: :meth:`propose` receives the frame's box.
         needs_best_bins: :meth:`likelihood` needs each particle's most likely rotation bin.
+        shared_translation: after :meth:`propose` every particle has the same translation, so the update crops,
+            encodes and matches one RoI for all of them (the same likelihoods as N identical RoIs).
     """
 
     box_every_frame = False
     wants_box = False
     needs_best_bins = False
+    shared_translation = False
 
     def depth_prior(self, filt, frame: Frame, box: Tensor) -> tuple[float, float] | None:
         """A measured depth range ``(near quantile, median)`` in the box for the initial hypotheses, or None."""
@@ -151,6 +154,7 @@ class BoxTranslation(ObservationModel):
 
     box_every_frame = True
     wants_box = True
+    shared_translation = True
 
     def propose(self, filt, frame, box, K):
         if box is None:
