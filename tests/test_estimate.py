@@ -53,6 +53,10 @@ def test_estimate_is_egocentric():
 def test_summary_mean_and_entropy():
     d = torch.tensor([[0.5, 0.5, 0.0, 0.0], [0.0, 0.2, 0.8, 0.0]])
     assert torch.equal(rotation_summary(d), torch.tensor([0.5, 0.5, 0.8, 0.0]))
+    # weighted (particles not resampled): a row of weight ~0 no longer sets the maximum; equal weights scale it
+    w = torch.tensor([2.0, 1e-20])
+    assert torch.allclose(rotation_summary(d, w), torch.tensor([1.0, 1.0, 0.0, 0.0]))
+    assert torch.equal(rotation_summary(d, torch.ones(2)), rotation_summary(d))
     assert math.isclose(float(summary_entropy(torch.ones(8))), math.log(8), rel_tol=1e-6)
     t = torch.tensor([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]])
     assert torch.allclose(mean_translation(t, torch.tensor([3.0, 1.0])), torch.tensor([0.25, 0.0, 1.0]))

@@ -119,6 +119,26 @@ def test_gt_box_encodes_one_roi_for_all_particles_with_the_same_result(monkeypat
         assert torch.allclose(a.R, b.R, atol=1e-6) and torch.allclose(a.t, b.t)
 
 
+def test_without_resampling_the_rotation_follows_the_weighty_particles_and_estimate_is_idempotent():
+    """``resample_every_frame=False``: particles keep unequal weights, and the summary weighs each row by its
+    particle (the paper's max-summary when they are equal); a second ``estimate()`` in a step returns the same
+    estimate and leaves the constant-velocity memory (mean, previous mean) as it was."""
+    cfg = FilterConfig(num_particles=6, init_hypotheses=6, lost_threshold=-1.0, resample_every_frame=False,
+                       ess_threshold=0.0)
+    ae, cb = _parts()
+    f = PoseRBPF(cfg, ae, cb)
+    frames = _frames(2)
+    f.step(frames[0], BOX)
+    est = f.step(frames[1])
+    st = f.state
+    assert st.num_unique == 6 and not bool((st.weights == st.weights[0]).all())
+    expect = (st.unique * (6 * st.weights)[:, None]).amax(dim=0)
+    assert torch.allclose(f.rotation_summary(), expect)
+    mean, prev = st.mean.clone(), st.prev_mean.clone()
+    again = f.estimate()
+    assert again is est and torch.equal(st.mean, mean) and torch.equal(st.prev_mean, prev)
+
+
 def test_lost_flag_and_reinitialisation():
     ae, cb = _parts()
     f = PoseRBPF(FilterConfig(num_particles=6, init_hypotheses=6, lost_threshold=1.0), ae, cb)

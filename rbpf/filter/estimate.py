@@ -63,12 +63,20 @@ def mean_translation(translations: Tensor, weights: Tensor) -> Tensor:
     return (w[:, None] * translations).sum(0)
 
 
-def rotation_summary(distributions: Tensor) -> Tensor:
-    """``P(R^E)``: the maximum over the particles' (normalised) distributions, bin by bin.
+def rotation_summary(distributions: Tensor, weights: Tensor | None = None) -> Tensor:
+    """``P(R^E)``: the maximum over the particles' (normalised) distributions, bin by bin; with ``weights``,
+    over the distributions scaled by them (particles that were not resampled keep unequal weights, and one of
+    weight ≈ 0 must not set the rotation). Equal weights give the unweighted maximum times their value.
 
-    Shape: distributions (U, M) → (M,)
+    Args:
+        distributions: the distinct rotation distributions.
+        weights: each row's weight relative to equal ones (N · w; the largest of the particles sharing it).
+
+    Shape: distributions (U, M), weights (U,) → (M,)
     """
-    return distributions.amax(dim=0)
+    if weights is None:
+        return distributions.amax(dim=0)
+    return (distributions * weights.to(distributions.dtype)[:, None]).amax(dim=0)
 
 
 def summary_entropy(summary: Tensor) -> Tensor:

@@ -300,6 +300,7 @@ class PoseRBPF:
         self._mass: Tensor | None = None
         self._mid_step = False  # from predict() to resample(): the distributions' buffer is spent
         self._previous_R: Tensor | None = None
+        self._estimated: Estimate | None = None  # this step's estimate (estimate() commits the mean once)
         self._boxed_frames = 0
         self._diag: dict = {}
         self._timings: dict = {}
@@ -500,7 +501,7 @@ class PoseRBPF:
         """All particles at ``t`` sharing distribution row 0 (already written), equal weights."""
         n = self.config.num_particles
         dist = self._distributions
-        self._mid_step, self._mass, self._prior_index = False, None, None
+        self._mid_step, self._mass, self._prior_index, self._estimated = False, None, None, None
         self._boxed_frames = 0  # frames with a detector box since this start (re-detection counts them)
         self.state = ParticleState(t.expand(n, 3).clone(), torch.full((n,), 1.0 / n, device=self.device),
                                    dist, torch.zeros(n, dtype=torch.long, device=self.device), 1, t.clone(), t.clone())
@@ -521,7 +522,7 @@ class PoseRBPF:
         t0 = time.perf_counter()
         u = st.num_unique
         # the distributions are read before the blur writes its intermediate over them: they are spent
-        self._mid_step = True
+        self._mid_step, self._estimated = True, None
         with self._spending_state():
             rotation_prior_blur(st.unique, self.blur, out=self._prior[:u], workspace=st.distributions.view(-1))
         self._prior_index, self._prior_rows = st.index.clone(), u
@@ -637,10 +638,12 @@ class PoseRBPF:
         """Mean translation; rotation: summary (max per bin over the distributions) → bins within
         ``neighbourhood_deg`` of the previous estimate (of the argmax on the first frame) → Markley average,
         converted to egocentric with the mean translation's ray. Returns the pose with diagnostics."""
+        if self._estimated is not None:  # once per step: a second call returns the same pose, moves nothing
+            return self._estimated
         st = self._require(readable=True)
         t0 = time.perf_counter()
         t = mean_translation(st.translations, st.weights)
-        summary = rotation_summary(st.unique)
+        summary = self._summary(st)
         with _single_thread():
             R = rotation_estimate(summary, self.quaternions, t, self._previous_R,
                                   math.radians(self.config.neighbourhood_deg))
@@ -649,7 +652,19 @@ class PoseRBPF:
         self._previous_R = R
         self._tick("estimate", t0)
         diag = dict(self._diag, entropy=entropy, lost=self.lost, unique=st.num_unique, timings=dict(self._timings))
-        return Estimate(R, t, self.lost, diag)
+        self._estimated = Estimate(R, t, self.lost, diag)
+        return self._estimated
+
+    @staticmethod
+    def _summary(st: ParticleState) -> Tensor:
+        """:func:`rotation_summary` of the state: weighted by the rows' particles unless all weigh the same
+        (after resampling, exactly 1 / N)."""
+        w = st.weights
+        if bool((w == w[0]).all()):
+            return rotation_summary(st.unique)
+        rows = torch.zeros(st.num_unique, dtype=w.dtype, device=w.device)
+        rows.scatter_reduce_(0, st.index, w * len(w), "amax", include_self=False)
+        return rotation_summary(st.unique, rows)
 
     @torch.no_grad()
     def step(self, frame: Frame, box=None) -> Estimate | None:
@@ -740,7 +755,7 @@ class PoseRBPF:
 
     def rotation_summary(self) -> Tensor | None:
         """Max over the particles' rotation distributions, per bin (None before the first box)."""
-        return None if self.state is None else rotation_summary(self._require(readable=True).unique)
+        return None if self.state is None else self._summary(self._require(readable=True))
 
     def particle_boxes(self, frame: Frame, box=None):
         """The particles' RoIs in ``frame`` (continuous pixels), or None before the first box.
