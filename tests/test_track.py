@@ -310,6 +310,17 @@ def test_tracking_a_video_without_annotations_from_detections_with_gaps(tmp_path
     assert [r["has_box"] for r in diag].count("True") == 7
     assert len(read_estimates(tmp_path / "run" / "estimates.csv")) == 12
     assert _read_video(tmp_path / "run" / "overlay.mp4") == 12  # the streamed overlay plays back
+    from trainers.track import TrackError
+
+    # a video has no annotated boxes: boxes=gt is refused before anything loads, not run to an empty result
+    with pytest.raises(TrackError, match=r"boxes=gt takes the annotated boxes, and a video .* has none"):
+        track(compose("track", [o for o in overrides if not o.startswith("boxes")]), tmp_path / "gt")
+    # and a detections file whose boxes fall on none of its frames is refused, naming the file and the ids
+    (clip / "far.csv").write_text("im_id,x0,y0,x1,y1,score\n100,1,1,20,20,0.9\n101,1,1,20,20,0.9\n")
+    far = [o for o in overrides if not o.startswith("boxes.file")] + [f"boxes.file={clip / 'far.csv'}"]
+    with pytest.raises(TrackError, match=r"far\.csv: no box on the 12 tracked frames \(image ids 0–11\); .* "
+                                         r"are on image ids 100–101"):
+        track(compose("track", far), tmp_path / "far")
 
 
 @pytest.mark.slow

@@ -157,6 +157,25 @@ def build_boxes(cfg: DictConfig, scene_id: int, obj_id: int):
     return DetectionBoxes(table)
 
 
+def _check_detections_match(boxes, seq, n: int, cfg: DictConfig, scene_id: int, obj_id: int) -> None:
+    """A detections file none of whose boxes falls on one of the ``n`` frames tracked: an error for a video
+    (nothing would be tracked at all), a warning for a dataset (a detector may miss an object in a scene)."""
+    if not isinstance(boxes, DetectionBoxes):
+        return
+    im_ids = getattr(seq, "im_ids", None)
+    frames = set(range(n)) if im_ids is None else set(im_ids[:n])
+    if frames & set(boxes.boxes):
+        return
+    found = (f"are on image ids {min(boxes.boxes)}–{max(boxes.boxes)}" if boxes.boxes else "are none")
+    score = "" if cfg.boxes.min_score is None else f" scoring at least boxes.min_score={cfg.boxes.min_score}"
+    message = (f"boxes.file {cfg.boxes.file}: no box on the {n} tracked frames (image ids {min(frames)}–"
+               f"{max(frames)}); its boxes of object {obj_id} in scene {scene_id}{score} {found}: check "
+               f"track.obj_id, data.scene_id, boxes.min_score and the file's im_id column")
+    if im_ids is None:
+        raise TrackError(message)
+    log.warning(message)
+
+
 def min_score(bx) -> float:
     """``boxes.min_score`` as a threshold: null keeps every detection."""
     return float("-inf") if bx.min_score is None else float(bx.min_score)
@@ -188,6 +207,9 @@ def validate(cfg: DictConfig) -> None:
     if values.get("variant") != "single_frame":
         FilterConfig.from_dict(values)
     validate_boxes(cfg.boxes)
+    if str(cfg.boxes.source) == "gt" and str(cfg.data.get("_target_", "")).endswith("VideoSequence"):
+        raise TrackError("boxes=gt takes the annotated boxes, and a video (data=video) has none: start from "
+                         "boxes=first boxes.first=[x0,y0,x1,y1] or boxes=csv boxes.file=<detections.csv>")
     if cfg.output.overlay_format not in ("gif", "mp4"):
         raise TrackError(f"output.overlay_format must be 'gif' or 'mp4', got {cfg.output.overlay_format!r}")
     if cfg.track.max_frames is not None and int(cfg.track.max_frames) < 1:
@@ -259,6 +281,7 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
             overlay = OverlayRecorder(obj, renderer_fn, int(cfg.output.overlay_every), stream)
             callbacks.append(overlay)
         boxes = build_boxes(cfg, scene_id, obj_id)
+        _check_detections_match(boxes, seq, n, cfg, scene_id, obj_id)
         progress = lambda it: tqdm(it, total=n, desc=f"track {obj.name} {variant}", unit="frame",
                                    disable=not cfg.track.progress)
         tracked = _Tracked()
@@ -281,9 +304,12 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
             log.info("no ground truth of object %d in the %d tracked frames: poses and diagnostics only", obj_id,
                      len(results))
             steps = [r.step_s for r in results]
-            metrics = {"fps": len(steps) / sum(steps) if sum(steps) > 0 else None,
-                       "n_lost": int(sum(r.record.lost for r in results)),
-                       "n_estimates": int(sum(r.estimate is not None for r in results))}
+            n_estimates = int(sum(r.estimate is not None for r in results))
+            metrics = {"fps": len(steps) / sum(steps) if sum(steps) > 0 and n_estimates else None,
+                       "n_lost": int(sum(r.record.lost for r in results)), "n_estimates": n_estimates}
+            if not n_estimates:
+                log.warning("track: no estimate in the %d frames: no frame had a box to start from (boxes=%s)",
+                            len(results), cfg.boxes.source)
         metrics.update({
             "variant": variant, "num_particles": None if variant == "single_frame" else int(cfg.filter.num_particles),
             "object": obj.name, "preset": cfg.preset_name, "n_frames_tracked": len(results),
