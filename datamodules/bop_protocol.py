@@ -185,9 +185,11 @@ def bop_results_name(method: str, dataset: str, split: str) -> str:
     """``<method>_<dataset>-<split>.csv`` as bop_toolkit parses it: no ``_`` in the method, the split folder's
     ``_`` as ``-`` (``test_primesense`` → ``test-primesense``: split ``test``, type ``primesense``)."""
     method = str(method).replace("_", "")
-    if not method or "-" in str(dataset) or "_" in str(dataset):
-        raise ValueError(f"BOP results name: method {method!r} must be non-empty and dataset {dataset!r} must hold "
-                         "no '_' or '-'")
+    if not method:
+        raise ValueError("BOP results name: the method name is empty")
+    if "-" in str(dataset) or "_" in str(dataset):
+        raise ValueError(f"BOP results name: the dataset name {dataset!r} holds '_' or '-', which bop_toolkit "
+                         "cannot parse (its folder name, e.g. ycbv, tless)")
     return f"{method}_{dataset}-{str(split).replace('_', '-')}.csv"
 
 

@@ -435,6 +435,12 @@ def test_protocol_files_and_results_names(tmp_path):
         read_keyframes(tmp_path / "bad.txt")
     assert bop_results_name("rbpf-rgbd", "tless", "test_primesense") == "rbpf-rgbd_tless-test-primesense.csv"
     assert parse_bop_results_name("rbpf-rgbd_tless-test-primesense.csv")["split_type"] == "primesense"
+    with pytest.raises(ValueError, match="dataset name 'my_data' holds '_' or '-'"):
+        bop_results_name("rbpf-rgb", "my_data", "test")
+    from trainers.evaluate import EvaluateError, _validate  # refused before any job, not at the collect step
+
+    with pytest.raises(EvaluateError, match="dataset.name='my-data' / method=.*: BOP results name"):
+        _validate(compose("evaluate", ["dataset.name=my-data", f"dataset.root={tmp_path}"]))
     bad = tmp_path / "rbpf-rgb_synth-test.csv"
     bad.write_text("scene_id,im_id,obj_id,score,R,t,time\n1,0,1,0.5,1 0 0 0 1 0 0 0 1,0 0 500,0.1\n"
                    "1,0,2,0.5,1 0 0 0 1 0 0 0 1,0 0 500,0.2\n")

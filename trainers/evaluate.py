@@ -76,6 +76,10 @@ def _validate(cfg: DictConfig) -> None:
     values, _ = filter_settings(cfg)
     if values.get("variant") != "single_frame":
         FilterConfig.from_dict(values)  # a bad filter setting fails here, not in every job
+    try:  # the collect step names its BOP results file so: fail now, not after every job
+        bop_results_name(cfg.method, cfg.dataset.name, cfg.dataset.split)
+    except ValueError as exc:
+        raise EvaluateError(f"dataset.name={cfg.dataset.name!r} / method={cfg.method!r}: {exc}") from None
     if not 0 <= int(cfg.shard.index) < int(cfg.shard.count):
         raise EvaluateError(f"need 0 <= shard.index < shard.count, got {cfg.shard.index} of {cfg.shard.count}")
 

@@ -176,6 +176,21 @@ def _check_detections_match(boxes, seq, n: int, cfg: DictConfig, scene_id: int, 
     log.warning(message)
 
 
+def _bop_copy_name(cfg: DictConfig, seq, variant: str) -> str | None:
+    """The name bop_toolkit parses for the copy of ``estimates.csv`` of a dataset sequence
+    (``test_primesense`` → ``tless-test-primesense``), None for a synthetic or video one, or (with a warning)
+    for a dataset folder whose name bop_toolkit cannot parse: known before tracking, so no work is lost."""
+    if not isinstance(seq, BopSequence) or target_is_synthetic(cfg):
+        return None
+    from datamodules.bop_protocol import bop_results_name
+
+    try:
+        return bop_results_name(f"rbpf-{variant}", Path(seq.root).name, seq.split)
+    except ValueError as exc:
+        log.warning("track: no BOP-named copy of estimates.csv: %s", exc)
+        return None
+
+
 def min_score(bx) -> float:
     """``boxes.min_score`` as a threshold: null keeps every detection."""
     return float("-inf") if bx.min_score is None else float(bx.min_score)
@@ -282,6 +297,7 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
             callbacks.append(overlay)
         boxes = build_boxes(cfg, scene_id, obj_id)
         _check_detections_match(boxes, seq, n, cfg, scene_id, obj_id)
+        bop_name = _bop_copy_name(cfg, seq, variant)
         progress = lambda it: tqdm(it, total=n, desc=f"track {obj.name} {variant}", unit="frame",
                                    disable=not cfg.track.progress)
         tracked = _Tracked()
@@ -325,10 +341,7 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
         # every tracked frame with an estimate gets a row, annotated or not (metrics use the annotated ones)
         estimates = write_estimates(run_dir / "estimates.csv", [r.record for r in results], scene_id, obj_id,
                                     getattr(seq, "origin_offset", None))
-        if isinstance(seq, BopSequence) and not target_is_synthetic(cfg):  # the name bop_toolkit parses
-            from datamodules.bop_protocol import bop_results_name  # test_primesense → tless-test-primesense
-
-            bop_name = bop_results_name(f"rbpf-{variant}", Path(seq.root).name, seq.split)
+        if bop_name is not None:
             write_text(run_dir / bop_name, estimates.read_text())
         diagnostics.write(run_dir / "diagnostics.csv")
         if evaluation is not None:
