@@ -57,6 +57,8 @@ __all__ = [
     "require_file",
     "origin_offset_of",
     "load_json",
+    "json_field",
+    "scene_table",
     "ModelInfo",
     "read_models_info",
     "bop_box_to_xyxy",
@@ -102,14 +104,53 @@ def origin_offset_of(value, obj_id: int | None, reader: str) -> np.ndarray:
     return offset
 
 
-def _field(record: dict, key: str, path: Path, where: str, size: int | None = None) -> np.ndarray:
-    """A numeric field of a JSON record as float64, checked for presence and length."""
+def json_field(record: dict, key: str, path: Path, where: str, size: int | None = None) -> np.ndarray:
+    """A numeric field of a JSON record as float64, checked: the record an object, the field present, numeric,
+    finite and of ``size`` numbers; one-line errors naming ``path`` and ``where``."""
+    if not isinstance(record, dict):
+        raise DatasetFormatError(f"{path}: {where} must be a JSON object with '{key}', got {type(record).__name__}")
     if key not in record:
         raise DatasetFormatError(f"{path}: {where} has no field '{key}'")
-    value = np.asarray(record[key], dtype=np.float64).reshape(-1)
+    try:
+        value = np.asarray(record[key], dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise DatasetFormatError(f"{path}: {where} field '{key}' must be numbers, got {record[key]!r:.60}") from None
     if size is not None and value.size != size:
         raise DatasetFormatError(f"{path}: {where} field '{key}' must have {size} numbers, got {value.size}")
+    if not np.isfinite(value).all():
+        raise DatasetFormatError(f"{path}: {where} field '{key}' must be finite, got {value.tolist()}")
     return value
+
+
+def scene_table(table, path: Path, entries: type) -> dict:
+    """A scene's ``{im_id: entry}`` table (``scene_gt.json`` …) checked: an object keyed by image ids, each
+    entry an ``entries`` (``list``: of instances; ``dict``: one record). Returns ``table``."""
+    if not isinstance(table, dict):
+        raise DatasetFormatError(f"{path}: expected a JSON object keyed by image id, got {type(table).__name__}")
+    for key, value in table.items():
+        if not str(key).isdigit():
+            raise DatasetFormatError(f"{path}: key {key!r} is not an image id (a non-negative integer)")
+        if not isinstance(value, entries):
+            raise DatasetFormatError(f"{path}: image {key} must hold a JSON {'list' if entries is list else 'object'}, "
+                                     f"got {type(value).__name__}")
+    return table
+
+
+def _pose(rec: dict, path: Path, where: str) -> np.ndarray:
+    """``cam_R_m2c`` and ``cam_t_m2c`` (millimetres) of a ``scene_gt.json`` record as a 4×4 pose in metres,
+    checked: a rotation, and an object at least 1 cm in front of the camera (a translation stored in metres
+    would put it within a millimetre)."""
+    R = json_field(rec, "cam_R_m2c", path, where, 9).reshape(3, 3)
+    t = json_field(rec, "cam_t_m2c", path, where, 3)
+    if np.abs(R @ R.T - np.eye(3)).max() > 1e-2 or np.linalg.det(R) < 0:
+        raise DatasetFormatError(f"{path}: {where} cam_R_m2c is not a rotation matrix (row-major 3×3): "
+                                 f"{R.round(4).tolist()}")
+    if t[2] < 10.0:
+        raise DatasetFormatError(f"{path}: {where} cam_t_m2c {t.tolist()} puts the object {t[2]:g} mm in front of "
+                                 "the camera; expected millimetres (BOP), z ≥ 10")
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = R, t / 1000.0
+    return pose
 
 
 @dataclass(frozen=True)
@@ -149,7 +190,7 @@ def read_models_info(path: str | Path) -> dict[int, ModelInfo]:
     infos = {}
     for key, rec in raw.items():
         where = f"object {key}"
-        diameter = _field(rec, "diameter", path, where, 1)[0] / 1000.0
+        diameter = json_field(rec, "diameter", path, where, 1)[0] / 1000.0
         sizes = ("size_x", "size_y", "size_z")
         extents = np.array([rec[s] for s in sizes], dtype=np.float64) / 1000.0 if all(s in rec for s in sizes) else None
         discrete = []
@@ -161,7 +202,7 @@ def read_models_info(path: str | Path) -> dict[int, ModelInfo]:
             T[:3, 3] /= 1000.0
             discrete.append(T)
         continuous = tuple(
-            (_field(sym, "axis", path, where, 3), _field(sym, "offset", path, where, 3) / 1000.0)
+            (json_field(sym, "axis", path, where, 3), json_field(sym, "offset", path, where, 3) / 1000.0)
             for sym in rec.get("symmetries_continuous", [])
         )
         infos[int(key)] = ModelInfo(
@@ -235,11 +276,11 @@ class BopSequence:
             raise FileNotFoundError(
                 f"missing {self.scene_dir}: expected a BOP scene folder <root>/<split>/<scene_id:06d>"
             )
-        self._camera = load_json(self.scene_dir / "scene_camera.json", "{im_id: {cam_K, depth_scale}}")
-        self._gt = load_json(self.scene_dir / "scene_gt.json", "{im_id: [{obj_id, cam_R_m2c, cam_t_m2c}]}")
-        self._gt_info = load_json(
-            self.scene_dir / "scene_gt_info.json", "{im_id: [{bbox_obj, bbox_visib, visib_fract}]}"
-        )
+        read = lambda name, what, entries: scene_table(load_json(self.scene_dir / name, what), self.scene_dir / name,
+                                                      entries)
+        self._camera = read("scene_camera.json", "{im_id: {cam_K, depth_scale}}", dict)
+        self._gt = read("scene_gt.json", "{im_id: [{obj_id, cam_R_m2c, cam_t_m2c}]}", list)
+        self._gt_info = read("scene_gt_info.json", "{im_id: [{bbox_obj, bbox_visib, visib_fract}]}", list)
         self.im_ids = sorted(int(k) for k in self._gt)
         for name, table in (("scene_camera.json", self._camera), ("scene_gt_info.json", self._gt_info)):
             missing = [i for i in self.im_ids if str(i) not in table]
@@ -248,9 +289,19 @@ class BopSequence:
                     f"{self.scene_dir / name} lacks image ids {missing[:5]} listed in scene_gt.json"
                 )
         if self.obj_id is not None and not any(
-            rec.get("obj_id") == self.obj_id for recs in self._gt.values() for rec in recs
+            isinstance(rec, dict) and rec.get("obj_id") == self.obj_id for recs in self._gt.values() for rec in recs
         ):
             raise ValueError(f"object {self.obj_id} is not annotated in {self.scene_dir / 'scene_gt.json'}")
+
+    @property
+    def scene_gt(self) -> dict:
+        """The scene's ``scene_gt.json`` (``{im_id: [record, ...]}``, checked as a table)."""
+        return self._gt
+
+    @property
+    def scene_gt_info(self) -> dict:
+        """The scene's ``scene_gt_info.json`` (``{im_id: [record, ...]}``, checked as a table)."""
+        return self._gt_info
 
     @classmethod
     def from_scene_dir(cls, scene_dir: str | Path, **kwargs) -> "BopSequence":
@@ -270,7 +321,7 @@ class BopSequence:
         """Intrinsics of frame ``index`` (position in the sequence) for an image of the given size."""
         im_id = self.im_ids[index]
         path = self.scene_dir / "scene_camera.json"
-        K = _field(self._camera[str(im_id)], "cam_K", path, f"image {im_id}", 9).reshape(3, 3)
+        K = json_field(self._camera[str(im_id)], "cam_K", path, f"image {im_id}", 9).reshape(3, 3)
         return Intrinsics.from_matrix(K, width, height)
 
     def _image_path(self, folder: str, im_id: int, extensions=IMAGE_EXTENSIONS) -> Path:
@@ -295,7 +346,7 @@ class BopSequence:
         depth = None
         if self.load_depth:
             cam_path = self.scene_dir / "scene_camera.json"
-            scale = _field(self._camera[key], "depth_scale", cam_path, f"image {im_id}", 1)[0]
+            scale = json_field(self._camera[key], "depth_scale", cam_path, f"image {im_id}", 1)[0]
             raw = iio.imread(self._image_path("depth", im_id, (".png", ".tif")))
             depth = (raw.astype(np.float64) * (scale / 1000.0)).astype(np.float32)
         objects = []
@@ -307,15 +358,13 @@ class BopSequence:
             )
         for gt_idx, (rec, info) in enumerate(zip(self._gt[key], infos)):
             where = f"image {im_id} instance {gt_idx}"
-            obj_id = int(_field(rec, "obj_id", gt_path, where, 1)[0])
+            obj_id = int(json_field(rec, "obj_id", gt_path, where, 1)[0])
             if self.obj_id is not None and obj_id != self.obj_id:
                 continue
-            pose = np.eye(4)
-            pose[:3, :3] = _field(rec, "cam_R_m2c", gt_path, where, 9).reshape(3, 3)
-            pose[:3, 3] = _field(rec, "cam_t_m2c", gt_path, where, 3) / 1000.0
-            raw_box = _field(info, f"bbox_{self.box}", info_path, where, 4)
+            pose = _pose(rec, gt_path, where)
+            raw_box = json_field(info, f"bbox_{self.box}", info_path, where, 4)
             box = bop_box_to_xyxy(raw_box)
-            visib = float(_field(info, "visib_fract", info_path, where, 1)[0])
+            visib = float(json_field(info, "visib_fract", info_path, where, 1)[0])
             if not 0.0 <= visib <= 1.0:
                 raise DatasetFormatError(f"{info_path}: {where} visib_fract must be in [0, 1], got {visib}")
             if box is None and visib > 0:
@@ -329,7 +378,10 @@ class BopSequence:
                 mask = iio.imread(mask_path) > 0
             objects.append(ObjectAnnotation(obj_id, pose_to_model_frame(pose, self.origin_offset), box, visib, mask))
         intrinsics = self.intrinsics(index, width, height)
-        return Frame(image, intrinsics, depth, objects, scene_id=self.scene_id, im_id=im_id)
+        try:
+            return Frame(image, intrinsics, depth, objects, scene_id=self.scene_id, im_id=im_id)
+        except ValueError as exc:  # e.g. a depth image of another size than the RGB one
+            raise DatasetFormatError(f"{self.scene_dir}: image {im_id}: {exc}") from None
 
 
 class BopDataset:

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from datamodules.bop import DatasetFormatError, load_json, require_file
+from datamodules.bop import DatasetFormatError, json_field, load_json, require_file, scene_table
 from rbpf.io import atomic_path
 
 __all__ = ["Job", "ScoredFrames", "read_test_targets", "read_keyframes", "split_jobs", "scene_instances",
@@ -134,15 +134,18 @@ def scene_instances(root: str | Path, split: str, scene_id: int) -> dict[int, li
     """Annotated instances of a scene per object: ``{obj_id: [(im_id, gt_index, visib_fract), ...]}`` in image
     order (``gt_index``: position in the image's ``scene_gt.json`` list)."""
     scene = Path(root) / split / f"{int(scene_id):06d}"
-    gt = load_json(scene / "scene_gt.json", "BOP scene_gt.json: {im_id: [{obj_id, cam_R_m2c, cam_t_m2c}, ...]}")
-    info_path = scene / "scene_gt_info.json"
-    info = load_json(info_path, "BOP scene_gt_info.json") if info_path.is_file() else {}
+    gt_path, info_path = scene / "scene_gt.json", scene / "scene_gt_info.json"
+    gt = scene_table(load_json(gt_path, "BOP scene_gt.json: {im_id: [{obj_id, cam_R_m2c, cam_t_m2c}, ...]}"),
+                     gt_path, list)
+    info = scene_table(load_json(info_path, "BOP scene_gt_info.json"), info_path, list) if info_path.is_file() else {}
     out: dict[int, list] = defaultdict(list)
     for im_id in sorted(gt, key=int):
         infos = info.get(im_id, [])
         for k, rec in enumerate(gt[im_id]):
-            visib = float(infos[k]["visib_fract"]) if k < len(infos) and "visib_fract" in infos[k] else 1.0
-            out[int(rec["obj_id"])].append((int(im_id), k, visib))
+            where = f"image {im_id} instance {k}"
+            has_visib = k < len(infos) and isinstance(infos[k], dict) and "visib_fract" in infos[k]
+            visib = float(json_field(infos[k], "visib_fract", info_path, where, 1)[0]) if has_visib else 1.0
+            out[int(json_field(rec, "obj_id", gt_path, where, 1)[0])].append((int(im_id), k, visib))
     return dict(out)
 
 

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import imageio.v3 as iio
 import numpy as np
 import pytest
 import torch
@@ -240,6 +241,19 @@ def _rewrite(path: Path, edit) -> None:
     (lambda s: _rewrite(s / "scene_gt.json", lambda t: t["0"][0].pop("cam_t_m2c")), "no field 'cam_t_m2c'"),
     (lambda s: _rewrite(s / "scene_camera.json", lambda t: t["0"].update(cam_K=[5000.0, 0, 4000, 0, 5000, 3000, 0, 0, 1])),
      "principal point"),
+    # the realistic slips: metres instead of millimetres, a non-rotation, keys and entries of another shape,
+    # numbers as one string, a depth image of another size
+    (lambda s: _rewrite(s / "scene_gt.json", lambda t: t["0"][0].update(cam_t_m2c=[0.01, 0.02, 0.5])),
+     "mm in front of the camera; expected millimetres (BOP)"),
+    (lambda s: _rewrite(s / "scene_gt.json", lambda t: t["0"][0].update(cam_R_m2c=[0] * 9)),
+     "cam_R_m2c is not a rotation matrix"),
+    (lambda s: _rewrite(s / "scene_gt.json", lambda t: t.update({"img_1": []})), "key 'img_1' is not an image id"),
+    (lambda s: _rewrite(s / "scene_gt.json", lambda t: t.update({"0": t["0"][0]})), "image 0 must hold a JSON list"),
+    (lambda s: _rewrite(s / "scene_gt.json", lambda t: t["0"].__setitem__(0, [1, 2])), "instance 0 must be a JSON object"),
+    (lambda s: _rewrite(s / "scene_camera.json", lambda t: t["0"].update(cam_K=" ".join(map(str, t["0"]["cam_K"])))),
+     "field 'cam_K' must be numbers"),
+    (lambda s: iio.imwrite(s / "depth" / "000000.png", iio.imread(s / "depth" / "000000.png")[::2, ::2]),
+     "image 0: Frame.depth must be"),
 ])
 def test_bop_errors_show_their_cause_in_one_line(tmp_path, breakage, expected):
     line = _bop_error(tmp_path, breakage)

@@ -40,7 +40,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from datamodules.bop import BopSequence, bop_box_to_xyxy, bop_object, load_json, model_points, read_models_info
+from datamodules.bop import BopSequence, bop_box_to_xyxy, bop_object, json_field, model_points, read_models_info
 from datamodules.bop_protocol import (Job, ScoredFrames, bop_results_name, check_bop_results_csv,
                                       scene_instances, split_jobs, write_dataset_csv)
 from rbpf.evaluation import FrameRecord, match_below_threshold, match_instances, vsd_errors
@@ -152,18 +152,20 @@ def _candidates(cfg: DictConfig, seq: BopSequence, job: Job) -> dict:
 
         read = read_bop_detections_all if bx.source == "bop_detections" else read_detections_csv_all
         return read(bx.file, job.scene_id, job.obj_id, min_score(bx))
-    gt = load_json(seq.scene_dir / "scene_gt.json", "BOP scene_gt.json")
-    info = load_json(seq.scene_dir / "scene_gt_info.json", "BOP scene_gt_info.json")
+    gt, info = seq.scene_gt, seq.scene_gt_info  # checked as the sequence opened them
+    gt_path, info_path = seq.scene_dir / "scene_gt.json", seq.scene_dir / "scene_gt_info.json"
     # the stand-in's jitter (boxes.centre_noise / scale_noise), one generator per job: the same boxes on a rerun
     rng = np.random.default_rng([int(bx.seed), job.scene_id, job.obj_id])
     out = {}
     for im_id in seq.im_ids:
         boxes = []
-        for rec, inf in zip(gt[str(im_id)], info[str(im_id)]):
+        for k, (rec, inf) in enumerate(zip(gt[str(im_id)], info[str(im_id)])):
             shift, scale = rng.normal(size=2), rng.normal()  # drawn for every annotation: jitter not tied to visibility
-            if int(rec["obj_id"]) != job.obj_id or float(inf["visib_fract"]) < float(bx.min_visib_fract):
+            where = f"image {im_id} instance {k}"
+            if int(json_field(rec, "obj_id", gt_path, where, 1)[0]) != job.obj_id \
+                    or float(json_field(inf, "visib_fract", info_path, where, 1)[0]) < float(bx.min_visib_fract):
                 continue
-            box = bop_box_to_xyxy(inf[f"bbox_{bx.kind}"])
+            box = bop_box_to_xyxy(json_field(inf, f"bbox_{bx.kind}", info_path, where, 4))
             if box is None or min(box[2:] - box[:2]) < MIN_BOX_SIDE_PX:
                 continue
             if bx.centre_noise or bx.scale_noise:
