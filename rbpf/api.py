@@ -58,8 +58,13 @@ def load_models(models_dir: str | Path, obj: ObjectModel, device="cpu") -> tuple
         raise ValueError(f"{book_path}: codebook view is {book.view.size}² but the encoder takes "
                          f"{encoder.hparams()['input_size']}²")
     if book.key != codebook_key(obj, book.view, book.grid, encoder):
-        raise CodebookMismatchError(f"{book_path} was not built with {enc_path} for object {obj.name!r} "
-                                    f"(provenance key differs); rebuild it with python -m trainers.codebook")
+        built_for = book.meta.get("object")
+        which = (f"it was built for object {built_for!r}, this is {obj.name!r}" if built_for not in (None, obj.name)
+                 else f"the mesh of {obj.name!r} (its file, scale or recentre) or the encoder differ from the ones "
+                      "it was built with")
+        raise CodebookMismatchError(f"{book_path} does not belong to {enc_path} and this object ({which}): pass "
+                                    f"the object settings the models were trained with, or rebuild the codebook "
+                                    f"with python -m trainers.codebook rebuild=true")
     warning = collapse_warning(book.meta.get("spread") or codebook_spread(book.codes), f"{obj.name} ({book_path})")
     if warning:
         log.warning(warning)

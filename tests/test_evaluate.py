@@ -217,7 +217,7 @@ def test_the_tracker_takes_the_training_models_and_refuses_others(bench):
                     models="models")
     assert result["n_failed"] == 1
     table = json.loads((bench["out"] / "wrong_models" / "tables.json").read_text())
-    assert "provenance key differs" in table["failed_jobs"][0]["error"]
+    assert "codebook.pt does not belong to" in table["failed_jobs"][0]["error"]
 
 
 def test_keyframes_score_only_the_named_frames(bench):

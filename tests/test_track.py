@@ -385,3 +385,21 @@ def test_a_failed_sweep_job_lets_the_sweep_go_on_but_ctrl_c_stops_it(tmp_path):
     assert stop.value.code == 130 and read_manifest(tmp_path / "2")["status"] == "failed"
     for i, (exc, code) in enumerate(((KeyboardInterrupt(), 130), (Terminated("SIGTERM"), 143), (ValueError(), 1))):
         assert run_task("track", fails(exc), cfg, tmp_path / f"single{i}", multirun=False) == (code, None)
+
+
+def test_missing_models_name_the_command_that_makes_them(tmp_path):
+    from trainers.track import TrackError, load_models
+
+    cfg = compose("track", ["preset=cpu", f"paths.models={tmp_path}"])
+    with pytest.raises(TrackError, match=rf"encoder\.pt: .* `python -m trainers\.train object=default preset=cpu "
+                                         rf"paths\.models={tmp_path}`"):
+        load_models(cfg, None)
+    (tmp_path / "encoder.pt").touch()  # trained, its codebook not built (or deleted): only the codebook to build
+    with pytest.raises(TrackError, match=rf"codebook\.pt: .* `python -m trainers\.codebook object=default preset=cpu "
+                                         rf"paths\.models={tmp_path}`"):
+        load_models(cfg, None)
+    bop = compose("track", ["preset=cpu", "object=bop", "object.bop_root=/data/ycbv", "object.obj_id=4",
+                            "paths.outputs=/nowhere"])  # the usual folder: no paths.models in the hint
+    with pytest.raises(TrackError, match=r"`python -m trainers\.train object=bop object\.bop_root=/data/ycbv "
+                                         r"object\.obj_id=4 preset=cpu`"):
+        load_models(bop, None)

@@ -69,11 +69,18 @@ def load_models(cfg: DictConfig, obj, device="cpu"):
         TrackError: a file is missing. CodebookMismatchError: the codebook belongs to another encoder / mesh.
     """
     models = Path(cfg.paths.models)
-    for path in (models / "encoder.pt", models / "codebook.pt"):
-        if not path.is_file():
-            raise TrackError(f"missing {path}: train the encoder and its codebook first with "
-                             f"`python -m trainers.train object={cfg.object.name} preset={cfg.preset_name}`"
-                             f" (or set paths.models)")
+    o = cfg.object
+    # the command line that chose this object: a BOP dataset's objects are object=bop object.obj_id=<id>
+    chosen = (f"object=bop object.bop_root={o.bop_root} object.obj_id={o.obj_id}" if "bop_root" in o and "obj_id" in o
+              else f"object={o.name}")
+    place = "" if models == Path(cfg.paths.outputs) / "models" / str(o.name) / str(cfg.preset_name) \
+        else f" paths.models={models}"
+    if not (models / "encoder.pt").is_file():
+        raise TrackError(f"missing {models / 'encoder.pt'}: train the encoder and its codebook first with "
+                         f"`python -m trainers.train {chosen} preset={cfg.preset_name}{place}` (or set paths.models)")
+    if not (models / "codebook.pt").is_file():
+        raise TrackError(f"missing {models / 'codebook.pt'}: build the codebook of its encoder with "
+                         f"`python -m trainers.codebook {chosen} preset={cfg.preset_name}{place}`")
     return _load_models(models, obj, device)
 
 
