@@ -48,6 +48,13 @@ def test_table_plot_and_failed_run(tmp_path, capsys):
     csv_rows = (tmp_path / "compare.csv").read_text().splitlines()
     assert csv_rows[0].startswith("filter,filter.n_particles,add_auc,fps,")
     assert len(csv_rows) == 6
+    # a misspelt metric is refused with the ones the runs have, not plotted or tabulated as empty
+    for flag in ("--metric", "--metrics"):
+        with pytest.raises(SystemExit) as e:
+            main([str(tmp_path), flag, "add_acuc"])
+        assert e.value.code == 2
+        assert "unknown metric 'add_acuc': the runs of" in capsys.readouterr().err
+    assert not list(tmp_path.glob("add_acuc*"))
 
 
 def test_missing_sweep_folder_is_one_line_error(tmp_path):

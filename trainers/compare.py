@@ -289,6 +289,11 @@ def main(argv: list[str] | None = None) -> int:
         runs = collect_runs(args.sweep_dir)
     except FileNotFoundError as err:
         parser.exit(2, f"{err}\n")
+    known = _metric_names(runs, None)
+    unknown = [m for m in [args.metric, *(args.metrics or [])] if m not in known]
+    if unknown and any(r.metrics for r in runs):  # a typo would give an empty column or plot, not an error
+        parser.exit(2, f"unknown metric {', '.join(map(repr, unknown))}: the runs of {args.sweep_dir} have "
+                       f"{', '.join(known)}\n")
     out = Path(args.out or args.sweep_dir)
     out.mkdir(parents=True, exist_ok=True)
     table = markdown_table(runs, args.metrics)
