@@ -58,3 +58,17 @@ def test_a_shifted_mesh_is_recentred_and_said_so(tmp_path):
     assert kept["recentre"] is False
     with pytest.raises(ValueError, match="recentre must be auto, true or false"):
         object_spec({"mesh": str(path), "recentre": "maybe"})
+
+
+def test_bad_numbers_are_refused_before_any_training(tmp_path, monkeypatch, capsys):
+    import trainers.train
+    from trainers.onboard import main, object_spec
+
+    monkeypatch.setattr(trainers.train, "train", lambda *a, **k: pytest.fail("trained before checking frames="))
+    assert main(["mesh=default", "frames=sixty", "--out", str(tmp_path / "o"), "--object-dir", str(tmp_path / "c")]) == 1
+    assert capsys.readouterr().err == "onboard: ValueError: onboard: frames= must be an integer > 1, got 'sixty'\n"
+    assert not (tmp_path / "o").exists()  # nothing written either
+    with pytest.raises(ValueError, match=r"onboard: scale= must be a number > 0.0, got 'abc'"):
+        object_spec({"mesh": "default", "scale": "abc"})
+    with pytest.raises(ValueError, match=r"scale= must be a number > 0.0, got '-1'"):
+        object_spec({"mesh": "default", "scale": "-1"})

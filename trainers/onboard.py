@@ -32,6 +32,21 @@ _KEYS = {"mesh", "name", "scale", "recentre", "missing_texture", "symmetry", "pr
 OBJECT_DIR = Path(__file__).resolve().parents[1] / "conf" / "object"  # the config group Hydra reads objects from
 
 
+def _number(args: dict, key: str, default, kind: type, above):
+    """``args[key]`` (or ``default``) as ``kind``, greater than ``above``; a one-line error naming the argument."""
+    raw = args.get(key, default)
+    try:
+        value = kind(raw)
+        if kind is int and str(raw).strip() != str(value):
+            raise ValueError
+    except (TypeError, ValueError):
+        value = None
+    if value is None or not value > above:
+        what = "an integer" if kind is int else "a number"
+        raise ValueError(f"onboard: {key}= must be {what} > {above}, got {raw!r}")
+    return value
+
+
 def object_spec(args: dict) -> tuple[dict, list[str]]:
     """The object config of the ``mesh=…`` arguments and the notes of its checks (origin, size, texture).
 
@@ -47,7 +62,7 @@ def object_spec(args: dict) -> tuple[dict, list[str]]:
     name = args.get("name") or ("default" if builtin else Path(mesh).parent.name if Path(mesh).stem.startswith("textured")
                                 else Path(mesh).stem)
     spec = {"name": str(name), "path": None if builtin else str(Path(mesh).resolve()),
-            "scale": float(args.get("scale", 1.0)), "missing_texture": str(args.get("missing_texture", "error")),
+            "scale": _number(args, "scale", 1.0, float, 0.0), "missing_texture": str(args.get("missing_texture", "error")),
             "uniform_color": [0.7, 0.7, 0.7], "symmetry": None, "textured": None, "recentre": False}
     if args.get("symmetry") not in (None, "none", "null"):
         raise ValueError("onboard: symmetry= takes 'none' here; write a symmetry mapping into the object config "
@@ -143,6 +158,7 @@ def onboard(args: dict, overrides: list[str], out_root: Path, object_dir: Path) 
     from trainers.train import train
 
     t_start = time.perf_counter()
+    frames = _number(args, "frames", 60, int, 1)  # checked before the minutes of training
     spec, notes = object_spec(args)
     name, preset = spec["name"], str(args.get("preset", "cpu"))
     out = out_root / name
@@ -166,7 +182,6 @@ def onboard(args: dict, overrides: list[str], out_root: Path, object_dir: Path) 
     metrics = train(cfg, out / "train")
     train_s = time.perf_counter() - t
     lookup = metrics.get("lookup", {})
-    frames = int(args.get("frames", 60))
     runs, tracked = {}, {}
     for variant in ("rgb", "rgbd"):
         occlusion = f"data.full_occlusion=[[{int(frames * 2 / 3)},{max(1, frames // 8)}]]"  # as the default's 40/60
