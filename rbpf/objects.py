@@ -435,8 +435,9 @@ class ObjectModel:
         extent = float(mesh.extents.max())
         if extent > _MAX_EXTENT_M:
             raise ValueError(
-                f"{path}: mesh extent is {extent:.1f} m after scale {scale}; it is almost surely in "
-                "millimetres — set `scale: 0.001`"
+                f"{path}: mesh extent is {extent:.1f} m after scale {scale}, too large for a tracked object; set "
+                f"`scale` to the file's unit: {scale * 0.01:g} if it is in centimetres ({100 * extent * 0.01:.1f} cm "
+                f"across), {scale * 0.001:g} if in millimetres ({100 * extent * 0.001:.1f} cm across)"
             )
         if extent > _LARGE_EXTENT_M:
             log.warning("%s: mesh extent is %.2f m after scale %s, large for a tracked object; if the file is not "

@@ -77,8 +77,14 @@ def test_mm_mesh_raises_scale_error(tmp_path):
     box = trimesh.creation.box(extents=(80.0, 60.0, 40.0))  # millimetres
     path = tmp_path / "box_mm.ply"
     box.export(path)
-    with pytest.raises(ValueError, match="scale: 0.001"):
+    with pytest.raises(ValueError, match=r"80.0 m after scale 1.0, .* 0.01 if it is in centimetres \(80.0 cm across\), "
+                                         r"0.001 if in millimetres \(8.0 cm across\)"):
         ObjectModel.load(path)
+    cm = trimesh.creation.box(extents=(12.0, 8.0, 6.0))  # a 12 cm box in centimetres: the fix is 0.01, not 0.001
+    cm.export(tmp_path / "box_cm.ply")
+    with pytest.raises(ValueError, match=r"0.01 if it is in centimetres \(12.0 cm across\), 0.001 if in millimetres "
+                                         r"\(1.2 cm across\)"):
+        ObjectModel.load(tmp_path / "box_cm.ply")
     model = ObjectModel.load(path, scale=0.001, uniform_color=(0.2, 0.4, 0.6))
     assert model.diameter == pytest.approx(np.sqrt(0.08**2 + 0.06**2 + 0.04**2))
     assert not model.textured
