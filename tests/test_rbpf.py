@@ -568,3 +568,14 @@ def test_an_update_that_fails_midway_drops_the_state_and_the_next_box_restarts()
     est = f.step(with_depth[1], BOX)
     assert est.diagnostics["initialized"] and f.step(with_depth[2]) is not None
     renderer.close()
+
+
+def test_rgbd_refuses_a_first_frame_without_depth():
+    """Not a pose from the RGB alone on the first frame and the error only on the second: the first one already
+    says what is missing."""
+    f, renderer = _rgbd_filter()
+    with pytest.raises(ValueError, match=r"filter variant 'rgbd' needs frames with depth \(Frame.depth\), image 0 "
+                                         r"has none"):
+        f.step(_frames(1)[0], BOX)
+    assert f.state is None and f.step(_frames(1, depth=True)[0], BOX).diagnostics["initialized"]
+    renderer.close()

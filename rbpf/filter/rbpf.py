@@ -397,6 +397,9 @@ class PoseRBPF:
         Shape: box (4,) ``(x0, y0, x1, y1)`` pixels
         """
         box = self._box(box, frame)
+        if frame.depth is None and any(m.needs_depth for m in self.models):  # not only from the second frame on
+            raise ValueError(f"filter variant {self.config.variant!r} needs frames with depth (Frame.depth), "
+                             f"image {frame.im_id} has none")
         with self._spending_state():  # the hypotheses' scores go into the state's buffers
             return self._initialize(frame, box)
 

@@ -41,12 +41,14 @@ class ObservationModel:
         needs_best_bins: :meth:`likelihood` needs each particle's most likely rotation bin.
         shared_translation: after :meth:`propose` every particle has the same translation, so the update crops,
             encodes and matches one RoI for all of them (the same likelihoods as N identical RoIs).
+        needs_depth: every frame must carry depth (checked from the first one on).
     """
 
     box_every_frame = False
     wants_box = False
     needs_best_bins = False
     shared_translation = False
+    needs_depth = False
 
     def depth_prior(self, filt, frame: Frame, box: Tensor) -> tuple[float, float] | None:
         """A measured depth range ``(near quantile, median)`` in the box for the initial hypotheses, or None."""
@@ -97,6 +99,7 @@ class DepthLikelihood(ObservationModel):
     """
 
     needs_best_bins = True
+    needs_depth = True
 
     def __init__(self, renderer) -> None:
         if renderer is None:
