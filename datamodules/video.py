@@ -207,6 +207,9 @@ class VideoSequence:
                 raise ValueError(f"{path}: cannot read this depth image ({type(err).__name__}: {err})") from None
             if raw.ndim != 2:
                 raise ValueError(f"{path}: expected a one-channel depth image, got shape {raw.shape}")
+            if raw.dtype == np.uint8:  # 0–255 units: a visualisation, not a measurement (0.255 m at most)
+                raise ValueError(f"{path}: an 8-bit depth image holds no metric depth; expected a 16-bit PNG in "
+                                 "sensor units (data.depth_scale metres each) or a float TIFF")
             if raw.dtype.kind == "f" and self.depth_scale == 0.001 and index == 0:
                 log.warning("%s: a float depth image read with depth_scale 0.001 (millimetres); if it holds metres, "
                             "set data.depth_scale=1", path)

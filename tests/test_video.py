@@ -44,6 +44,12 @@ def test_a_folder_is_read_in_natural_order_and_depth_pairs_by_position(tmp_path)
     read = [(f.im_id, int(f.image[0, 0, 0]), float(f.depth[0, 0])) for f in seq]
     assert [r[1] for r in read] == list(range(1, 12)) and [r[0] for r in read] == list(range(11))
     assert [r[2] for r in read] == pytest.approx([0.1 * i for i in range(1, 12)])  # 100 i mm, by position
+    eight = tmp_path / "depth8"  # an 8-bit "depth" PNG (a visualisation) would read as 0-0.255 m
+    eight.mkdir()
+    for i in range(1, 12):
+        iio.imwrite(eight / f"{i}.png", np.full((24, 32), 100, np.uint8))
+    with pytest.raises(ValueError, match=r"depth8/1\.png: an 8-bit depth image holds no metric depth"):
+        next(iter(VideoSequence(frames, K_YAML, depth=eight)))
 
 
 def test_a_video_file_is_counted_by_decoding(tmp_path, monkeypatch):
