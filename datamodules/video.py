@@ -73,6 +73,11 @@ def _rescaled_K(K: np.ndarray, size: dict, width: int, height: int, where: str) 
     return K
 
 
+#: Without the calibration's width and height, a principal point farther from the frames' centre than this
+#: share of their size is refused (an uncropped camera's lies within a few per cent).
+OFF_CENTRE_SHARE = 0.15
+
+
 def read_intrinsics(source, width: int, height: int) -> Intrinsics:
     """Intrinsics from a YAML / JSON file or a mapping (``fx fy cx cy`` | ``K`` 3×3 | ``cam_K`` 9 numbers).
 
@@ -111,9 +116,16 @@ def read_intrinsics(source, width: int, height: int) -> Intrinsics:
     if size and (size.get("width", width), size.get("height", height)) != (width, height):
         K = _rescaled_K(K, size, width, height, where)
     try:
-        return Intrinsics.from_matrix(K, width, height)
+        intrinsics = Intrinsics.from_matrix(K, width, height)
     except ValueError as err:
         raise ValueError(f"{where}: {err}") from None
+    off = max(abs(intrinsics.cx - (width - 1) / 2) / width, abs(intrinsics.cy - (height - 1) / 2) / height)
+    if not size and off > OFF_CENTRE_SHARE:  # a calibration of unknown resolution must look like these frames'
+        raise ValueError(f"{where}: the principal point ({intrinsics.cx:g}, {intrinsics.cy:g}) lies {100 * off:.0f} % "
+                         f"of the frame from the centre of the {width}x{height} frames: calibrated at another "
+                         "resolution? add its width and height (the intrinsics are then scaled), or these frames' "
+                         "for a cropped camera")
+    return intrinsics
 
 
 class VideoSequence:

@@ -98,6 +98,16 @@ def test_intrinsics_of_a_resized_video_are_scaled_and_of_a_crop_refused(tmp_path
     calib = {"fx": 600.0, "fy": 610.0, "cx": 319.5, "cy": 239.5, "width": 640, "height": 480}
     same = read_intrinsics(calib, 640, 480)
     assert (same.fx, same.fy, same.cx, same.cy) == (600.0, 610.0, 319.5, 239.5)
+    # without the calibration's size, a principal point a quarter of the frame off centre (a 640x480 calibration
+    # for 1280x720 frames) is refused; a camera cropped off centre states these frames' size and passes
+    bare = {k: calib[k] for k in ("fx", "fy", "cx", "cy")}
+    with pytest.raises(ValueError, match=r"principal point \(319.5, 239.5\) lies 25 % of the frame from the centre of "
+                                         r"the 1280x720 frames: calibrated at another resolution\? add its width"):
+        read_intrinsics(bare, 1280, 720)
+    cropped = read_intrinsics({**bare, "width": 1280, "height": 720}, 1280, 720)
+    assert (cropped.cx, cropped.cy) == (319.5, 239.5)
+    near = read_intrinsics({**bare, "cx": 330.0, "cy": 250.0}, 640, 480)  # a real camera's few pixels off centre
+    assert (near.cx, near.cy) == (330.0, 250.0)
     # half the size: focal halves, the centre pixel of 640 × 480 (319.5, 239.5) is the centre of 320 × 240
     half = read_intrinsics(calib, 320, 240)
     assert (half.fx, half.fy, half.cx, half.cy) == (300.0, 305.0, 159.5, 119.5)
