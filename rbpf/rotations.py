@@ -254,12 +254,21 @@ class EulerGrid:
         return matrix_to_quaternion(self._matrices64)
 
     def matrices(self, dtype: torch.dtype = torch.float32, device=None) -> Tensor:
-        """Rotation matrices of all bins. Shape: → (M, 3, 3)"""
-        return self._matrices64.to(dtype=dtype, device=device)
+        """Rotation matrices of all bins (one copy per dtype and device, made once). Shape: → (M, 3, 3)"""
+        return self._table("matrices", self._matrices64, dtype, device)
 
     def quaternions(self, dtype: torch.dtype = torch.float32, device=None) -> Tensor:
-        """Unit quaternions (w ≥ 0) of all bins. Shape: → (M, 4)"""
-        return self._quaternions64.to(dtype=dtype, device=device)
+        """Unit quaternions (w ≥ 0) of all bins (one copy per dtype and device, made once). Shape: → (M, 4)"""
+        return self._table("quaternions", self._quaternions64, dtype, device)
+
+    def _table(self, name: str, table: Tensor, dtype: torch.dtype, device) -> Tensor:
+        """``table`` in ``dtype`` on ``device``, cached: the per-frame lookups (:meth:`nearest`) convert nothing.
+        The copies are shared: callers must not write into them."""
+        key = (name, dtype, torch.device("cpu") if device is None else torch.device(device))
+        cache = self.__dict__.setdefault("_tables", {})
+        if key not in cache:
+            cache[key] = table.to(dtype=dtype, device=key[2])
+        return cache[key]
 
     def nearest(self, R: Tensor, chunk: int = 256) -> tuple[Tensor, Tensor]:
         """The grid bin nearest (geodesically) to each rotation, and the angle to it.

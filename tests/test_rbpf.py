@@ -258,6 +258,27 @@ def test_plusplus_and_resampling_every_frame_off():
     assert torch.allclose(f.state.unique.sum(1), torch.ones(10), rtol=1e-5)
 
 
+def test_plusplus_particles_redrawn_without_resampling_start_at_equal_weight():
+    """Without per-frame resampling the weights carry over, so a particle redrawn around the external pose must
+    not inherit the (here vanishing) weight of the one it replaces: it would stay negligible wherever it lands."""
+    frames = _frames()
+    src = NoisyGroundTruthSource(1, rotation_noise_deg=5.0, translation_noise=0.0, seed=0)
+    cfg = FilterConfig(variant="plusplus", num_particles=10, init_hypotheses=8, plusplus_fraction=0.5,
+                       plusplus_translation_sigma=(0.0, 0.0, 0.0), resample_every_frame=False, ess_threshold=0.0,
+                       lost_threshold=-1.0)
+    f = PoseRBPF(cfg, *_parts(), pose_source=src)
+    f.step(frames[0], BOX)
+    f.predict()
+    f.state.weights = torch.tensor([1.0] + [1e-30] * 9)  # one particle holds all the weight
+    (model,) = f.models
+    model.propose(f, frames[1], None, frames[1].intrinsics.tensor(torch.float32, f.device))
+    on_gt = (f.state.translations - torch.tensor([0.0, 0.0, 0.5])).norm(dim=1) < 1e-6
+    w = f.state.weights
+    assert int(on_gt.sum()) == 5 and float(w.sum()) == pytest.approx(1.0)
+    kept = 0.0 if on_gt[0] else 1.0  # particle 0's weight unless it was redrawn
+    assert torch.allclose(w[on_gt], torch.full((5,), 0.1 / (kept + 0.5)))
+
+
 def _rgbd_filter():
     """A 6-particle rgbd filter on the default object's mesh, and its renderer (skips without offscreen GL)."""
     from rbpf.objects import default_object

@@ -207,6 +207,9 @@ class PoseInjection(ObservationModel):
         rotation_prior_blur(one_hot, filt.blur, out=filt._prior[row:row + 1])
         filt._prior_index[chosen] = row
         filt._prior_rows = row + 1
+        if not cfg.resample_every_frame:  # the redrawn particles start afresh, not at the weights they replace
+            st.weights[chosen] = 1.0 / st.num_particles
+            st.weights = st.weights / st.weights.sum()
 
 
 def observation_models(variant: str, depth_renderer=None, pose_source=None) -> list[ObservationModel]:
