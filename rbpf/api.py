@@ -219,7 +219,7 @@ class Tracker:
     def reset(self) -> None:
         """Forget the state: the next frame needs a box again."""
         if isinstance(self.tracker, PoseRBPF):
-            self.tracker.state = None
+            self.tracker._drop_state()
         self.tracker.lost = False
 
     def close(self) -> None:

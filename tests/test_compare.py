@@ -55,6 +55,11 @@ def test_table_plot_and_failed_run(tmp_path, capsys):
         assert e.value.code == 2
         assert "unknown metric 'add_acuc': the runs of" in capsys.readouterr().err
     assert not list(tmp_path.glob("add_acuc*"))
+    assert main([str(tmp_path), "--metrics", "add_auc", "per_object/x"]) == 0  # a nested metric is one of them
+    video = tmp_path / "video"  # runs without ground truth have no add_auc: the default plot is no error
+    _job(video, 0, ["filter=rgb"], {"fps": 4.0, "n_lost": 0})
+    _job(video, 1, ["filter=rgbd"], {"fps": 2.0, "n_lost": 1})
+    assert main([str(video)]) == 0 and not list(video.glob("*.png"))
 
 
 def test_missing_sweep_folder_is_one_line_error(tmp_path):

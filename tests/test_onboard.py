@@ -66,9 +66,9 @@ def test_bad_numbers_are_refused_before_any_training(tmp_path, monkeypatch, caps
 
     monkeypatch.setattr(trainers.train, "train", lambda *a, **k: pytest.fail("trained before checking frames="))
     assert main(["mesh=default", "frames=sixty", "--out", str(tmp_path / "o"), "--object-dir", str(tmp_path / "c")]) == 1
-    assert capsys.readouterr().err == "onboard: ValueError: onboard: frames= must be an integer > 1, got 'sixty'\n"
+    assert capsys.readouterr().err == "onboard: ValueError: frames= must be an integer > 1, got 'sixty'\n"
     assert not (tmp_path / "o").exists()  # nothing written either
-    with pytest.raises(ValueError, match=r"onboard: scale= must be a number > 0.0, got 'abc'"):
+    with pytest.raises(ValueError, match=r"^scale= must be a number > 0.0, got 'abc'"):
         object_spec({"mesh": "default", "scale": "abc"})
     with pytest.raises(ValueError, match=r"scale= must be a number > 0.0, got '-1'"):
         object_spec({"mesh": "default", "scale": "-1"})

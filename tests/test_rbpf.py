@@ -137,6 +137,9 @@ def test_without_resampling_the_rotation_follows_the_weighty_particles_and_estim
     mean, prev = st.mean.clone(), st.prev_mean.clone()
     again = f.estimate()
     assert again is est and torch.equal(st.mean, mean) and torch.equal(st.prev_mean, prev)
+    f._drop_state()  # (a step that failed midway, Tracker.reset): no stale estimate from the cache
+    with pytest.raises(RuntimeError, match="not initialised"):
+        f.estimate()
 
 
 def test_lost_flag_and_reinitialisation():

@@ -245,6 +245,8 @@ def plot_metric(runs: list[Run], metric: str, out_dir: str | Path) -> list[Path]
     import matplotlib.pyplot as plt
 
     ok = [r for r in runs if r.status == "ok" and metric in r.metrics]
+    if not ok:  # no run has it: no empty plots
+        return []
     keys = list(dict.fromkeys(k for r in runs for k in r.overrides))
     swept = [k for k in keys if len({r.overrides.get(k) for r in runs}) > 1]
     out_dir = Path(out_dir)
@@ -281,7 +283,8 @@ def plot_metric(runs: list[Run], metric: str, out_dir: str | Path) -> list[Path]
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m trainers.compare", description=__doc__.splitlines()[0])
     parser.add_argument("sweep_dir", help="a Hydra multirun folder (outputs/multirun/<date>/<time>)")
-    parser.add_argument("--metric", default="add_auc", help="metric to plot against each swept override")
+    parser.add_argument("--metric", default=None, help="metric to plot against each swept override (default: "
+                        "add_auc where the runs have it)")
     parser.add_argument("--metrics", nargs="*", default=None, help="columns of the table (default: all scalar ones)")
     parser.add_argument("--out", default=None, help="where to write compare.csv, compare.md and plots (default: sweep_dir)")
     args = parser.parse_args(argv)
@@ -289,11 +292,12 @@ def main(argv: list[str] | None = None) -> int:
         runs = collect_runs(args.sweep_dir)
     except FileNotFoundError as err:
         parser.exit(2, f"{err}\n")
-    known = _metric_names(runs, None)
-    unknown = [m for m in [args.metric, *(args.metrics or [])] if m not in known]
-    if unknown and any(r.metrics for r in runs):  # a typo would give an empty column or plot, not an error
+    known = sorted({m for r in runs for m in r.metrics})  # every scalar, nested ones as a/b
+    unknown = [m for m in [args.metric, *(args.metrics or [])] if m is not None and m not in known]
+    if unknown and known:  # a typo would give an empty column or plot, not an error
         parser.exit(2, f"unknown metric {', '.join(map(repr, unknown))}: the runs of {args.sweep_dir} have "
                        f"{', '.join(known)}\n")
+    metric = args.metric or "add_auc"  # (runs without ground truth have none: no plot)
     out = Path(args.out or args.sweep_dir)
     out.mkdir(parents=True, exist_ok=True)
     table = markdown_table(runs, args.metrics)
@@ -302,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
         table = f"{summary}\n\nper run\n\n{table}"
     (out / "compare.md").write_text(table + "\n")
     write_csv(runs, out / "compare.csv", args.metrics)
-    plots = plot_metric(runs, args.metric, out)
+    plots = plot_metric(runs, metric, out)
     print(table)
     failed = [r for r in runs if r.status != "ok"]
     if failed:

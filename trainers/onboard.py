@@ -43,7 +43,7 @@ def _number(args: dict, key: str, default, kind: type, above):
         value = None
     if value is None or not value > above:
         what = "an integer" if kind is int else "a number"
-        raise ValueError(f"onboard: {key}= must be {what} > {above}, got {raw!r}")
+        raise ValueError(f"{key}= must be {what} > {above}, got {raw!r}")
     return value
 
 
@@ -57,7 +57,7 @@ def object_spec(args: dict) -> tuple[dict, list[str]]:
 
     mesh = args.get("mesh")
     if mesh is None:
-        raise ValueError("onboard: give the mesh, e.g. mesh=path/to/model.obj (or mesh=default)")
+        raise ValueError("give the mesh, e.g. mesh=path/to/model.obj (or mesh=default)")
     builtin = mesh == "default"
     name = args.get("name") or ("default" if builtin else Path(mesh).parent.name if Path(mesh).stem.startswith("textured")
                                 else Path(mesh).stem)
@@ -65,7 +65,7 @@ def object_spec(args: dict) -> tuple[dict, list[str]]:
             "scale": _number(args, "scale", 1.0, float, 0.0), "missing_texture": str(args.get("missing_texture", "error")),
             "uniform_color": [0.7, 0.7, 0.7], "symmetry": None, "textured": None, "recentre": False}
     if args.get("symmetry") not in (None, "none", "null"):
-        raise ValueError("onboard: symmetry= takes 'none' here; write a symmetry mapping into the object config "
+        raise ValueError("symmetry= takes 'none' here; write a symmetry mapping into the object config "
                          "(see conf/object/foam_brick.yaml) and train with trainers.train")
     notes = []
     records: list[logging.LogRecord] = []
@@ -85,7 +85,7 @@ def object_spec(args: dict) -> tuple[dict, list[str]]:
         notes.append(f"re-centred: the origin lay {100 * offset:.1f} cm from the bounding-box centre "
                      f"({100 * offset / model.diameter:.0f} % of the diameter); poses stay in the mesh's frame")
     elif recentre not in ("auto", "false"):
-        raise ValueError(f"onboard: recentre must be auto, true or false, got {recentre!r}")
+        raise ValueError(f"recentre must be auto, true or false, got {recentre!r}")
     return spec, notes
 
 

@@ -641,9 +641,9 @@ class PoseRBPF:
         """Mean translation; rotation: summary (max per bin over the distributions) → bins within
         ``neighbourhood_deg`` of the previous estimate (of the argmax on the first frame) → Markley average,
         converted to egocentric with the mean translation's ray. Returns the pose with diagnostics."""
+        st = self._require(readable=True)
         if self._estimated is not None:  # once per step: a second call returns the same pose, moves nothing
             return self._estimated
-        st = self._require(readable=True)
         t0 = time.perf_counter()
         t = mean_translation(st.translations, st.weights)
         summary = self._summary(st)
@@ -784,6 +784,7 @@ class PoseRBPF:
         """Forget the particles (a step that failed midway spent the distributions' buffer): the filter is
         as before its first box, and the next box re-initialises it."""
         self.state, self._mid_step, self._mass, self._prior_index, self.lost = None, False, None, None, True
+        self._estimated = None
 
     def _require(self, readable: bool = False) -> ParticleState:
         """The state; ``readable``: its distributions too (not from ``predict`` to ``resample``)."""
