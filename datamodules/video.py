@@ -232,6 +232,11 @@ class VideoSequence:
             where = self._where(index) + ("" if depth is None else f" (depth {self.depths[index].name})")
             raise ValueError(f"{where}: {err}") from None
 
+    @property
+    def im_ids(self) -> range:
+        """The frames' image ids: their positions (a detections file's ``im_id``)."""
+        return range(len(self))
+
     def __len__(self) -> int:
         return self._count
 

@@ -157,6 +157,11 @@ class YcbvSequence:
         if not self.frame_ids:
             raise DatasetFormatError(f"{self.seq_dir} holds no NNNNNN-color.png images")
 
+    @property
+    def im_ids(self) -> list[int]:
+        """The frames' image ids in order (the file number, as :class:`~rbpf.frame.Frame` ``im_id``)."""
+        return [int(f) if f.isdigit() else i for i, f in enumerate(self.frame_ids)]
+
     def __len__(self) -> int:
         return len(self.frame_ids)
 

@@ -114,7 +114,7 @@ def test_the_ycb_video_reader_and_the_bop_reader_agree_on_the_sample(frame, tmp_
 
     scene = write_bop_scene(SAMPLE, "0000", tmp_path / "ycbv")
     bop = BopSequence.from_scene_dir(scene, load_masks=False)
-    assert (bop.scene_id, bop.im_ids) == (0, [1])
+    assert (bop.scene_id, bop.im_ids) == (0, [1]) and YcbvSequence(SAMPLE, "0000").im_ids == [1]  # the same ids
     other = bop[0]
     assert (other.scene_id, other.im_id) == (frame.scene_id, frame.im_id) == (0, 1)
     np.testing.assert_array_equal(other.intrinsics.K, frame.intrinsics.K)

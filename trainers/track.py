@@ -164,13 +164,22 @@ def build_boxes(cfg: DictConfig, scene_id: int, obj_id: int):
     return DetectionBoxes(table)
 
 
+def _is_video(data) -> bool:
+    """Whether a sequence, or the ``data`` node that makes it, is a user's video (no annotations at all)."""
+    from datamodules.video import VideoSequence
+
+    if isinstance(data, VideoSequence):
+        return True
+    target = data.get("_target_", "") if isinstance(data, (dict, DictConfig)) else ""
+    return str(target) == f"{VideoSequence.__module__}.{VideoSequence.__name__}"
+
+
 def _check_detections_match(boxes, seq, n: int, cfg: DictConfig, scene_id: int, obj_id: int) -> None:
     """A detections file none of whose boxes falls on one of the ``n`` frames tracked: an error for a video
     (nothing would be tracked at all), a warning for a dataset (a detector may miss an object in a scene)."""
     if not isinstance(boxes, DetectionBoxes):
         return
-    im_ids = getattr(seq, "im_ids", None)
-    frames = set(range(n)) if im_ids is None else set(im_ids[:n])
+    frames = set(list(getattr(seq, "im_ids", range(n)))[:n])  # (a sequence of another kind: positions)
     if frames & set(boxes.boxes):
         return
     found = (f"are on image ids {min(boxes.boxes)}–{max(boxes.boxes)}" if boxes.boxes else "are none")
@@ -178,7 +187,7 @@ def _check_detections_match(boxes, seq, n: int, cfg: DictConfig, scene_id: int, 
     message = (f"boxes.file {cfg.boxes.file}: no box on the {n} tracked frames (image ids {min(frames)}–"
                f"{max(frames)}); its boxes of object {obj_id} in scene {scene_id}{score} {found}: check "
                f"track.obj_id, data.scene_id, boxes.min_score and the file's im_id column")
-    if im_ids is None:
+    if _is_video(seq):
         raise TrackError(message)
     log.warning(message)
 
@@ -229,7 +238,7 @@ def validate(cfg: DictConfig) -> None:
     if values.get("variant") != "single_frame":
         FilterConfig.from_dict(values)
     validate_boxes(cfg.boxes)
-    if str(cfg.boxes.source) == "gt" and str(cfg.data.get("_target_", "")).endswith("VideoSequence"):
+    if str(cfg.boxes.source) == "gt" and _is_video(cfg.data):
         raise TrackError("boxes=gt takes the annotated boxes, and a video (data=video) has none: start from "
                          "boxes=first boxes.first=[x0,y0,x1,y1] or boxes=csv boxes.file=<detections.csv>")
     if cfg.output.overlay_format not in ("gif", "mp4"):
