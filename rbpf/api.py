@@ -64,7 +64,7 @@ def load_models(models_dir: str | Path, obj: ObjectModel, device="cpu") -> tuple
                       "it was built with")
         raise CodebookMismatchError(f"{book_path} does not belong to {enc_path} and this object ({which}): pass "
                                     f"the object settings the models were trained with, or rebuild the codebook "
-                                    f"with python -m trainers.codebook rebuild=true")
+                                    f"with python -m trainers.codebook object=<its object> preset=<its preset> rebuild=true")
     warning = collapse_warning(book.meta.get("spread") or codebook_spread(book.codes), f"{obj.name} ({book_path})")
     if warning:
         log.warning(warning)

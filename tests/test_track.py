@@ -398,8 +398,15 @@ def test_missing_models_name_the_command_that_makes_them(tmp_path):
     with pytest.raises(TrackError, match=rf"codebook\.pt: .* `python -m trainers\.codebook object=default preset=cpu "
                                          rf"paths\.models={tmp_path}`"):
         load_models(cfg, None)
-    bop = compose("track", ["preset=cpu", "object=bop", "object.bop_root=/data/ycbv", "object.obj_id=4",
-                            "paths.outputs=/nowhere"])  # the usual folder: no paths.models in the hint
-    with pytest.raises(TrackError, match=r"`python -m trainers\.train object=bop object\.bop_root=/data/ycbv "
-                                         r"object\.obj_id=4 preset=cpu`"):
+    # a dataset's object: the group, every field that differs from it (T-LESS's name and meshes), the outputs
+    bop = compose("track", ["preset=cpu", "object=bop", "object.bop_root=/data/tless", "object.obj_id=4",
+                            "object.name=tless_obj_4", "object.models=models_cad", "paths.outputs=/nowhere"])
+    with pytest.raises(TrackError, match=r"`python -m trainers\.train object=bop object\.bop_root=/data/tless "
+                                         r"object\.obj_id=4 object\.name=tless_obj_4 object\.models=models_cad "
+                                         r"preset=cpu paths\.outputs=/nowhere`"):
         load_models(bop, None)
+    # the command as printed composes a training whose models folder is the one this run looked in
+    from trainers.track import models_command
+
+    train = compose("train", models_command(bop, "trainers.train").split()[3:])
+    assert train.paths.models == bop.paths.models and train.object.models == "models_cad"

@@ -69,19 +69,52 @@ def load_models(cfg: DictConfig, obj, device="cpu"):
         TrackError: a file is missing. CodebookMismatchError: the codebook belongs to another encoder / mesh.
     """
     models = Path(cfg.paths.models)
-    o = cfg.object
-    # the command line that chose this object: a BOP dataset's objects are object=bop object.obj_id=<id>
-    chosen = (f"object=bop object.bop_root={o.bop_root} object.obj_id={o.obj_id}" if "bop_root" in o and "obj_id" in o
-              else f"object={o.name}")
-    place = "" if models == Path(cfg.paths.outputs) / "models" / str(o.name) / str(cfg.preset_name) \
-        else f" paths.models={models}"
     if not (models / "encoder.pt").is_file():
         raise TrackError(f"missing {models / 'encoder.pt'}: train the encoder and its codebook first with "
-                         f"`python -m trainers.train {chosen} preset={cfg.preset_name}{place}` (or set paths.models)")
+                         f"`{models_command(cfg, 'trainers.train')}` (or set paths.models)")
     if not (models / "codebook.pt").is_file():
         raise TrackError(f"missing {models / 'codebook.pt'}: build the codebook of its encoder with "
-                         f"`python -m trainers.codebook {chosen} preset={cfg.preset_name}{place}`")
+                         f"`{models_command(cfg, 'trainers.codebook')}`")
     return _load_models(models, obj, device)
+
+
+def _override_value(v) -> str:
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, (list, tuple)):
+        return "[" + ",".join(_override_value(x) for x in v) + "]"
+    return str(v)
+
+
+def models_command(cfg: DictConfig, tool: str) -> str:
+    """The command line of ``tool`` (``trainers.train`` / ``trainers.codebook``) that makes the models this run
+    looks for: the object's config group (``object=bop`` for a dataset's object, ``object=<name>`` for one of
+    ``conf/object/``, else ``object=default``) with every field that differs from the group's file as an
+    override, the preset, and the output places that differ from the defaults."""
+    o = OmegaConf.to_container(cfg.object, resolve=True)
+    conf = Path(__file__).resolve().parents[1] / "conf" / "object"
+    group = "bop" if {"bop_root", "obj_id"} <= set(o) else str(o["name"]) if (conf / f"{o['name']}.yaml").is_file() \
+        else "default"
+    args = [f"object={group}"]
+    try:
+        base = OmegaConf.load(conf / f"{group}.yaml")
+        if "obj_id" in o and "obj_id" in base:
+            base.obj_id = o["obj_id"]
+        base = OmegaConf.to_container(base, resolve=True)
+    except Exception:  # (an unreadable group file: the group alone)
+        base = {}
+    first = [k for k in ("bop_root", "obj_id") if k in o]  # the dataset and the object first, as the README
+    args += [f"object.{k}={_override_value(o[k])}" for k in first + [k for k in base if k not in first]
+             if k in o and (k == "obj_id" or o[k] != base.get(k))]
+    args.append(f"preset={cfg.preset_name}")
+    models = Path(cfg.paths.models)
+    if str(cfg.paths.outputs) != "outputs":
+        args.append(f"paths.outputs={cfg.paths.outputs}")
+    if models != Path(cfg.paths.outputs) / "models" / str(o["name"]) / str(cfg.preset_name):
+        args.append(f"paths.models={models}")
+    return f"python -m {tool} " + " ".join(args)
 
 
 def sequence_config(cfg: DictConfig) -> SequenceConfig:
