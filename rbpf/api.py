@@ -63,8 +63,9 @@ def load_models(models_dir: str | Path, obj: ObjectModel, device="cpu") -> tuple
                  else f"the mesh of {obj.name!r} (its file, scale or recentre) or the encoder differ from the ones "
                       "it was built with")
         raise CodebookMismatchError(f"{book_path} does not belong to {enc_path} and this object ({which}): pass "
-                                    f"the object settings the models were trained with, or rebuild the codebook "
-                                    f"with python -m trainers.codebook object=<its object> preset=<its preset> rebuild=true")
+                                    "the object settings the models were trained with, or rebuild the codebook "
+                                    "with python -m trainers.codebook object=<its object> preset=<its preset> "
+                                    "rebuild=true")
     warning = collapse_warning(book.meta.get("spread") or codebook_spread(book.codes), f"{obj.name} ({book_path})")
     if warning:
         log.warning(warning)
