@@ -410,3 +410,16 @@ def test_missing_models_name_the_command_that_makes_them(tmp_path):
 
     train = compose("train", models_command(bop, "trainers.train").split()[3:])
     assert train.paths.models == bop.paths.models and train.object.models == "models_cad"
+
+
+def test_images_that_are_not_consecutive_frames_are_warned_about(caplog):
+    import logging
+
+    from trainers.track import warn_if_not_consecutive
+
+    with caplog.at_level(logging.WARNING, logger="trainers.track"):
+        assert not warn_if_not_consecutive([0, 1, 2, 3, 5], "rgb", "video")  # a dropped frame is still a video
+        assert not warn_if_not_consecutive([1, 7, 13, 19], "single_frame", "subset")  # no motion model
+        assert warn_if_not_consecutive([1, 7, 13, 19], "rgbd", "test/000048")  # BOP'19's test subset
+    (record,) = caplog.records
+    assert "test/000048: image ids step by 6 (median; 1, 7, 13, 19 …): not consecutive" in record.getMessage()

@@ -52,7 +52,8 @@ from rbpf.render import LazyRenderer
 from rbpf.tables import YCBV_SYMMETRIC_IDS, object_table, plot_object_curves, table_markdown, write_tables
 from rbpf.tracking import MIN_BOX_SIDE_PX, DetectionBoxes, associate_boxes, jitter_box, run_sequence
 from trainers.jobs import build_object, config_hash, read_manifest, run_task, write_manifest
-from trainers.track import build_tracker, filter_settings, load_models, min_score, validate_boxes
+from trainers.track import (build_tracker, filter_settings, load_models, min_score, validate_boxes,
+                            warn_if_not_consecutive)
 
 log = logging.getLogger(__name__)
 
@@ -198,6 +199,7 @@ def track_job(cfg: DictConfig, run_dir: str | Path) -> dict:
     offset = obj.origin_offset
     seq = BopSequence(d.root, d.split, job.scene_id, obj_id=job.obj_id, load_depth=bool(d.load_depth),
                       box=str(cfg.boxes.kind), origin_offset=[float(v) for v in offset] if offset.any() else None)
+    warn_if_not_consecutive(seq.im_ids, str(cfg.filter.variant), seq.scene_dir)
     tracks = associate_boxes(_candidates(cfg, seq, job), seq.im_ids, job.n_instances, float(cfg.boxes.min_iou),
                              int(cfg.boxes.max_age))
     renderer_fn = LazyRenderer(128, 128)  # made on first use, shared by every part of the run

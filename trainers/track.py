@@ -197,6 +197,22 @@ def build_boxes(cfg: DictConfig, scene_id: int, obj_id: int):
     return DetectionBoxes(table)
 
 
+def warn_if_not_consecutive(im_ids, variant: str, where) -> bool:
+    """Warn (and return True) when a temporal filter is given images that are not consecutive video frames:
+    image ids whose median step is above 1 (BOP'19's test subset unzips to ``test/`` as the full video split
+    does). The constant-velocity motion model and the rotation blur assume consecutive frames."""
+    ids = np.asarray(list(im_ids))
+    if variant == "single_frame" or len(ids) < 3:
+        return False
+    step = float(np.median(np.diff(ids)))
+    if step <= 1:
+        return False
+    log.warning("%s: image ids step by %g (median; %s …): not consecutive video frames (a test subset?); the "
+                "filter's motion model assumes them: track the full video split (e.g. ycbv_test_all.zip) or use "
+                "filter=single_frame", where, step, ", ".join(str(i) for i in ids[:4]))
+    return True
+
+
 def _is_video(data) -> bool:
     """Whether a sequence, or the ``data`` node that makes it, is a user's video (no annotations at all)."""
     from datamodules.video import VideoSequence
@@ -329,6 +345,7 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
         if variant == "rgbd" and getattr(seq, "depths", True) is None:  # a VideoSequence without data.depth
             raise TrackError(f"filter=rgbd needs depth images: set data.depth=<folder of depth images> for {seq.path}")
         tracker = build_tracker(cfg, encoder, codebook, obj, obj_id, renderer_fn)
+        warn_if_not_consecutive(getattr(seq, "im_ids", ()), variant, getattr(seq, "scene_dir", cfg.data.get("_target_")))
         n = len(seq) if cfg.track.max_frames is None else min(len(seq), int(cfg.track.max_frames))
         if n == 0:
             raise TrackError(f"the sequence {cfg.data.get('_target_')} has no frames")
