@@ -139,7 +139,7 @@ def test_plausible_extents_do_not_warn(tmp_path, caplog):
 
 
 def test_over_3_m_still_raises(tmp_path):
-    with pytest.raises(ValueError, match="scale: 0.001"):
+    with pytest.raises(ValueError, match=r"0.001 if in millimetres \(8.0 cm across\)"):
         ObjectModel.load(_box(tmp_path, extents=(80.0, 60.0, 40.0)))
 
 

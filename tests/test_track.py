@@ -207,7 +207,7 @@ def test_codebook_of_another_encoder_is_refused(trained_models, tmp_path):
     cfg = compose("track", ["preset=smoke", f"paths.models={tmp_path}"])
     from rbpf.objects import default_object
 
-    with pytest.raises(ValueError, match="not built with"):
+    with pytest.raises(ValueError, match="codebook.pt does not belong to .*encoder.pt and this object"):
         load_models(cfg, default_object())
 
 
