@@ -143,7 +143,8 @@ def scene_instances(root: str | Path, split: str, scene_id: int) -> dict[int, li
         infos = info.get(im_id, [])
         for k, rec in enumerate(gt[im_id]):
             where = f"image {im_id} instance {k}"
-            has_visib = k < len(infos) and not (isinstance(infos[k], dict) and "visib_fract" not in infos[k])
+            # an entry without visib_fract counts as visible; one that is no JSON object fails in json_field
+            has_visib = k < len(infos) and (not isinstance(infos[k], dict) or "visib_fract" in infos[k])
             visib = float(json_field(infos[k], "visib_fract", info_path, where, 1)[0]) if has_visib else 1.0
             out[int(json_field(rec, "obj_id", gt_path, where, 1)[0])].append((int(im_id), k, visib))
     return dict(out)

@@ -156,11 +156,8 @@ class YcbvSequence:
         self.frame_ids = sorted(p.name[: -len("-color.png")] for p in self.seq_dir.glob("*-color.png"))
         if not self.frame_ids:
             raise DatasetFormatError(f"{self.seq_dir} holds no NNNNNN-color.png images")
-
-    @property
-    def im_ids(self) -> list[int]:
-        """The frames' image ids in order (the file number, as :class:`~rbpf.frame.Frame` ``im_id``)."""
-        return [int(f) if f.isdigit() else i for i, f in enumerate(self.frame_ids)]
+        #: the frames' image ids in order: the file number (their position for another name)
+        self.im_ids = [int(f) if f.isdigit() else i for i, f in enumerate(self.frame_ids)]
 
     def __len__(self) -> int:
         return len(self.frame_ids)
@@ -204,7 +201,7 @@ class YcbvSequence:
             depth,
             objects,
             scene_id=int(self.seq_dir.name) if self.seq_dir.name.isdigit() else 0,
-            im_id=int(stem.name) if stem.name.isdigit() else index,
+            im_id=self.im_ids[index % len(self)],
         )
 
 

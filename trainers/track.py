@@ -228,7 +228,7 @@ def _check_detections_match(boxes, seq, n: int, cfg: DictConfig, scene_id: int, 
     (nothing would be tracked at all), a warning for a dataset (a detector may miss an object in a scene)."""
     if not isinstance(boxes, DetectionBoxes):
         return
-    frames = set(list(getattr(seq, "im_ids", range(n)))[:n])  # (a sequence of another kind: positions)
+    frames = set(getattr(seq, "im_ids", range(n))[:n])  # (a sequence of another kind: positions)
     if frames & set(boxes.boxes):
         return
     found = (f"are on image ids {min(boxes.boxes)}–{max(boxes.boxes)}" if boxes.boxes else "are none")
