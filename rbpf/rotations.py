@@ -264,7 +264,10 @@ class EulerGrid:
     def _table(self, name: str, table: Tensor, dtype: torch.dtype, device) -> Tensor:
         """``table`` in ``dtype`` on ``device``, cached: the per-frame lookups (:meth:`nearest`) convert nothing.
         The copies are shared: callers must not write into them."""
-        key = (name, dtype, torch.device("cpu") if device is None else torch.device(device))
+        dev = torch.device("cpu") if device is None else torch.device(device)
+        if dev.type == "cuda" and dev.index is None:  # "cuda" and "cuda:<current>" are one device: one copy
+            dev = torch.device("cuda", torch.cuda.current_device())
+        key = (name, dtype, dev)
         cache = self.__dict__.setdefault("_tables", {})
         if key not in cache:
             cache[key] = table.to(dtype=dtype, device=key[2])

@@ -115,3 +115,13 @@ def test_allocentric_rotation_keeps_appearance_direction():
     view_ego = R_ego.T @ (-t / t.norm())
     view_allo = R_allo.T @ torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64)
     torch.testing.assert_close(view_ego, view_allo)
+
+
+def test_grid_tables_made_once_per_dtype_and_device():
+    grid = EulerGrid(30)
+    m = grid.matrices()
+    assert grid.matrices(torch.float32, "cpu") is m  # None and "cpu" are one device
+    assert grid.matrices(torch.float64) is not m and grid.matrices(torch.float64).dtype == torch.float64
+    assert torch.allclose(grid.matrices(torch.float64).float(), m)
+    if torch.cuda.is_available():  # "cuda" is the current CUDA device: one copy, not two
+        assert grid.matrices(device="cuda") is grid.matrices(device=f"cuda:{torch.cuda.current_device()}")

@@ -436,7 +436,8 @@ class PoseRBPF:
         best_bins = sims.argmax(dim=1)
         lik, _, _, top = rotation_likelihood(sims, cfg.similarity_sigma,  # keeps the raw sims for below
                                              out=self._distributions[:h] if fits else None)
-        scores = self._hypothesis_scores(lik, hypotheses, box, K, frame, boxes, best_bins, t0)
+        scores = self._hypothesis_scores(lik, hypotheses, box, K) * self._model_scores(frame, boxes, best_bins, K, t0,
+                                                                                       hypotheses)
         best = int(scores.argmax())
         dist = self._distributions  # the state's buffer (it rotates with resampling)
         if self._box_table is None:  # no view boxes: the diameter rule is no better than the hypotheses
@@ -450,8 +451,8 @@ class PoseRBPF:
         both = torch.cat((sims[best:best + 1], self.codebook.similarity(codes_r)))
         lik2, _, bins2, top2 = rotation_likelihood(both, cfg.similarity_sigma)  # one φ centre for the pair
         pair_t = torch.stack((hypotheses[best], refined))
-        pair = self._hypothesis_scores(lik2, pair_t, box, K, frame, torch.cat((boxes[best:best + 1], boxes_r)), bins2,
-                                       t0)
+        pair = self._hypothesis_scores(lik2, pair_t, box, K) * self._model_scores(
+            frame, torch.cat((boxes[best:best + 1], boxes_r)), bins2, K, t0, pair_t)
         pick = int(pair.argmax())
         dist[0] = lik2[pick] / lik2[pick].sum()  # lik2 is a new tensor
         self._start((hypotheses[best], refined)[pick])
@@ -483,22 +484,28 @@ class PoseRBPF:
         weight = weight.double()
         return (weight * agree.double()).sum(dim=1) / weight.sum(dim=1)
 
-    def _hypothesis_scores(self, lik: Tensor, t: Tensor, box: Tensor, K: Tensor, frame: Frame | None = None,
-                           rois: Tensor | None = None, bins: Tensor | None = None, t0: float = 0.0) -> Tensor:
-        """How (re-)initialisation scores translations ``t`` against a start ``box``: ``P(Z | T) = Σ_R`` of their
-        rotation likelihoods ``lik`` (one φ centre), × each observation model's likelihood when ``frame`` is
-        given (``rgbd``: the depth, from the RoIs ``rois`` and the best bins ``bins``), × the start-box agreement
-        (:meth:`_box_agreement_likelihood` with ``init_box_sigma``). The re-detection passes no frame.
+    def _hypothesis_scores(self, lik: Tensor, t: Tensor, box: Tensor, K: Tensor) -> Tensor:
+        """How (re-)initialisation scores translations ``t`` against a start ``box`` from the image alone:
+        ``P(Z | T) = Σ_R`` of their rotation likelihoods ``lik`` (one φ centre) × the start-box agreement
+        (:meth:`_box_agreement_likelihood` with ``init_box_sigma``). Initialisation multiplies in
+        :meth:`_model_scores`; the re-detection does not (see :meth:`redetection_gain`).
 
         Shape: lik (H, M), t (H, 3) → (H,) float64
         """
-        scores = translation_likelihood(lik).double()
-        if frame is not None:
-            for m in self.models:
-                extra = m.likelihood(self, frame, rois, bins, K, t0, t, initializing=True)
-                if extra is not None:
-                    scores = scores * extra.double()
-        return scores * self._box_agreement_likelihood(t, lik, box, K)
+        return translation_likelihood(lik).double() * self._box_agreement_likelihood(t, lik, box, K)
+
+    def _model_scores(self, frame: Frame, rois: Tensor, bins: Tensor, K: Tensor, t0: float, t: Tensor) -> Tensor:
+        """The observation models' likelihoods of hypotheses ``t`` at initialisation (``rgbd``: the depth, from
+        their RoIs ``rois`` and best bins ``bins``), multiplied; ones when no model adds one.
+
+        Shape: rois (H, 4), bins (H,), t (H, 3) → (H,) float64
+        """
+        scores = torch.ones(len(t), dtype=torch.float64, device=self.device)
+        for m in self.models:
+            extra = m.likelihood(self, frame, rois, bins, K, t0, t, initializing=True)
+            if extra is not None:
+                scores = scores * extra.double()
+        return scores
 
     def _start(self, t: Tensor) -> None:
         """All particles at ``t`` sharing distribution row 0 (already written), equal weights."""
