@@ -133,6 +133,34 @@ def test_the_code_queue_keeps_the_newest_codes_and_survives_a_checkpoint():
     other = AAEModule(model, topk=10, code_weight=0.2, code_queue=5)
     other.on_load_checkpoint(ckpt)
     assert torch.equal(other._queued()[0], q_codes) and other._queue["next"] == 4
+
+
+def test_the_momentum_encoder_follows_the_trained_one_and_fills_the_queue():
+    from trainers.autoencoder import AAEModule
+
+    model = {"input_size": 16, "channels": [4, 4, 4, 4], "code_dim": 8, "norm": "batch"}
+    with pytest.raises(ValueError, match="code_momentum"):
+        AAEModule(model, topk=10, code_weight=0.2, code_momentum=0.9)  # no queue to fill
+    with pytest.raises(ValueError, match="code_momentum"):
+        AAEModule(model, topk=10, code_weight=0.2, code_queue=4, code_momentum=1.0)
+    assert AAEModule(model, topk=10, code_weight=0.2, code_queue=4).key_model is None
+    m = AAEModule(model, topk=10, code_weight=0.2, code_queue=4, code_momentum=0.75)
+    assert not any(p.requires_grad for p in m.key_model.parameters())
+    optimised = {id(p) for g in m.configure_optimizers()["optimizer"].param_groups for p in g["params"]}
+    assert not optimised & {id(p) for p in m.key_model.parameters()}
+    k0 = [p.clone() for p in m.key_model.parameters()]
+    with torch.no_grad():
+        for p in m.model.parameters():
+            p.add_(1.0)
+    m.on_train_batch_end(None, None, 0)
+    for k, before, q in zip(m.key_model.parameters(), k0, m.model.parameters()):  # 0.75 w_k + 0.25 w
+        assert torch.allclose(k, 0.75 * before + 0.25 * q)
+    m.train()
+    target = torch.rand(3, 3, 16, 16)
+    m.losses(torch.rand(3, 3, 16, 16), target)
+    keys = m._queued()[0]
+    assert torch.allclose(keys, m._keys(target), atol=1e-6)  # the key encoder's codes (the same BN batch)
+    assert not torch.allclose(keys, m.model.encode(target).float(), atol=1e-3)  # not the trained encoder's
     with pytest.raises(ValueError, match="code_queue"):
         AAEModule(model, topk=10, code_queue=5)  # no code loss to feed
 

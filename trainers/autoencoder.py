@@ -7,6 +7,7 @@ Convention:
 
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 
@@ -75,6 +76,10 @@ class AAEModule(pl.LightningModule):
             encoder pass like an input (1 → every input).
         code_queue: size of a memory bank of the clean views' codes of the last training batches (detached),
             extra negatives of the code loss (0 → the batch's own views only). Kept in checkpoints.
+        code_momentum: the memory bank's codes from a momentum copy of the encoder (MoCo, He et al. 2020):
+            its weights follow the trained ones as ``w_k ← m w_k + (1 − m) w``, after every optimiser step, so
+            the queued codes of earlier batches stay comparable with each other and with the current codes
+            (None → the trained encoder's own codes of each batch, detached: they go stale as it learns).
     """
 
     def __init__(self, model: dict, topk: int, lr: float = 2e-4, image_every: int = 500,
@@ -82,7 +87,7 @@ class AAEModule(pl.LightningModule):
                  total_steps: int | None = None, min_lr_ratio: float = 0.0, resume_key: str = "",
                  code_weight: float = 0.0, code_temperature: float = 0.1, code_zoom=None,
                  code_zoom_input: bool = False, code_queue: int = 0, code_wrong_scale=None,
-                 code_hard_share: float = 1.0) -> None:
+                 code_hard_share: float = 1.0, code_momentum: float | None = None) -> None:
         super().__init__()
         if schedule not in ("constant", "cosine"):
             raise ValueError(f"optim.schedule must be 'constant' or 'cosine', got {schedule!r}")
@@ -111,8 +116,16 @@ class AAEModule(pl.LightningModule):
             raise ValueError(f"loss.code_queue must be >= 0 and needs loss.code_weight > 0, got {code_queue}")
         self.code_queue = int(code_queue)
         self._queue: dict | None = None  # {"codes": (Q, D), "thumbs": (Q, P), "next": int, "full": bool}
+        if code_momentum is not None and not (code_queue and 0 <= code_momentum < 1):
+            raise ValueError(f"loss.code_momentum must be in [0, 1) and needs loss.code_queue > 0, got "
+                             f"{code_momentum} with code_queue {code_queue}")
+        self.code_momentum = None if code_momentum is None else float(code_momentum)
         if channels_last:
             self.model = self.model.to(memory_format=torch.channels_last)
+        # the momentum encoder (a submodule: checkpoints keep it; not in the optimiser, not exported)
+        self.key_model = None
+        if self.code_momentum is not None:
+            self.key_model = copy.deepcopy(self.model).requires_grad_(False)
         self.start_step: int | None = None
         self.heldout_loss_initial: float | None = None  # the untrained held-out loss, kept in checkpoints
 
@@ -154,8 +167,26 @@ class AAEModule(pl.LightningModule):
                                      queue_codes=None if queued is None else queued[0],
                                      queue_thumbs=None if queued is None else queued[1])
         if self.code_queue and self.training:
-            self._enqueue(anchor.detach(), view_thumbnails(target))
+            self._enqueue(self._keys(target) if self.key_model is not None else anchor.detach(), view_thumbnails(target))
         return recon, topk_l2_loss(recon, target, self.topk), loss
+
+    @torch.no_grad()
+    def _keys(self, target: Tensor) -> Tensor:
+        """The momentum encoder's codes of the clean views (its own BatchNorm batch, as MoCo's key encoder)."""
+        return self.key_model.encode(self._fmt(target)).float()
+
+    @torch.no_grad()
+    def _momentum_update(self) -> None:
+        """``w_k ← m w_k + (1 − m) w`` for every weight; buffers (BatchNorm statistics) copied."""
+        m = self.code_momentum
+        for k, q in zip(self.key_model.parameters(), self.model.parameters()):
+            k.mul_(m).add_(q.detach(), alpha=1.0 - m)
+        for k, q in zip(self.key_model.buffers(), self.model.buffers()):
+            k.copy_(q)
+
+    def on_train_batch_end(self, outputs, batch, batch_idx) -> None:
+        if self.key_model is not None:
+            self._momentum_update()
 
     def _queued(self, device=None) -> tuple[Tensor, Tensor] | None:
         """The filled part of the memory bank, on ``device`` (a checkpoint restores it before the module moves)."""

@@ -64,7 +64,7 @@ _NON_DATA_KEYS = ("mp_context", "val_batches", "val_seed_offset")
 #: Options added after models were first trained, at the value that reproduces the training from before them:
 #: left out of the key there, so those models are still reused.
 _NEUTRAL = {("data", "augment", "reshift"): False, ("model", "antialias"): False, ("loss", "code_queue"): 0,
-            ("loss", "code_wrong_scale"): None, ("loss", "code_hard_share"): 1.0}
+            ("loss", "code_wrong_scale"): None, ("loss", "code_hard_share"): 1.0, ("loss", "code_momentum"): None}
 
 
 def train_key(cfg: DictConfig, obj, with_max_steps: bool = True) -> str:
@@ -224,7 +224,8 @@ def build_module(cfg: DictConfig, obj) -> AAEModule:
         code_zoom=None if loss.code_zoom is None else [float(v) for v in loss.code_zoom],
         code_zoom_input=bool(loss.code_zoom_input), code_queue=int(_option(cfg, "loss", "code_queue")),
         code_wrong_scale=None if wrong_scale is None else [float(v) for v in wrong_scale],
-        code_hard_share=float(_option(cfg, "loss", "code_hard_share")))
+        code_hard_share=float(_option(cfg, "loss", "code_hard_share")),
+        code_momentum=None if (momentum := _option(cfg, "loss", "code_momentum")) is None else float(momentum))
 
 
 @contextmanager
