@@ -349,3 +349,70 @@ def test_the_per_object_table_shows_the_depth_peak_and_skipped_objects():
     assert lines[0].count("|") == lines[1].count("|") == lines[2].count("|") == lines[3].count("|") == 14  # 13 columns
     assert lines[2] == "| toy | 99.5 | 60.0 | 41.5 | -0.32 | 0.58 | 0.85 | ADD | 68.9 | 73.9 | 83.5 | 5.0 | – |"
     assert lines[3].startswith("| drill | skipped: mesh missing |")
+
+
+def test_translate_images_moves_whole_pixels_and_fills_black():
+    from trainers.generalisation import translate_images
+
+    img = torch.arange(1, 17, dtype=torch.float32).view(1, 1, 4, 4).repeat(3, 1, 1, 1)
+    out = translate_images(img, torch.tensor([1, 0, 9]), torch.tensor([0, -2, 0]))
+    assert torch.equal(out[0, 0], torch.tensor([[0, 1, 2, 3], [0, 5, 6, 7], [0, 9, 10, 11], [0, 13, 14, 15.]]))
+    assert torch.equal(out[1, 0], torch.tensor([[9, 10, 11, 12], [13, 14, 15, 16], [0, 0, 0, 0], [0, 0, 0, 0.]]))
+    assert not out[2].any()  # moved out of the image entirely
+    assert torch.equal(translate_images(img, torch.zeros(3, dtype=torch.long), torch.zeros(3, dtype=torch.long)), img)
+
+
+def test_a_whole_pixel_translation_is_the_render_of_the_shifted_crop():
+    """The shift profile's premise: over black, moving the centred render by (−dx, −dy) pixels is the image a
+    crop moved by (dx, dy) shows."""
+    from rbpf.codebook import CanonicalView, to_tensor_images
+    from rbpf.objects import default_object
+    from rbpf.render import Renderer
+    from rbpf.rotations import euler_to_matrix
+    from trainers.generalisation import translate_images
+
+    obj, S = default_object(), 64
+    view = CanonicalView.for_object(obj, S)
+    T = np.eye(4)
+    T[:3, :3] = euler_to_matrix(torch.tensor([0.7, -0.4, 2.0], dtype=torch.float64)).numpy()
+    T[:3, 3] = view.t0
+    r = Renderer(S, S)
+    try:
+        centred = to_tensor_images(r.render([(obj, T)], view.intrinsics).color[None])
+        c, half = (S - 1) / 2, S / 2
+        for dx, dy in ((3, 0), (0, -4), (2, 2)):
+            box = (c + dx - half, c + dy - half, c + dx + half, c + dy + half)
+            shifted = to_tensor_images(r.render([(obj, T)], view.intrinsics.crop(box, S)).color[None])
+            moved = translate_images(centred, torch.tensor([-dx]), torch.tensor([-dy]))
+            diff = (moved - shifted).abs()  # the rasteriser's rounding: a few levels on a few pixels
+            assert diff.max() <= 4 / 255 + 1e-6 and float((diff > 1.5 / 255).float().mean()) < 0.01
+            assert (moved - centred).abs().max() > 0.2  # the views differ: the comparison can fail
+    finally:
+        r.close()
+
+
+def test_the_shift_profile_at_zero_is_the_plain_lookup():
+    from rbpf.autoencoder import AutoEncoder
+    from rbpf.codebook import CanonicalView, build_codebook, canonical_poses, lookup_accuracy, to_tensor_images
+    from rbpf.objects import default_object
+    from rbpf.render import Renderer
+    from rbpf.rotations import EulerGrid
+    from trainers.generalisation import shift_profile
+
+    torch.manual_seed(0)
+    obj, grid = default_object(), EulerGrid(45)
+    view = CanonicalView.for_object(obj, 32)
+    encoder = AutoEncoder(32, (8, 16, 16, 32), code_dim=16).eval()
+    r = Renderer(32, 32)
+    try:
+        book = build_codebook(encoder, r, obj, grid, view, batch_size=64, progress=False)
+        R = grid.matrices(torch.float64)[::211]  # grid views: the plain lookup finds their bins
+        images = to_tensor_images(r.render_many(obj, canonical_poses(R.numpy(), view), view.intrinsics).color)
+    finally:
+        r.close()
+    profile = shift_profile(encoder, book, images, R, 15.0, shifts=(0, 2, 40))
+    assert list(profile) == ["0", "2", "40"]
+    assert profile["0"] == lookup_accuracy(encoder, book, images, R, 15.0)["share_within"] == 1.0
+    # 40 px moves every 32² view out of its crop: all black, one code, one bin for every view
+    black = lookup_accuracy(encoder, book, torch.zeros_like(images), R, 15.0)["share_within"]
+    assert profile["40"] == black < 1.0

@@ -9,7 +9,8 @@ single-frame baseline, RGB and RGB-D, and write one table.
 
 Besides the table, one factor at a time (:func:`lookup_factors`): lookup with every augmentation off but
 random lights, then each augmentation alone — which of shift, zoom, occluders, colour, training or held-out
-backgrounds costs the encoder its lookup. Writes ``<out>/generalisation.json`` and ``<out>/generalisation.md``. Minutes per object with the cpu
+backgrounds costs the encoder its lookup; and the lookup of crops off the object's centre by exactly 0–4 px
+(:func:`shift_profile`). Writes ``<out>/generalisation.json`` and ``<out>/generalisation.md``. Minutes per object with the cpu
 preset (training dominates); not part of ``make test``. Objects of ``conf/object/`` whose mesh is missing
 (../shared absent) are reported as skipped.
 """
@@ -23,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["main", "run_object", "table", "lookup_factors", "factor_table", "sequence_depth_profile", "ISOLATED",
-           "DEPTH_FACTORS"]
+__all__ = ["main", "run_object", "table", "lookup_factors", "factor_table", "shift_profile", "shift_table",
+           "translate_images", "sequence_depth_profile", "ISOLATED", "DEPTH_FACTORS", "SHIFT_PROFILE_PX"]
 
 VARIANTS = ("single_frame", "rgb", "rgbd")
 
@@ -76,6 +77,68 @@ def lookup_factors(cfg, obj, view, encoder, book, n: int = 200, seed: int = 7) -
                             float(cfg.codebook.eval_threshold_deg), symmetry=obj.symmetry)
         out[name] = r["share_within"]
     return out
+
+
+#: Crop shifts of :func:`shift_profile`, whole pixels at the network's input size.
+SHIFT_PROFILE_PX = (0, 1, 2, 3, 4)
+
+
+def translate_images(images, dx, dy):
+    """Each image moved by whole pixels, ``dx[i]`` right and ``dy[i]`` down, black where nothing moved in. Over a
+    black background this is the image a crop moved the other way shows (a pinhole camera's shifted principal
+    point; ``tests/test_generalisation_parts.py`` renders both).
+
+    Shape: images (B, C, H, W); dx, dy (B,) int → (B, C, H, W)
+    """
+    import torch
+
+    out = torch.zeros_like(images)
+    H, W = images.shape[-2:]
+    for i, (x, y) in enumerate(zip(torch.as_tensor(dx).tolist(), torch.as_tensor(dy).tolist())):
+        if abs(x) < W and abs(y) < H:
+            out[i, :, max(y, 0):H + min(y, 0), max(x, 0):W + min(x, 0)] = \
+                images[i, :, max(-y, 0):H + min(-y, 0), max(-x, 0):W + min(-x, 0)]
+    return out
+
+
+def shift_profile(encoder, book, images, rotations, threshold_deg: float, symmetry=None,
+                  shifts=SHIFT_PROFILE_PX, seed: int = 9) -> dict:
+    """Lookup within ``threshold_deg`` (symmetry-aware) of views over black whose crop is off the object's centre
+    by exactly ``s`` pixels, for each ``s`` of ``shifts``, each view along one of the four axis directions (drawn
+    once from ``seed``, the same for every ``s``): how fast the lookup decays as a RoI leaves the object's centre.
+    The held-out set's shift (:data:`trainers.codebook.HELDOUT_AUGMENT`, ±8 px at 128²) spreads its views over
+    this whole range at 64².
+
+    Returns:
+        ``{str(s): share within the threshold}``
+
+    Shape: images (N, 3, S, S) over black; rotations (N, 3, 3)
+    """
+    import torch
+
+    from rbpf.codebook import lookup_accuracy
+
+    direction = torch.from_numpy(np.random.default_rng(seed).integers(4, size=len(images)))
+    ux, uy = torch.tensor([1, -1, 0, 0])[direction], torch.tensor([0, 0, 1, -1])[direction]
+    return {str(s): lookup_accuracy(encoder, book, translate_images(images, ux * int(s), uy * int(s)),
+                                    torch.as_tensor(rotations), float(threshold_deg), symmetry=symmetry)["share_within"]
+            for s in shifts}
+
+
+def _shift_profile_for(cfg, obj, view, encoder, book, n: int = 100, seed: int = 7) -> dict:
+    """:func:`shift_profile` of ``n`` views with every augmentation off (:data:`ISOLATED`) but random lights."""
+    from omegaconf import OmegaConf
+
+    from datamodules.render_ae import AugmentConfig, PairRenderer, fresh_batch
+    from trainers.codebook import pair_renderer
+
+    pr, _ = pair_renderer(cfg, obj, view)
+    aug = AugmentConfig(**{**OmegaConf.to_container(cfg.data.augment, resolve=True), **ISOLATED})
+    p = PairRenderer(obj, view, aug, None, np.random.default_rng(seed))
+    p._renderer = pr.renderer  # one GL context
+    batch = fresh_batch(p, np.random.default_rng(seed + 1), n)
+    return shift_profile(encoder, book, batch.input, batch.rotation, float(cfg.codebook.eval_threshold_deg),
+                         obj.symmetry)
 
 
 def _depth_profile_for(common: list[str], track_overrides: list[str], seed: int, obj, encoder, book) -> dict | None:
@@ -169,6 +232,7 @@ def run_object(name: str, preset: str, seeds: list[int], train_overrides: list[s
     obj = build_object(cfg.object)  # the trained encoder and codebook, loaded once for the factors and the profile
     encoder, book = load_models(cfg.paths.models, obj)
     row["factors"] = lookup_factors(cfg, obj, build_view(cfg, obj), encoder, book, int(cfg.codebook.eval_n))
+    row["shift_profile"] = _shift_profile_for(cfg, obj, build_view(cfg, obj), encoder, book)
     row["depth_profile"] = (_depth_profile_for(common, track_overrides, seeds[0], obj, encoder, book)
                             if track_variants and seeds else None)
     row["depth_peak"] = row["depth_profile"]["peak_median"] if row["depth_profile"] else None
@@ -214,6 +278,17 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def shift_table(rows: list[dict]) -> str:
+    """Lookup % per object and exact crop shift (:func:`shift_profile`) in markdown."""
+    rows = [r for r in rows if r.get("shift_profile")]
+    if not rows:
+        return ""
+    names = list(rows[0]["shift_profile"])
+    lines = ["| object | " + " | ".join(f"{k} px" for k in names) + " |", "|---|" + "---:|" * len(names)]
+    lines += [f"| {r['object']} | " + " | ".join(_pct(r["shift_profile"].get(k)) for k in names) + " |" for r in rows]
+    return "\n".join(lines)
+
+
 def factor_table(rows: list[dict]) -> str:
     """Lookup % per object and augmentation factor (:func:`lookup_factors`) in markdown."""
     rows = [r for r in rows if r.get("factors")]
@@ -252,9 +327,12 @@ def main(argv: list[str] | None = None) -> int:
                                                              "rows": rows}, indent=2))
         (out / "generalisation.md").write_text(
             f"# Generalisation (preset {args.preset}, sequence seeds {args.seeds})\n\n{table(rows)}\n\n"
-            f"## Lookup within 15° %, one augmentation at a time\n\n{factor_table(rows)}\n")
+            f"## Lookup within 15° %, one augmentation at a time\n\n{factor_table(rows)}\n\n"
+            f"## Lookup within 15° %, crop off the object's centre by exactly (px at the input size; lights only, "
+            f"over black)\n\n{shift_table(rows)}\n")
     print(table(rows))
     print(factor_table(rows))
+    print(shift_table(rows))
     return 0
 
 
