@@ -157,10 +157,22 @@ def test_the_momentum_encoder_follows_the_trained_one_and_fills_the_queue():
         assert torch.allclose(k, 0.75 * before + 0.25 * q)
     m.train()
     target = torch.rand(3, 3, 16, 16)
-    m.losses(torch.rand(3, 3, 16, 16), target)
+    inp = torch.rand(3, 3, 16, 16)
+    m.losses(inp, target)
     keys = m._queued()[0]
-    assert torch.allclose(keys, m._keys(target), atol=1e-6)  # the key encoder's codes (the same BN batch)
-    assert not torch.allclose(keys, m.model.encode(target).float(), atol=1e-3)  # not the trained encoder's
+    both = m.key_model.encode(torch.cat((inp, target))).float()[3:]  # with the inputs: one BatchNorm batch
+    assert torch.allclose(keys, both, atol=1e-5)
+    assert not torch.allclose(keys, m.key_model.encode(target).float(), atol=1e-3)  # not the clean views alone
+    assert not torch.allclose(keys, m.model.encode(torch.cat((inp, target))).float()[3:], atol=1e-3)  # nor trained
+    # a checkpoint of the other setting loads (explicit ckpt_path): the copy starts from the trained weights
+    plain = AAEModule(model, topk=10, code_weight=0.2, code_queue=4)
+    ckpt = {"state_dict": {"model." + k: v for k, v in plain.model.state_dict().items()}}
+    m.on_load_checkpoint(ckpt)
+    m.load_state_dict(ckpt["state_dict"])
+    assert torch.equal(m.key_model.encoder_fc.weight, plain.model.encoder_fc.weight)
+    ckpt = {"state_dict": dict(m.state_dict())}
+    plain.on_load_checkpoint(ckpt)
+    plain.load_state_dict(ckpt["state_dict"])
     with pytest.raises(ValueError, match="code_queue"):
         AAEModule(model, topk=10, code_queue=5)  # no code loss to feed
 

@@ -167,25 +167,28 @@ class AAEModule(pl.LightningModule):
                                      queue_codes=None if queued is None else queued[0],
                                      queue_thumbs=None if queued is None else queued[1])
         if self.code_queue and self.training:
-            self._enqueue(self._keys(target) if self.key_model is not None else anchor.detach(), view_thumbnails(target))
+            self._enqueue(self._keys(inp, target) if self.key_model is not None else anchor.detach(),
+                          view_thumbnails(target))
         return recon, topk_l2_loss(recon, target, self.topk), loss
 
     @torch.no_grad()
-    def _keys(self, target: Tensor) -> Tensor:
-        """The momentum encoder's codes of the clean views (its own BatchNorm batch, as MoCo's key encoder)."""
-        return self.key_model.encode(self._fmt(target)).float()
+    def _keys(self, inp: Tensor, target: Tensor) -> Tensor:
+        """The momentum encoder's codes of the clean views ``target``, encoded in one batch with the inputs: with
+        BatchNorm (train mode, the batch's statistics) the keys are normalised as the trained encoder's anchors
+        are, over inputs and clean views together, so nothing but the view tells a queued key from an anchor."""
+        return self.key_model.encode(self._fmt(torch.cat((inp, target))))[len(inp):].float()
 
     @torch.no_grad()
     def _momentum_update(self) -> None:
-        """``w_k ← m w_k + (1 − m) w`` for every weight; buffers (BatchNorm statistics) copied."""
+        """``w_k ← m w_k + (1 − m) w`` for every weight (BatchNorm's running statistics are never read: the key
+        encoder only runs in train mode, on the batch's statistics)."""
         m = self.code_momentum
         for k, q in zip(self.key_model.parameters(), self.model.parameters()):
             k.mul_(m).add_(q.detach(), alpha=1.0 - m)
-        for k, q in zip(self.key_model.buffers(), self.model.buffers()):
-            k.copy_(q)
 
     def on_train_batch_end(self, outputs, batch, batch_idx) -> None:
-        if self.key_model is not None:
+        accumulate = getattr(self._trainer, "accumulate_grad_batches", 1) if self._trainer is not None else 1
+        if self.key_model is not None and (batch_idx + 1) % accumulate == 0:  # after each optimiser step
             self._momentum_update()
 
     def _queued(self, device=None) -> tuple[Tensor, Tensor] | None:
@@ -263,6 +266,14 @@ class AAEModule(pl.LightningModule):
             checkpoint["code_queue"] = {k: v.cpu() if isinstance(v, Tensor) else v for k, v in self._queue.items()}
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
+        state = checkpoint.get("state_dict")
+        if isinstance(state, dict):  # a checkpoint of the other code_momentum setting (an explicit ckpt_path)
+            if self.key_model is None:
+                for k in [k for k in state if k.startswith("key_model.")]:
+                    del state[k]
+            elif not any(k.startswith("key_model.") for k in state):
+                state.update({"key_model." + k[len("model."):]: v for k, v in list(state.items())
+                              if k.startswith("model.")})
         self.heldout_loss_initial = checkpoint.get("heldout_loss_initial")
         queue = checkpoint.get("code_queue")
         if queue is not None and len(queue["codes"]) == self.code_queue:

@@ -130,13 +130,13 @@ def _shift_profile_for(cfg, obj, view, encoder, book, n: int = 100, seed: int = 
     from omegaconf import OmegaConf
 
     from datamodules.render_ae import AugmentConfig, PairRenderer, fresh_batch
-    from trainers.codebook import pair_renderer
 
-    pr, _ = pair_renderer(cfg, obj, view)
     aug = AugmentConfig(**{**OmegaConf.to_container(cfg.data.augment, resolve=True), **ISOLATED})
-    p = PairRenderer(obj, view, aug, None, np.random.default_rng(seed))
-    p._renderer = pr.renderer  # one GL context
-    batch = fresh_batch(p, np.random.default_rng(seed + 1), n)
+    p = PairRenderer(obj, view, aug, None, np.random.default_rng(seed))  # no photos, no occluders to load
+    try:
+        batch = fresh_batch(p, np.random.default_rng(seed + 1), n)
+    finally:
+        p.renderer.close()
     return shift_profile(encoder, book, batch.input, batch.rotation, float(cfg.codebook.eval_threshold_deg),
                          obj.symmetry)
 
