@@ -363,6 +363,14 @@ def test_the_per_object_table_shows_the_depth_peak_and_skipped_objects():
     assert lines[3].startswith("| drill | skipped: mesh missing |")
 
 
+def test_the_report_headings_name_the_encoders_lookup_threshold():
+    from trainers.generalisation import _within
+
+    assert _within([{"threshold_deg": 15.0}, {"threshold_deg": 15.0}]) == "15°"
+    assert _within([{"threshold_deg": 15.0}, {"threshold_deg": 10.0}, {"skipped": "mesh missing"}]) == "10° / 15°"
+    assert _within([{"skipped": "mesh missing"}]) == "the codebook's threshold"
+
+
 def test_translate_images_moves_whole_pixels_and_fills_black():
     from trainers.generalisation import translate_images
 

@@ -282,8 +282,9 @@ def test_plusplus_particles_redrawn_without_resampling_start_at_equal_weight():
     assert torch.allclose(w[on_gt], torch.full((5,), 0.1 / (kept + 0.5)))
 
 
-def _rgbd_filter():
-    """A 6-particle rgbd filter on the default object's mesh, and its renderer (skips without offscreen GL)."""
+def _rgbd_filter(boxes=False, **overrides):
+    """A 6-particle rgbd filter on the default object's mesh, and its renderer (skips without offscreen GL);
+    ``boxes``: give every view of the codebook one box (for the box likelihood)."""
     from rbpf.objects import default_object
     try:
         from rbpf.render import Renderer
@@ -291,7 +292,11 @@ def _rgbd_filter():
     except RuntimeError as exc:
         pytest.skip(f"no offscreen OpenGL here: {exc}")
     ae, cb = _parts()
-    cfg = FilterConfig(variant="rgbd", num_particles=6, init_hypotheses=6, depth_size=16, lost_threshold=-1.0)
+    if boxes:
+        cb = Codebook(cb.codes, cb.grid, cb.view, "test", {},
+                      torch.tensor([[7.5, 9.5, 23.5, 21.5]]).expand(cb.grid.size, 4).contiguous())
+    cfg = FilterConfig(variant="rgbd", num_particles=6, init_hypotheses=6, depth_size=16, lost_threshold=-1.0,
+                       **overrides)
     return PoseRBPF(cfg, ae, cb, depth_renderer=MeshDepthRenderer(renderer, default_object())), renderer
 
 
@@ -301,6 +306,30 @@ def test_rgbd_runs_with_the_mesh_renderer():
     f.step(frames[0], BOX)
     est = f.step(frames[1])
     assert "depth_render" in est.diagnostics["timings"] and np.isfinite(est.diagnostics["ess"])
+    renderer.close()
+
+
+def test_depth_stages_are_timed_apart_from_the_box_likelihood(monkeypatch):
+    """A depth render that takes 1000 s on a fake clock is booked to ``depth_render`` alone: the box
+    likelihood after it starts its own clock (it used to start from before the depth stages)."""
+    import rbpf.filter.rbpf as rbpf_module
+
+    f, renderer = _rgbd_filter(boxes=True, box_sigma=0.2)
+    clock = [0.0]
+    monkeypatch.setattr(rbpf_module.time, "perf_counter", lambda: clock[0])
+    depth = f.models[0].renderer
+
+    def slow_render(*args):
+        clock[0] += 1000.0
+        return depth(*args)
+
+    monkeypatch.setattr(f.models[0], "renderer", slow_render)
+    frames = _frames(2, depth=True)
+    f.step(frames[0], BOX)
+    f._timings = {}
+    timings = f.step(frames[1], BOX).diagnostics["timings"]
+    assert timings["depth_render"] == 1000.0
+    assert f._box_likelihood and timings["box_likelihood"] == 0.0 and timings["depth_likelihood"] == 0.0
     renderer.close()
 
 

@@ -224,6 +224,7 @@ def run_object(name: str, preset: str, seeds: list[int], train_overrides: list[s
                   "lost_threshold": meta.get("lost_calibration", {})}
     for split in ("clean", "augmented", "heldout"):
         row[f"lookup_{split}"] = lookup.get(split, {}).get("share_within")
+    row["threshold_deg"] = float(cfg.codebook.eval_threshold_deg)  # of every lookup column
     row["spread_p01"] = lookup.get("spread", {}).get("cosine_p01")
     row["lost_threshold"] = lookup.get("lost_threshold", {}).get("lost_threshold")
     symmetric = cfg.object.symmetry is not None and cfg.object.symmetry.get("kind", "none") != "none"
@@ -250,6 +251,12 @@ def run_object(name: str, preset: str, seeds: list[int], train_overrides: list[s
         row[f"{variant}_auc"] = row[f"{variant}_lost"] = None
     row["metric"] = "ADD-S" if symmetric else "ADD"
     return row
+
+
+def _within(rows: list[dict]) -> str:
+    """The lookup threshold of the rows' encoders (``codebook.eval_threshold_deg``), e.g. ``15°`` or ``10° / 15°``."""
+    values = sorted({r["threshold_deg"] for r in rows if r.get("threshold_deg") is not None})
+    return " / ".join(f"{v:g}°" for v in values) or "the codebook's threshold"
 
 
 def _pct(x) -> str:
@@ -325,11 +332,12 @@ def main(argv: list[str] | None = None) -> int:
         (out / "generalisation.json").write_text(json.dumps({"preset": args.preset, "seeds": args.seeds,
                                                              "train": args.train, "track": args.track,
                                                              "rows": rows}, indent=2))
+        within = _within(rows)
         (out / "generalisation.md").write_text(
             f"# Generalisation (preset {args.preset}, sequence seeds {args.seeds})\n\n{table(rows)}\n\n"
-            f"## Lookup within 15° %, one augmentation at a time\n\n{factor_table(rows)}\n\n"
-            f"## Lookup within 15° %, crop off the object's centre by exactly (px at the input size; lights only, "
-            f"over black)\n\n{shift_table(rows)}\n")
+            f"## Lookup within {within} %, one augmentation at a time\n\n{factor_table(rows)}\n\n"
+            f"## Lookup within {within} %, crop off the object's centre by exactly (px at the input size; lights "
+            f"only, over black)\n\n{shift_table(rows)}\n")
     print(table(rows))
     print(factor_table(rows))
     print(shift_table(rows))

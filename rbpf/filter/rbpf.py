@@ -306,10 +306,14 @@ class PoseRBPF:
         self._timings: dict = {}
 
     # -- helpers ----------------------------------------------------------------------------------------
-    def _tick(self, stage: str, start: float) -> float:
+    def _clock(self) -> float:
+        """Now, after the device's queued work when ``sync_timings`` asks for it."""
         if self.config.sync_timings and self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
-        now = time.perf_counter()
+        return time.perf_counter()
+
+    def _tick(self, stage: str, start: float) -> float:
+        now = self._clock()
         self._timings[stage] = self._timings.get(stage, 0.0) + now - start
         return now
 
@@ -590,6 +594,7 @@ class PoseRBPF:
             extra = m.likelihood(self, frame, boxes, best_bin, K, t0)
             if extra is not None:
                 log_w = log_w + torch.log(extra.double())
+            t0 = self._clock()  # the model timed its own stages; the next stage starts now
         if box is not None and self._box_likelihood:  # × the box likelihood under each rotation posterior
             log_w = log_w + torch.log(self._box_agreement_likelihood(st.translations, lik, self._box(box, frame), K,
                                                                      cfg.box_sigma))
