@@ -133,6 +133,8 @@ def test_the_code_queue_keeps_the_newest_codes_and_survives_a_checkpoint():
     other = AAEModule(model, topk=10, code_weight=0.2, code_queue=5)
     other.on_load_checkpoint(ckpt)
     assert torch.equal(other._queued()[0], q_codes) and other._queue["next"] == 4
+    with pytest.raises(ValueError, match="code_queue"):
+        AAEModule(model, topk=10, code_queue=5)  # no code loss to feed
 
 
 def test_the_momentum_encoder_follows_the_trained_one_and_fills_the_queue():
@@ -173,8 +175,19 @@ def test_the_momentum_encoder_follows_the_trained_one_and_fills_the_queue():
     ckpt = {"state_dict": dict(m.state_dict())}
     plain.on_load_checkpoint(ckpt)
     plain.load_state_dict(ckpt["state_dict"])
-    with pytest.raises(ValueError, match="code_queue"):
-        AAEModule(model, topk=10, code_queue=5)  # no code loss to feed
+    # with the hard crops (the cpu preset's) the keys come from the whole batch the anchors were encoded in:
+    # inputs, clean views, zoomed views, zoomed inputs and wrong-scale crops, one BatchNorm batch
+    hard = AAEModule(model, topk=10, code_weight=0.2, code_queue=4, code_momentum=0.75, code_zoom=(0.1, 0.2),
+                     code_zoom_input=True, code_wrong_scale=(0.1, 0.4), code_hard_share=0.5).train()
+    seen = []
+    encode = hard.model.encode
+    hard.model.encode = lambda x: (seen.append(x), encode(x))[1]
+    hard.losses(inp, target)
+    (batch,) = seen
+    assert len(batch) == 3 + 3 + 3 * 2  # B inputs, B clean views, 3 hard crops of the first round(0.5 · 3) = 2
+    keys = hard._queued()[0]
+    assert torch.allclose(keys, hard.key_model.encode(batch).float()[3:6], atol=1e-5)
+    assert not torch.allclose(keys, hard.key_model.encode(torch.cat((inp, target))).float()[3:], atol=1e-3)
 
 
 def test_zoomed_out_queries_are_negatives_of_every_clean_view():
@@ -369,6 +382,7 @@ def test_the_report_headings_name_the_encoders_lookup_threshold():
     assert _within([{"threshold_deg": 15.0}, {"threshold_deg": 15.0}]) == "15°"
     assert _within([{"threshold_deg": 15.0}, {"threshold_deg": 10.0}, {"skipped": "mesh missing"}]) == "10° / 15°"
     assert _within([{"skipped": "mesh missing"}]) == "the codebook's threshold"
+    assert _within([{"threshold_deg": 15.0, "lookup_threshold_deg": 20.0}], "lookup_threshold_deg") == "20°"
 
 
 def test_translate_images_moves_whole_pixels_and_fills_black():

@@ -310,8 +310,9 @@ def test_rgbd_runs_with_the_mesh_renderer():
 
 
 def test_depth_stages_are_timed_apart_from_the_box_likelihood(monkeypatch):
-    """A depth render that takes 1000 s on a fake clock is booked to ``depth_render`` alone: the box
-    likelihood after it starts its own clock (it used to start from before the depth stages)."""
+    """A depth render that takes 1000 s on a fake clock is booked to ``depth_render`` alone, at initialisation
+    (two rounds of hypotheses) and in an update: the stages after it start their own clock (the box likelihood,
+    and at initialisation the likelihood and the crop, used to start from before the depth stages)."""
     import rbpf.filter.rbpf as rbpf_module
 
     f, renderer = _rgbd_filter(boxes=True, box_sigma=0.2)
@@ -325,10 +326,11 @@ def test_depth_stages_are_timed_apart_from_the_box_likelihood(monkeypatch):
 
     monkeypatch.setattr(f.models[0], "renderer", slow_render)
     frames = _frames(2, depth=True)
-    f.step(frames[0], BOX)
-    f._timings = {}
+    start = f.step(frames[0], BOX).diagnostics  # initialisation: the hypotheses, then the re-placed pair
+    assert start["initialized"] and start["timings"]["depth_render"] == 2000.0
+    assert sum(start["timings"].values()) == 2000.0  # booked once, to no other stage
     timings = f.step(frames[1], BOX).diagnostics["timings"]
-    assert timings["depth_render"] == 1000.0
+    assert timings["depth_render"] == 1000.0 and sum(timings.values()) == 1000.0
     assert f._box_likelihood and timings["box_likelihood"] == 0.0 and timings["depth_likelihood"] == 0.0
     renderer.close()
 

@@ -155,7 +155,8 @@ class AAEModule(pl.LightningModule):
                 parts.append(zoom_images(inp[:H], (1.0 + amount)[:H].to(inp.device)))
         if self.code_wrong_scale is not None:
             parts.append(wrong_scale_images(inp[:H], *self.code_wrong_scale, g))
-        codes = self.model.encode(self._fmt(torch.cat(parts)))
+        batch = self._fmt(torch.cat(parts))
+        codes = self.model.encode(batch)
         code, anchor, *hard = codes.split([B, B] + [H] * (len(parts) - 2))
         wide = hard.pop() if self.code_wrong_scale is not None else None
         recon = self.model.decode(code)
@@ -167,16 +168,17 @@ class AAEModule(pl.LightningModule):
                                      queue_codes=None if queued is None else queued[0],
                                      queue_thumbs=None if queued is None else queued[1])
         if self.code_queue and self.training:
-            self._enqueue(self._keys(inp, target) if self.key_model is not None else anchor.detach(),
+            self._enqueue(self._keys(batch, B) if self.key_model is not None else anchor.detach(),
                           view_thumbnails(target))
         return recon, topk_l2_loss(recon, target, self.topk), loss
 
     @torch.no_grad()
-    def _keys(self, inp: Tensor, target: Tensor) -> Tensor:
-        """The momentum encoder's codes of the clean views ``target``, encoded in one batch with the inputs: with
-        BatchNorm (train mode, the batch's statistics) the keys are normalised as the trained encoder's anchors
-        are, over inputs and clean views together, so nothing but the view tells a queued key from an anchor."""
-        return self.key_model.encode(self._fmt(torch.cat((inp, target))))[len(inp):].float()
+    def _keys(self, batch: Tensor, B: int) -> Tensor:
+        """The momentum encoder's codes of the clean views, rows ``B:2B`` of ``batch``: the very crops the trained
+        encoder saw this step (inputs, clean views and any hard crops), so that with BatchNorm (train mode, the
+        batch's statistics) the keys are normalised as the anchors are and nothing but the view tells a queued key
+        from an anchor."""
+        return self.key_model.encode(batch)[B:2 * B].float()
 
     @torch.no_grad()
     def _momentum_update(self) -> None:

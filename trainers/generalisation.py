@@ -224,7 +224,10 @@ def run_object(name: str, preset: str, seeds: list[int], train_overrides: list[s
                   "lost_threshold": meta.get("lost_calibration", {})}
     for split in ("clean", "augmented", "heldout"):
         row[f"lookup_{split}"] = lookup.get(split, {}).get("share_within")
-    row["threshold_deg"] = float(cfg.codebook.eval_threshold_deg)  # of every lookup column
+    # the factor and shift columns are measured now, at the config's threshold; a reused codebook's lookup columns
+    # were measured at training time, at the threshold stored with them
+    row["threshold_deg"] = float(cfg.codebook.eval_threshold_deg)
+    row["lookup_threshold_deg"] = lookup.get("clean", {}).get("threshold_deg", row["threshold_deg"])
     row["spread_p01"] = lookup.get("spread", {}).get("cosine_p01")
     row["lost_threshold"] = lookup.get("lost_threshold", {}).get("lost_threshold")
     symmetric = cfg.object.symmetry is not None and cfg.object.symmetry.get("kind", "none") != "none"
@@ -253,9 +256,10 @@ def run_object(name: str, preset: str, seeds: list[int], train_overrides: list[s
     return row
 
 
-def _within(rows: list[dict]) -> str:
-    """The lookup threshold of the rows' encoders (``codebook.eval_threshold_deg``), e.g. ``15°`` or ``10° / 15°``."""
-    values = sorted({r["threshold_deg"] for r in rows if r.get("threshold_deg") is not None})
+def _within(rows: list[dict], key: str = "threshold_deg") -> str:
+    """The rows' lookup threshold ``key`` (``threshold_deg``: the factor and shift columns', measured now;
+    ``lookup_threshold_deg``: the lookup columns', stored with the codebook), e.g. ``15°`` or ``10° / 15°``."""
+    values = sorted({r[key] for r in rows if r.get(key) is not None})
     return " / ".join(f"{v:g}°" for v in values) or "the codebook's threshold"
 
 
@@ -334,7 +338,8 @@ def main(argv: list[str] | None = None) -> int:
                                                              "rows": rows}, indent=2))
         within = _within(rows)
         (out / "generalisation.md").write_text(
-            f"# Generalisation (preset {args.preset}, sequence seeds {args.seeds})\n\n{table(rows)}\n\n"
+            f"# Generalisation (preset {args.preset}, sequence seeds {args.seeds})\n\n"
+            f"Lookup within {_within(rows, 'lookup_threshold_deg')} (symmetry-aware).\n\n{table(rows)}\n\n"
             f"## Lookup within {within} %, one augmentation at a time\n\n{factor_table(rows)}\n\n"
             f"## Lookup within {within} %, crop off the object's centre by exactly (px at the input size; lights "
             f"only, over black)\n\n{shift_table(rows)}\n")

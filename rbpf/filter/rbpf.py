@@ -440,8 +440,10 @@ class PoseRBPF:
         best_bins = sims.argmax(dim=1)
         lik, _, _, top = rotation_likelihood(sims, cfg.similarity_sigma,  # keeps the raw sims for below
                                              out=self._distributions[:h] if fits else None)
-        scores = self._hypothesis_scores(lik, hypotheses, box, K) * self._model_scores(frame, boxes, best_bins, K, t0,
-                                                                                       hypotheses)
+        scores = self._hypothesis_scores(lik, hypotheses, box, K)
+        t0 = self._tick("likelihood", t0)
+        scores = scores * self._model_scores(frame, boxes, best_bins, K, t0, hypotheses)  # times its own stages
+        t0 = self._clock()
         best = int(scores.argmax())
         dist = self._distributions  # the state's buffer (it rotates with resampling)
         if self._box_table is None:  # no view boxes: the diameter rule is no better than the hypotheses
@@ -455,8 +457,10 @@ class PoseRBPF:
         both = torch.cat((sims[best:best + 1], self.codebook.similarity(codes_r)))
         lik2, _, bins2, top2 = rotation_likelihood(both, cfg.similarity_sigma)  # one φ centre for the pair
         pair_t = torch.stack((hypotheses[best], refined))
-        pair = self._hypothesis_scores(lik2, pair_t, box, K) * self._model_scores(
-            frame, torch.cat((boxes[best:best + 1], boxes_r)), bins2, K, t0, pair_t)
+        pair = self._hypothesis_scores(lik2, pair_t, box, K)
+        t0 = self._tick("likelihood", t0)
+        pair = pair * self._model_scores(frame, torch.cat((boxes[best:best + 1], boxes_r)), bins2, K, t0, pair_t)
+        t0 = self._clock()
         pick = int(pair.argmax())
         dist[0] = lik2[pick] / lik2[pick].sum()  # lik2 is a new tensor
         self._start((hypotheses[best], refined)[pick])
