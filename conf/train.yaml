@@ -40,7 +40,7 @@ loss:
                           # negative queries of every clean view
   code_hard_share: 1.0     # share of the inputs that get those hard crops (each costs an encoder pass like an input)
   code_queue: 0           # memory bank of the last batches' clean-view codes as extra negatives (0 → none; 1,024 hurt, README)
-  code_momentum: null     # the bank's codes from a momentum copy of the encoder (MoCo), e.g. 0.99 (fuze: no gain, README); null → the batch's own
+  code_momentum: null     # a momentum copy of the encoder (MoCo), e.g. 0.99: the forward direction compares each input with the copy's codes (its view, the batch, the zoomed views, the bank); null → the trained encoder's (README)
 
 optim:                    # Adam
   lr: 2.0e-4

@@ -139,7 +139,8 @@ def topk_l2_loss(recon: Tensor, target: Tensor, k: int) -> Tensor:
 def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, temperature: float = 0.1,
                           same_view_cosine: float = 0.995, hard_negatives: Tensor | None = None,
                           hard_queries: Tensor | None = None, queue_codes: Tensor | None = None,
-                          queue_thumbs: Tensor | None = None, negative_queries: Tensor | None = None) -> Tensor:
+                          queue_thumbs: Tensor | None = None, negative_queries: Tensor | None = None,
+                          forward_anchors: Tensor | None = None) -> Tensor:
     """Symmetric InfoNCE between the codes of augmented inputs and the codes of their clean targets, with
     the other clean targets of the batch as negatives — the property the tracker relies on, trained
     directly: the cosine similarity of a crop's code to the code of its own clean view must beat its
@@ -172,16 +173,25 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
         negative_queries: optional raw codes of crops that show no clean view at its scale (e.g. inputs at a
             wrong scale, see :func:`wrong_scale_images`: what a RoI too near or too far sees): negatives of
             *every* clean view, which must be closer to its own input than to any of them.
+        forward_anchors: optional codes of the same clean views from another encoder, for the forward
+            direction (input → views: its positive and its batch negatives) instead of ``anchors``; the backward
+            direction keeps ``anchors``. MoCo's form with a momentum encoder (``loss.code_momentum``): the input
+            is then compared with one encoder's codes only — its own view's, the batch's and the bank's (pass
+            ``hard_negatives`` and ``queue_codes`` from that encoder too) — so no offset between the two encoders'
+            codes can tell the bank's negatives from the positive.
 
     Returns:
         scalar loss (float32); ``log B`` for codes that carry no information.
 
-    Shape: codes, anchors (B, D); targets (B, C, H, W); hard_negatives, hard_queries (H ≤ B, D); queue_codes (Q, D);
-        queue_thumbs (Q, P); negative_queries (M, D) → ()
+    Shape: codes, anchors, forward_anchors (B, D); targets (B, C, H, W); hard_negatives, hard_queries (H ≤ B, D);
+        queue_codes (Q, D); queue_thumbs (Q, P); negative_queries (M, D) → ()
     """
     if codes.shape != anchors.shape or codes.ndim != 2 or targets.shape[0] != codes.shape[0]:
         raise ValueError(f"code_consistency_loss needs codes and anchors (B, D) and B targets, got "
                          f"{tuple(codes.shape)}, {tuple(anchors.shape)}, {tuple(targets.shape)}")
+    if forward_anchors is not None and forward_anchors.shape != anchors.shape:
+        raise ValueError(f"code_consistency_loss needs forward_anchors shaped as anchors {tuple(anchors.shape)}, got "
+                         f"{tuple(forward_anchors.shape)}")
     for name, extra in (("hard_negatives", hard_negatives), ("hard_queries", hard_queries)):
         if extra is not None and (extra.ndim != 2 or extra.shape[1] != codes.shape[1] or len(extra) > len(codes)):
             raise ValueError(f"code_consistency_loss needs {name} (H, {codes.shape[1]}) with H <= {len(codes)}, got "
@@ -198,6 +208,9 @@ def code_consistency_loss(codes: Tensor, anchors: Tensor, targets: Tensor, tempe
     logits = logits.masked_fill(same, float("-inf"))
     labels = torch.arange(len(q), device=q.device)
     back = logits.T
+    if forward_anchors is not None:
+        kf = nn.functional.normalize(forward_anchors.float(), dim=-1)
+        logits = (q @ kf.T / temperature).masked_fill(same, float("-inf"))
     if hard_queries is not None:
         hq = nn.functional.normalize(hard_queries.float(), dim=-1)
         back = torch.cat((back, _first_rows((k[:len(hq)] * hq).sum(-1, keepdim=True) / temperature, len(k))), dim=1)

@@ -179,15 +179,43 @@ def test_the_momentum_encoder_follows_the_trained_one_and_fills_the_queue():
     # inputs, clean views, zoomed views, zoomed inputs and wrong-scale crops, one BatchNorm batch
     hard = AAEModule(model, topk=10, code_weight=0.2, code_queue=4, code_momentum=0.75, code_zoom=(0.1, 0.2),
                      code_zoom_input=True, code_wrong_scale=(0.1, 0.4), code_hard_share=0.5).train()
+    with torch.no_grad():  # the trained encoder moved on from its copy
+        for w in hard.model.parameters():
+            w.add_(0.05 * torch.randn(w.shape, generator=torch.Generator().manual_seed(w.numel())))
     seen = []
     encode = hard.model.encode
     hard.model.encode = lambda x: (seen.append(x), encode(x))[1]
-    hard.losses(inp, target)
+    _, _, loss = hard.losses(inp, target)
     (batch,) = seen
     assert len(batch) == 3 + 3 + 3 * 2  # B inputs, B clean views, 3 hard crops of the first round(0.5 · 3) = 2
     keys = hard._queued()[0]
-    assert torch.allclose(keys, hard.key_model.encode(batch).float()[3:6], atol=1e-5)
+    with torch.no_grad():
+        key_codes, codes = hard.key_model.encode(batch).float(), encode(batch).float()
+    assert torch.allclose(keys, key_codes[3:6], atol=1e-5)
     assert not torch.allclose(keys, hard.key_model.encode(torch.cat((inp, target))).float()[3:], atol=1e-3)
+    # MoCo's forward direction: the copy's clean and zoomed views; the backward direction: the trained encoder's
+    expected = code_consistency_loss(codes[:3], codes[3:6], target, hard.code_temperature,
+                                     hard_negatives=key_codes[6:8], hard_queries=codes[8:10],
+                                     negative_queries=codes[10:12], forward_anchors=key_codes[3:6])
+    assert float(loss) == pytest.approx(float(expected), abs=1e-5)
+    mixed = code_consistency_loss(codes[:3], codes[3:6], target, hard.code_temperature, hard_negatives=codes[6:8],
+                                  hard_queries=codes[8:10], negative_queries=codes[10:12])
+    assert float(loss) != pytest.approx(float(mixed), abs=1e-3)
+
+
+def test_forward_anchors_replace_the_anchors_in_the_forward_direction_only():
+    """Two orthogonal views, inputs on their own view's code: the backward direction (views → inputs, the
+    anchors) is right, log(1 + e^{-1/τ}) per view; forward anchors that swap the views make the forward
+    direction wrong, log(1 + e^{1/τ}) per input."""
+    tau = 0.1
+    codes = torch.eye(2)
+    targets = torch.rand(2, 3, 8, 8, generator=torch.Generator().manual_seed(0))
+    got = float(code_consistency_loss(codes, codes, targets, tau, forward_anchors=codes.flip(0)))
+    assert got == pytest.approx(0.5 * (math.log(1 + math.exp(1 / tau)) + math.log(1 + math.exp(-1 / tau))), rel=1e-6)
+    assert float(code_consistency_loss(codes, codes, targets, tau, forward_anchors=codes)) == pytest.approx(
+        float(code_consistency_loss(codes, codes, targets, tau)))
+    with pytest.raises(ValueError, match="forward_anchors"):
+        code_consistency_loss(codes, codes, targets, tau, forward_anchors=torch.eye(3))
 
 
 def test_zoomed_out_queries_are_negatives_of_every_clean_view():

@@ -161,24 +161,30 @@ class AAEModule(pl.LightningModule):
         wide = hard.pop() if self.code_wrong_scale is not None else None
         recon = self.model.decode(code)
         queued = self._queued(code.device) if self.training else None  # validation: the batch's negatives only
+        hard_negative = hard[0] if self.code_zoom is not None else None
+        forward_anchor = None
+        if self.key_model is not None and self.training:  # MoCo: the forward direction's views from the copy
+            forward_anchor, *key_hard = self._keys(batch)[B:].split([B] + [H] * (len(parts) - 2))
+            hard_negative = key_hard[0] if self.code_zoom is not None else None
         loss = code_consistency_loss(code, anchor, target, self.code_temperature,
-                                     hard_negatives=hard[0] if hard else None,
+                                     hard_negatives=hard_negative,
                                      hard_queries=hard[1] if len(hard) > 1 else None,
                                      negative_queries=wide,
                                      queue_codes=None if queued is None else queued[0],
-                                     queue_thumbs=None if queued is None else queued[1])
+                                     queue_thumbs=None if queued is None else queued[1],
+                                     forward_anchors=forward_anchor)
         if self.code_queue and self.training:
-            self._enqueue(self._keys(batch, B) if self.key_model is not None else anchor.detach(),
-                          view_thumbnails(target))
+            self._enqueue(anchor.detach() if forward_anchor is None else forward_anchor, view_thumbnails(target))
         return recon, topk_l2_loss(recon, target, self.topk), loss
 
     @torch.no_grad()
-    def _keys(self, batch: Tensor, B: int) -> Tensor:
-        """The momentum encoder's codes of the clean views, rows ``B:2B`` of ``batch``: the very crops the trained
-        encoder saw this step (inputs, clean views and any hard crops), so that with BatchNorm (train mode, the
-        batch's statistics) the keys are normalised as the anchors are and nothing but the view tells a queued key
-        from an anchor."""
-        return self.key_model.encode(batch)[B:2 * B].float()
+    def _keys(self, batch: Tensor) -> Tensor:
+        """The momentum encoder's codes of ``batch``, the very crops the trained encoder saw this step (inputs,
+        clean views and any hard crops): with BatchNorm (train mode, the batch's statistics) they are normalised
+        as the trained encoder's codes are. Its clean views' and zoomed views' codes are the forward direction's
+        positive and negatives (:func:`rbpf.autoencoder.code_consistency_loss` ``forward_anchors``, MoCo's form),
+        and its clean views' codes go to the bank, so the input is compared with one encoder's codes only."""
+        return self.key_model.encode(batch).float()
 
     @torch.no_grad()
     def _momentum_update(self) -> None:
