@@ -201,6 +201,27 @@ def test_the_momentum_encoder_follows_the_trained_one_and_fills_the_queue():
     mixed = code_consistency_loss(codes[:3], codes[3:6], target, hard.code_temperature, hard_negatives=codes[6:8],
                                   hard_queries=codes[8:10], negative_queries=codes[10:12])
     assert float(loss) != pytest.approx(float(mixed), abs=1e-3)
+    # without the zoomed views (wrong-scale crops only) the forward direction has no hard negative, from either
+    seen.clear()
+    wide = AAEModule(model, topk=10, code_weight=0.2, code_queue=4, code_momentum=0.75, code_wrong_scale=(0.1, 0.4),
+                     code_hard_share=0.5).train()
+    wide.load_state_dict(hard.state_dict(), strict=False)
+    wide.model.encode = lambda x: (seen.append(x), encode(x))[1]
+    _, _, loss = wide.losses(inp, target)
+    (batch,) = seen
+    assert len(batch) == 3 + 3 + 2
+    with torch.no_grad():
+        key_codes, codes = wide.key_model.encode(batch).float(), encode(batch).float()
+    expected = code_consistency_loss(codes[:3], codes[3:6], target, wide.code_temperature,
+                                     negative_queries=codes[6:8], forward_anchors=key_codes[3:6])
+    assert float(loss) == pytest.approx(float(expected), abs=1e-5)
+    # validation: the trained encoder alone, the copy not run
+    called = []
+    wide.key_model.encode = lambda x: called.append(x)
+    wide.eval()
+    with torch.no_grad():
+        wide.losses(inp, target)
+    assert not called
 
 
 def test_forward_anchors_replace_the_anchors_in_the_forward_direction_only():
@@ -214,6 +235,11 @@ def test_forward_anchors_replace_the_anchors_in_the_forward_direction_only():
     assert got == pytest.approx(0.5 * (math.log(1 + math.exp(1 / tau)) + math.log(1 + math.exp(-1 / tau))), rel=1e-6)
     assert float(code_consistency_loss(codes, codes, targets, tau, forward_anchors=codes)) == pytest.approx(
         float(code_consistency_loss(codes, codes, targets, tau)))
+    # the same-view mask holds in the forward direction too: two identical targets are no negatives of each other,
+    # so each softmax keeps its positive alone and the loss is 0 (without the mask: the value above)
+    twins = targets[:1].expand(2, -1, -1, -1)
+    assert float(code_consistency_loss(codes, codes, twins, tau, forward_anchors=codes.flip(0))) == pytest.approx(
+        0.0, abs=1e-6)
     with pytest.raises(ValueError, match="forward_anchors"):
         code_consistency_loss(codes, codes, targets, tau, forward_anchors=torch.eye(3))
 

@@ -76,10 +76,12 @@ class AAEModule(pl.LightningModule):
             encoder pass like an input (1 → every input).
         code_queue: size of a memory bank of the clean views' codes of the last training batches (detached),
             extra negatives of the code loss (0 → the batch's own views only). Kept in checkpoints.
-        code_momentum: the memory bank's codes from a momentum copy of the encoder (MoCo, He et al. 2020):
-            its weights follow the trained ones as ``w_k ← m w_k + (1 − m) w``, after every optimiser step, so
-            the queued codes of earlier batches stay comparable with each other and with the current codes
-            (None → the trained encoder's own codes of each batch, detached: they go stale as it learns).
+        code_momentum: a momentum copy of the encoder (MoCo, He et al. 2020) whose weights follow the trained
+            ones as ``w_k ← m w_k + (1 − m) w`` after every optimiser step. In training, the code loss's forward
+            direction compares each input with the copy's codes only: its own clean view's (the positive), the
+            batch's other views, the zoomed views and the memory bank, which holds the copy's codes, so the bank
+            stays comparable with the positive; the backward direction keeps the trained encoder's codes (None →
+            the trained encoder's codes everywhere, the bank's detached: they go stale as it learns).
     """
 
     def __init__(self, model: dict, topk: int, lr: float = 2e-4, image_every: int = 500,

@@ -199,6 +199,7 @@ def onboard(args: dict, overrides: list[str], out_root: Path, object_dir: Path) 
                "models": str(cfg.paths.models),
                "track_args": [*track_object, f"preset={preset}", f"paths.models={cfg.paths.models}"],
                "lookup": {k: lookup.get(k, {}).get("share_within") for k in ("clean", "augmented", "heldout")},
+               "lookup_threshold_deg": float(lookup.get("clean", {}).get("threshold_deg", cfg.codebook.eval_threshold_deg)),
                "spread_p01": metrics.get("spread", {}).get("cosine_p01"), "tracking": tracked,
                "wall_s": round(time.perf_counter() - t_start, 1)}
     write_json(out / "onboard.json", summary)
@@ -217,7 +218,7 @@ def report(s: dict, sheet: Path, plot: Path) -> str:
     lines += ["", "## What training sees", "", f"![contact sheet]({sheet.name})", "",
               "Top: codebook views (canonical distance, black background). Then a training batch: inputs "
               "(backgrounds, occluders, light, colour, noise) and their targets.", "",
-              "## Codebook lookup (within 15°)", "",
+              f"## Codebook lookup (within {s.get('lookup_threshold_deg', 15.0):g}°)", "",
               f"clean {pct(s['lookup']['clean'])} · training-like {pct(s['lookup']['augmented'])} · "
               f"held-out backgrounds {pct(s['lookup']['heldout'])} · 1st-percentile code cosine "
               f"{num(s['spread_p01'])} (near 1: collapsed)", "",

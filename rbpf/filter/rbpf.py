@@ -513,6 +513,7 @@ class PoseRBPF:
             extra = m.likelihood(self, frame, rois, bins, K, t0, t, initializing=True)
             if extra is not None:
                 scores = scores * extra.double()
+            t0 = self._clock()  # each model times its own stages from here
         return scores
 
     def _start(self, t: Tensor) -> None:
