@@ -158,15 +158,16 @@ class AAEModule(pl.LightningModule):
         if self.code_wrong_scale is not None:
             parts.append(wrong_scale_images(inp[:H], *self.code_wrong_scale, g))
         batch = self._fmt(torch.cat(parts))
+        sizes = [B, B] + [H] * (len(parts) - 2)  # inputs, clean views, then each kind of hard crop
         codes = self.model.encode(batch)
-        code, anchor, *hard = codes.split([B, B] + [H] * (len(parts) - 2))
+        code, anchor, *hard = codes.split(sizes)
         wide = hard.pop() if self.code_wrong_scale is not None else None
         recon = self.model.decode(code)
         queued = self._queued(code.device) if self.training else None  # validation: the batch's negatives only
         hard_negative = hard[0] if self.code_zoom is not None else None
         forward_anchor = None
         if self.key_model is not None and self.training:  # MoCo: the forward direction's views from the copy
-            forward_anchor, *key_hard = self._keys(batch)[B:].split([B] + [H] * (len(parts) - 2))
+            _, forward_anchor, *key_hard = self._keys(batch).split(sizes)
             hard_negative = key_hard[0] if self.code_zoom is not None else None
         loss = code_consistency_loss(code, anchor, target, self.code_temperature,
                                      hard_negatives=hard_negative,

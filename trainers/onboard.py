@@ -218,7 +218,7 @@ def report(s: dict, sheet: Path, plot: Path) -> str:
     lines += ["", "## What training sees", "", f"![contact sheet]({sheet.name})", "",
               "Top: codebook views (canonical distance, black background). Then a training batch: inputs "
               "(backgrounds, occluders, light, colour, noise) and their targets.", "",
-              f"## Codebook lookup (within {s.get('lookup_threshold_deg', 15.0):g}°)", "",
+              f"## Codebook lookup (within {s['lookup_threshold_deg']:g}°)", "",
               f"clean {pct(s['lookup']['clean'])} · training-like {pct(s['lookup']['augmented'])} · "
               f"held-out backgrounds {pct(s['lookup']['heldout'])} · 1st-percentile code cosine "
               f"{num(s['spread_p01'])} (near 1: collapsed)", "",
