@@ -25,11 +25,17 @@ CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 #: 99 / 42 %, RGB ADD AUC 73.3); at 600 steps 99 / 44 % and 70.5 (test_tracking_accuracy.py has the rest); with the
 #: preset's ``code_hard_share: 0.5`` (2026-12-21, clean clone) lookup clean / augmented / held-out 98 / 62 / 39 %,
 #: 439 s of fitting beside the other tests.
+#: ``threads=1``: it trains beside the other tests, so it takes one core, as the preset's ``threads: auto`` already
+#: does in bf16. In fp32 (an AVX2-only CPU) ``auto`` takes both cores, and two spinning OpenMP threads, the render
+#: worker and the tests then share two cores: measured 2026-12-24 with this machine's AVX2 kernels
+#: (``ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2``), the suite took 10 min 50 s (user CPU 20.0 min, the fit
+#: 10.0 min) with both threads and 7 min 6 s (user CPU 11.3 min, the fit 6.1 min) with one; lookup 98 / 62 / 39 %
+#: and 99 / 63 / 44 %.
 #: ``RBPF_TEST_MODELS=<folder>`` keeps it between sessions (a developer's shortcut: the folder is reused while
 #: its train key matches; CI trains it afresh).
 TRAIN_OVERRIDES = ["object=default", "preset=cpu", "trainer.max_steps=600", "trainer.val_check_interval=600",
                    "trainer.enable_progress_bar=false", "codebook.grid_step_deg=15", "codebook.eval_n=100",
-                   "resume=false", "reuse=false"]
+                   "resume=false", "reuse=false", "threads=1"]
 
 #: The test sequence: 36 frames at 640×480, slow motion, no moving occluders,
 #: the object fully hidden in frames 18–23.

@@ -137,6 +137,29 @@ def test_the_code_queue_keeps_the_newest_codes_and_survives_a_checkpoint():
         AAEModule(model, topk=10, code_queue=5)  # no code loss to feed
 
 
+def test_the_momentum_encoder_moves_once_per_optimiser_step_with_gradient_accumulation():
+    """Lightning steps the optimiser every 2 batches and at each epoch's end: with 3 batches an epoch and
+    ``accumulate_grad_batches=2`` that is after batches 1 and 2 of every epoch, so 4 steps take 2 epochs; a count
+    of batches (``(batch_idx + 1) % 2``) would move the copy only twice."""
+    import lightning
+    from torch.utils.data import DataLoader, TensorDataset
+
+    from trainers.autoencoder import AAEModule
+
+    model = {"input_size": 16, "channels": [4, 4, 4, 4], "code_dim": 8, "norm": "batch"}
+    m = AAEModule(model, topk=10, code_weight=0.2, code_queue=4, code_momentum=0.75, image_every=0,
+                  channels_last=False)
+    moves = []
+    update = m._momentum_update
+    m._momentum_update = lambda: (moves.append(m.trainer.global_step), update())[1]
+    g = torch.Generator().manual_seed(0)
+    data = TensorDataset(torch.rand(6, 3, 16, 16, generator=g), torch.rand(6, 3, 16, 16, generator=g))
+    trainer = lightning.Trainer(max_steps=4, accumulate_grad_batches=2, accelerator="cpu", logger=False,
+                                enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False)
+    trainer.fit(m, DataLoader(data, batch_size=2))
+    assert trainer.global_step == 4 and len(moves) == 4
+
+
 def test_the_momentum_encoder_follows_the_trained_one_and_fills_the_queue():
     from trainers.autoencoder import AAEModule
 
@@ -154,7 +177,7 @@ def test_the_momentum_encoder_follows_the_trained_one_and_fills_the_queue():
     with torch.no_grad():
         for p in m.model.parameters():
             p.add_(1.0)
-    m.on_train_batch_end(None, None, 0)
+    m._momentum_update()
     for k, before, q in zip(m.key_model.parameters(), k0, m.model.parameters()):  # 0.75 w_k + 0.25 w
         assert torch.allclose(k, 0.75 * before + 0.25 * q)
     m.train()

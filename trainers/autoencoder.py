@@ -197,9 +197,11 @@ class AAEModule(pl.LightningModule):
         for k, q in zip(self.key_model.parameters(), self.model.parameters()):
             k.mul_(m).add_(q.detach(), alpha=1.0 - m)
 
-    def on_train_batch_end(self, outputs, batch, batch_idx) -> None:
-        accumulate = getattr(self._trainer, "accumulate_grad_batches", 1) if self._trainer is not None else 1
-        if self.key_model is not None and (batch_idx + 1) % accumulate == 0:  # after each optimiser step
+    def optimizer_step(self, *args, **kwargs) -> None:
+        """The optimiser's step, then the momentum encoder's: exactly once per step of the weights, with gradient
+        accumulation too (also the short last step of an epoch, which a count of batches would miss)."""
+        super().optimizer_step(*args, **kwargs)
+        if self.key_model is not None:
             self._momentum_update()
 
     def _queued(self, device=None) -> tuple[Tensor, Tensor] | None:
