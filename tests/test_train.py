@@ -44,6 +44,11 @@ def test_train_key_ignores_logging_but_not_training_numbers():
     assert train_key(base, obj) == train_key(quiet, obj)
     assert train_key(base, obj) != train_key(lr, obj) and train_key(base, obj) != train_key(steps, obj)
     assert train_key(base, obj, with_max_steps=False) == train_key(steps, obj, with_max_steps=False)
+    # under a cosine schedule every step's learning rate depends on max_steps: another length, another run
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cos, cos_long = (compose("train", overrides=["preset=smoke", "optim.schedule=cosine", o])
+                         for o in ("trainer.max_steps=40", "trainer.max_steps=41"))
+    assert train_key(cos, obj, with_max_steps=False) != train_key(cos_long, obj, with_max_steps=False)
 
 
 def test_train_key_leaves_out_a_new_augmentation_option_at_its_neutral_value():
@@ -117,6 +122,32 @@ def test_killed_run_resumes_from_last_checkpoint(tmp_path):
     assert second["heldout_loss_initial"] == first["heldout_loss_initial"]
     resumed = torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
     assert any(not torch.equal(weights[k], resumed[k]) for k in weights)
+
+
+def test_a_checkpoint_past_max_steps_is_never_exported_as_a_shorter_run(tmp_path):
+    """A longer run of the same configuration left its checkpoint in the run folder. Under a constant learning
+    rate it is this configuration's, but Lightning would stop at once and export its later weights under the
+    shorter run's key: refused in one line, the checkpoint untouched. Under cosine the two lengths are two
+    configurations: the longer run's checkpoint is parked, the shorter one trains from step 0."""
+    from trainers.train import train
+
+    common = ["codebook.build=false", "trainer.ckpt_every_n_steps=3", "trainer.val_check_interval=3",
+              "data.batch_size=4"]
+    run_dir = tmp_path / "run"
+    train(_cfg(tmp_path, "trainer.max_steps=6", *common), run_dir)
+    last = run_dir / "checkpoints" / "last.ckpt"
+    stamp = last.stat().st_mtime_ns
+    with pytest.raises(ValueError, match=r"last\.ckpt is at step 6, past trainer\.max_steps=3") as e:
+        train(_cfg(tmp_path, "trainer.max_steps=3", *common), run_dir)
+    assert "\n" not in str(e.value) and last.stat().st_mtime_ns == stamp
+
+    cosine = ["optim.schedule=cosine", "optim.warmup_steps=0"]
+    cos_dir = tmp_path / "cosine"
+    train(_cfg(tmp_path, "trainer.max_steps=6", *cosine, *common), cos_dir)
+    short = train(_cfg(tmp_path, "trainer.max_steps=3", *cosine, *common), cos_dir)
+    assert short["resumed_from"] is None and short["start_step"] == 0 and short["global_step"] == 3
+    parked = list((cos_dir / "checkpoints" / "other").glob("*/last.ckpt"))
+    assert len(parked) == 1 and torch.load(parked[0], weights_only=False)["global_step"] == 6
 
 
 @pytest.mark.slow

@@ -4,7 +4,8 @@
 
 The run folder (``hydra.run.dir``, default ``outputs/train/<object>/<preset>``) holds the resolved config,
 checkpoints (``checkpoints/last.ckpt``), logs with image grids and ``metrics.json``; a run restarted with the
-same config resumes from ``last.ckpt`` (a checkpoint of another configuration is ignored). The encoder
+same config resumes from ``last.ckpt`` (a checkpoint of another configuration is parked, not resumed; with more
+steps too, under a constant learning rate: :func:`train_key`). The encoder
 (``encoder.pt``), codebook (``codebook.pt``) and ``metrics.json`` land in ``paths.models``
 (``outputs/models/<object>/<preset>``).
 
@@ -69,11 +70,15 @@ _NEUTRAL = {("data", "augment", "reshift"): False, ("model", "antialias"): False
 
 def train_key(cfg: DictConfig, obj, with_max_steps: bool = True) -> str:
     """sha256 of what determines the trained weights: object digest, model, data, trainer numbers (without
-    progress/logging/checkpoint flags), optim, loss, view, seed and (unless ``with_max_steps`` is False —
-    the key checkpoints are resumed under) ``trainer.max_steps``."""
+    progress/logging/checkpoint flags), optim, loss, view, seed and ``trainer.max_steps``.
+
+    ``with_max_steps=False`` gives the key checkpoints are resumed under: it leaves ``trainer.max_steps`` out
+    where the learning rate does not depend on it (``optim.schedule: constant``), so a run restarted with more
+    steps continues its checkpoint. Under ``cosine`` every step's rate depends on it (step 2,400 of a 9,600-step
+    schedule is not the end of a 2,400-step one), so it stays in and another length is another configuration."""
     c = lambda node: OmegaConf.to_container(node, resolve=True)
     trainer = {k: v for k, v in c(cfg.trainer).items() if k not in _NON_TRAINING_KEYS}
-    if not with_max_steps:
+    if not with_max_steps and cfg.optim.schedule == "constant":
         trainer.pop("max_steps")
     data = {k: v for k, v in c(cfg.data).items() if k not in _NON_DATA_KEYS}
     if isinstance(data.get("backgrounds"), dict):
@@ -480,6 +485,10 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
     else:
         resume = _resume_checkpoint(ckpt_dir, module.resume_key)  # parks another configuration's checkpoints
         resume = resume if cfg.resume else None
+    if resume is not None and resume[1] > int(cfg.trainer.max_steps):  # fit would stop at once and export it
+        raise ValueError(f"{resume[0]} is at step {resume[1]}, past trainer.max_steps={cfg.trainer.max_steps}: "
+                         f"its weights are not a {cfg.trainer.max_steps}-step encoder; set trainer.max_steps >= "
+                         f"{resume[1]} to continue it, or train into another run folder (hydra.run.dir=...)")
     ckpt_path = str(resume[0]) if resume is not None else None
     dm.resume_step = resume[1] if resume is not None else 0
     metrics_path = run_dir / "metrics.json"
