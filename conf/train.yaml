@@ -15,7 +15,8 @@ preset_name: ???          # set by the preset
 seed: 0
 threads: null             # torch intra-op threads of the training process; null → torch's default (all cores);
                           # auto → 1 when a CPU trains in bf16, else all cores (trainers.train.training_threads)
-resume: true              # continue from <run dir>/checkpoints/last.ckpt when it exists (same config but max_steps)
+resume: true              # continue from <run dir>/checkpoints/last.ckpt when it exists (same config; more steps
+                          # too under a constant schedule: trainers.train.train_key)
 reuse: true               # skip training when paths.models/encoder.pt has this config's train key and the codebook loads
 
 paths:

@@ -127,27 +127,30 @@ def test_killed_run_resumes_from_last_checkpoint(tmp_path):
 def test_a_checkpoint_past_max_steps_is_never_exported_as_a_shorter_run(tmp_path):
     """A longer run of the same configuration left its checkpoint in the run folder. Under a constant learning
     rate it is this configuration's, but Lightning would stop at once and export its later weights under the
-    shorter run's key: refused in one line, the checkpoint untouched. Under cosine the two lengths are two
-    configurations: the longer run's checkpoint is parked, the shorter one trains from step 0."""
+    shorter run's key: it is parked, the shorter run trains from step 0, and a run long enough resumes it again.
+    Under cosine the two lengths are two configurations (parked the same way); a ``ckpt_path`` past max_steps is
+    refused in one line."""
     from trainers.train import train
 
     common = ["codebook.build=false", "trainer.ckpt_every_n_steps=3", "trainer.val_check_interval=3",
               "data.batch_size=4"]
-    run_dir = tmp_path / "run"
-    train(_cfg(tmp_path, "trainer.max_steps=6", *common), run_dir)
-    last = run_dir / "checkpoints" / "last.ckpt"
-    stamp = last.stat().st_mtime_ns
-    with pytest.raises(ValueError, match=r"last\.ckpt is at step 6, past trainer\.max_steps=3") as e:
-        train(_cfg(tmp_path, "trainer.max_steps=3", *common), run_dir)
-    assert "\n" not in str(e.value) and last.stat().st_mtime_ns == stamp
-
-    cosine = ["optim.schedule=cosine", "optim.warmup_steps=0"]
-    cos_dir = tmp_path / "cosine"
-    train(_cfg(tmp_path, "trainer.max_steps=6", *cosine, *common), cos_dir)
-    short = train(_cfg(tmp_path, "trainer.max_steps=3", *cosine, *common), cos_dir)
-    assert short["resumed_from"] is None and short["start_step"] == 0 and short["global_step"] == 3
-    parked = list((cos_dir / "checkpoints" / "other").glob("*/last.ckpt"))
-    assert len(parked) == 1 and torch.load(parked[0], weights_only=False)["global_step"] == 6
+    for schedule in (["optim.schedule=constant"], ["optim.schedule=cosine", "optim.warmup_steps=0"]):
+        run_dir = tmp_path / schedule[0].split("=")[1]
+        long = train(_cfg(tmp_path, "trainer.max_steps=6", *schedule, *common), run_dir)
+        weights = torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
+        short = train(_cfg(tmp_path, "trainer.max_steps=3", *schedule, *common), run_dir)
+        assert short["resumed_from"] is None and short["start_step"] == 0 and short["global_step"] == 3
+        parked = list((run_dir / "checkpoints" / "other").glob("*/last.ckpt"))
+        assert len(parked) == 1 and torch.load(parked[0], weights_only=False)["global_step"] == 6
+        kept = torch.load(parked[0], weights_only=False)["state_dict"]
+        assert all(torch.equal(weights[k], kept[k]) for k in weights)  # the longer run's work, untouched
+    # constant: the longer run's checkpoint is this configuration's; a run of 9 steps continues it from step 6
+    again = train(_cfg(tmp_path, "trainer.max_steps=9", "optim.schedule=constant", *common), tmp_path / "constant")
+    assert again["start_step"] == 6 and again["global_step"] == 9 and long["global_step"] == 6
+    with pytest.raises(ValueError, match=r"ckpt_path: .*last\.ckpt is at step 9, past trainer\.max_steps=3") as e:
+        train(_cfg(tmp_path, "trainer.max_steps=3", f"ckpt_path={tmp_path / 'constant' / 'checkpoints' / 'last.ckpt'}",
+                   *common), tmp_path / "explicit")
+    assert "\n" not in str(e.value)
 
 
 @pytest.mark.slow

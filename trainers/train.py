@@ -308,12 +308,15 @@ def _checkpoints(ckpt_dir: Path) -> list[Path]:
                                                            key=lambda p: p.stat().st_mtime, reverse=True) if p.is_file()]
 
 
-def _resume_checkpoint(ckpt_dir: Path, resume_key: str) -> tuple[Path, int] | None:
+def _resume_checkpoint(ckpt_dir: Path, resume_key: str, max_steps: int | None = None) -> tuple[Path, int] | None:
     """The newest readable checkpoint of this configuration in ``ckpt_dir`` (``last.ckpt`` first, then the
-    step checkpoints) and its global step, or None. An unreadable one (a kill while it was written) is skipped with a
-    warning. A checkpoint of another configuration — job N of an earlier sweep, whose run folder job N of this
-    sweep reuses — is not overwritten: it is parked in ``ckpt_dir/other/<its key>/`` (with a warning), and this
-    configuration's parked checkpoints move back first, so re-running either sweep resumes where it stopped."""
+    step checkpoints) at a step within ``max_steps``, and its global step, or None. An unreadable one (a kill while
+    it was written) is skipped with a warning. A checkpoint of another configuration — job N of an earlier sweep,
+    whose run folder job N of this sweep reuses — is not overwritten: it is parked in ``ckpt_dir/other/<its key>/``
+    (with a warning), and this configuration's parked checkpoints move back first, so re-running either sweep
+    resumes where it stopped. So is one of this configuration past ``max_steps`` (a longer run's, under a constant
+    learning rate): Lightning would stop at once and this run would export its later weights as its own; it stays
+    parked until a run long enough comes, which then continues the further of the two."""
     def key_of(path: Path) -> tuple[str | None, int] | None:
         try:
             blob = torch.load(path, map_location="cpu", weights_only=False)
@@ -322,25 +325,37 @@ def _resume_checkpoint(ckpt_dir: Path, resume_key: str) -> tuple[Path, int] | No
             return None
         return blob.get("resume_key"), int(blob.get("global_step", 0))
 
+    within = lambda step: max_steps is None or step <= max_steps
     found = {path: key_of(path) for path in _checkpoints(ckpt_dir)}
     for path, info in found.items():
-        if info is not None and info[0] != resume_key:
+        if info is not None and (info[0] != resume_key or not within(info[1])):
             parked = ckpt_dir / "other" / str(info[0] or "unkeyed")[:16]
             parked.mkdir(parents=True, exist_ok=True)
             os.replace(path, parked / path.name)
-            log.warning("%s belongs to another configuration; kept in %s, not resumed from", path, parked)
+            why = "belongs to another configuration" if info[0] != resume_key else \
+                f"is at step {info[1]}, past trainer.max_steps={max_steps}"
+            log.warning("%s %s; kept in %s, not resumed from", path, why, parked)
     mine = ckpt_dir / "other" / resume_key[:16]
     if mine.is_dir():
         for path in mine.glob("*.ckpt"):
-            if not (ckpt_dir / path.name).exists():
-                os.replace(path, ckpt_dir / path.name)
-                found[ckpt_dir / path.name] = (resume_key, int(torch.load(ckpt_dir / path.name, map_location="cpu",
-                                                                          weights_only=False).get("global_step", 0)))
+            info, here = key_of(path), ckpt_dir / path.name
+            if info is None or not within(info[1]):
+                continue
+            present = found.get(here) if here.exists() else None
+            if here.exists() and present is not None and present[0] == resume_key and present[1] < info[1]:
+                swap = path.with_suffix(".swap")  # the further one comes back, the other takes its place
+                os.replace(here, swap)
+                os.replace(path, here)
+                os.replace(swap, path)
+                found[here] = (resume_key, info[1])
+            elif not here.exists():
+                os.replace(path, here)
+                found[here] = (resume_key, info[1])
         if not any(mine.glob("*.ckpt")):
             shutil.rmtree(mine, ignore_errors=True)
     for path in _checkpoints(ckpt_dir):
         info = found.get(path)
-        if info is not None and info[0] == resume_key:
+        if info is not None and info[0] == resume_key and within(info[1]):
             return path, info[1]
     return None
 
@@ -483,12 +498,13 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
     if cfg.get("ckpt_path"):
         resume = (Path(cfg.ckpt_path), int(load_torch(cfg.ckpt_path, "ckpt_path checkpoint").get("global_step", 0)))
     else:
-        resume = _resume_checkpoint(ckpt_dir, module.resume_key)  # parks another configuration's checkpoints
+        # parks another configuration's checkpoints, and this one's past max_steps
+        resume = _resume_checkpoint(ckpt_dir, module.resume_key, int(cfg.trainer.max_steps))
         resume = resume if cfg.resume else None
     if resume is not None and resume[1] > int(cfg.trainer.max_steps):  # fit would stop at once and export it
-        raise ValueError(f"{resume[0]} is at step {resume[1]}, past trainer.max_steps={cfg.trainer.max_steps}: "
-                         f"its weights are not a {cfg.trainer.max_steps}-step encoder; set trainer.max_steps >= "
-                         f"{resume[1]} to continue it, or train into another run folder (hydra.run.dir=...)")
+        raise ValueError(f"ckpt_path: {resume[0]} is at step {resume[1]}, past trainer.max_steps="
+                         f"{cfg.trainer.max_steps}; its weights are not a {cfg.trainer.max_steps}-step encoder "
+                         f"(set trainer.max_steps >= {resume[1]} to continue it)")
     ckpt_path = str(resume[0]) if resume is not None else None
     dm.resume_step = resume[1] if resume is not None else 0
     metrics_path = run_dir / "metrics.json"
