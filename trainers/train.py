@@ -342,15 +342,14 @@ def _resume_checkpoint(ckpt_dir: Path, resume_key: str, max_steps: int | None = 
             if info is None or not within(info[1]):
                 continue
             present = found.get(here) if here.exists() else None
-            if here.exists() and present is not None and present[0] == resume_key and present[1] < info[1]:
-                swap = path.with_suffix(".swap")  # the further one comes back, the other takes its place
-                os.replace(here, swap)
-                os.replace(path, here)
-                os.replace(swap, path)
-                found[here] = (resume_key, info[1])
-            elif not here.exists():
-                os.replace(path, here)
-                found[here] = (resume_key, info[1])
+            if here.exists() and not (present and present[0] == resume_key and present[1] < info[1]):
+                continue  # the name is taken by a checkpoint as far or further (or unreadable): it stays
+            if here.exists():  # the further one comes back, the other takes its place
+                os.replace(here, path.with_suffix(".swap"))
+            os.replace(path, here)
+            if path.with_suffix(".swap").exists():
+                os.replace(path.with_suffix(".swap"), path)
+            found[here] = (resume_key, info[1])
         if not any(mine.glob("*.ckpt")):
             shutil.rmtree(mine, ignore_errors=True)
     for path in _checkpoints(ckpt_dir):
@@ -497,14 +496,14 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
                          callbacks=build_callbacks(cfg, ckpt_dir) + [_CheckpointOnSigterm(last)])
     if cfg.get("ckpt_path"):
         resume = (Path(cfg.ckpt_path), int(load_torch(cfg.ckpt_path, "ckpt_path checkpoint").get("global_step", 0)))
+        if resume[1] > int(cfg.trainer.max_steps):  # fit would stop at once and export its weights as this run's
+            raise ValueError(f"ckpt_path: {resume[0]} is at step {resume[1]}, past trainer.max_steps="
+                             f"{cfg.trainer.max_steps}; its weights are not a {cfg.trainer.max_steps}-step encoder "
+                             f"(set trainer.max_steps >= {resume[1]} to continue it)")
     else:
         # parks another configuration's checkpoints, and this one's past max_steps
         resume = _resume_checkpoint(ckpt_dir, module.resume_key, int(cfg.trainer.max_steps))
         resume = resume if cfg.resume else None
-    if resume is not None and resume[1] > int(cfg.trainer.max_steps):  # fit would stop at once and export it
-        raise ValueError(f"ckpt_path: {resume[0]} is at step {resume[1]}, past trainer.max_steps="
-                         f"{cfg.trainer.max_steps}; its weights are not a {cfg.trainer.max_steps}-step encoder "
-                         f"(set trainer.max_steps >= {resume[1]} to continue it)")
     ckpt_path = str(resume[0]) if resume is not None else None
     dm.resume_step = resume[1] if resume is not None else 0
     metrics_path = run_dir / "metrics.json"
