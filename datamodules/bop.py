@@ -82,6 +82,19 @@ def require_file(path: Path, what: str) -> Path:
     return path
 
 
+def read_image(path: Path, what: str, ndim: int | None = None, dtypes=None) -> np.ndarray:
+    """An image file as an array, with one-line errors naming ``path`` and ``what`` it should hold: an
+    unreadable file (a truncated download), or an image of another number of dimensions or ``dtypes``."""
+    require_file(path, what)
+    try:
+        image = iio.imread(path)
+    except Exception as err:  # imageio / PIL raise many kinds (a truncated PNG: OSError, SyntaxError, ...)
+        raise DatasetFormatError(f"{path}: cannot read this image ({type(err).__name__}: {err}); expected {what}") from None
+    if (ndim is not None and image.ndim != ndim) or (dtypes is not None and image.dtype not in dtypes):
+        raise DatasetFormatError(f"{path}: expected {what}, got {image.dtype} of shape {image.shape}")
+    return image
+
+
 def load_json(path: Path, what: str):
     """Parse a JSON file, with one-line errors for a missing or malformed file."""
     require_file(path, what)
@@ -338,16 +351,16 @@ class BopSequence:
         index %= len(self)
         im_id = self.im_ids[index]
         key = str(im_id)
-        image = iio.imread(self._image_path("rgb", im_id))
+        image = read_image(self._image_path("rgb", im_id), "an 8-bit RGB or grey image", dtypes=(np.uint8,))
         if image.ndim == 2:  # T-LESS Canon/Primesense grey images → RGB
             image = np.repeat(image[..., None], 3, axis=2)
-        image = np.ascontiguousarray(image[..., :3]).astype(np.uint8, copy=False)
+        image = np.ascontiguousarray(image[..., :3])
         height, width = image.shape[:2]
         depth = None
         if self.load_depth:
             cam_path = self.scene_dir / "scene_camera.json"
             scale = json_field(self._camera[key], "depth_scale", cam_path, f"image {im_id}", 1)[0]
-            raw = iio.imread(self._image_path("depth", im_id, (".png", ".tif")))
+            raw = read_image(self._image_path("depth", im_id, (".png", ".tif")), "a one-channel depth image", ndim=2)
             depth = (raw.astype(np.float64) * (scale / 1000.0)).astype(np.float32)
         objects = []
         gt_path, info_path = self.scene_dir / "scene_gt.json", self.scene_dir / "scene_gt_info.json"
@@ -375,7 +388,7 @@ class BopSequence:
                 mask_path = require_file(
                     self.scene_dir / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png", f"the visible mask of {where}"
                 )
-                mask = iio.imread(mask_path) > 0
+                mask = read_image(mask_path, f"the visible mask of {where}", ndim=2) > 0
             objects.append(ObjectAnnotation(obj_id, pose_to_model_frame(pose, self.origin_offset), box, visib, mask))
         intrinsics = self.intrinsics(index, width, height)
         try:

@@ -157,6 +157,7 @@ def split_jobs(root: str | Path, split: str, scored: ScoredFrames | None = None,
 
     Raises:
         FileNotFoundError / DatasetFormatError: a missing split folder or scene file (one line).
+        ValueError: an id of ``obj_ids`` that no scene of the split annotates (one line).
     """
     scored = scored or ScoredFrames()
     split_dir = Path(root) / split
@@ -170,10 +171,12 @@ def split_jobs(root: str | Path, split: str, scored: ScoredFrames | None = None,
         if missing:
             raise FileNotFoundError(f"scenes {sorted(missing)} are not in {split_dir}")
         scenes = [s for s in scenes if s in wanted]
-    jobs = []
+    wanted_objects = None if obj_ids is None else {int(o) for o in obj_ids}
+    jobs, annotated = [], set()
     for scene_id in scenes:
         for obj_id, instances in sorted(scene_instances(root, split, scene_id).items()):
-            if obj_ids is not None and obj_id not in {int(o) for o in obj_ids}:
+            annotated.add(obj_id)
+            if wanted_objects is not None and obj_id not in wanted_objects:
                 continue
             if not any(scored(scene_id, im_id, obj_id) for im_id, _, _ in instances):
                 continue
@@ -181,6 +184,9 @@ def split_jobs(root: str | Path, split: str, scored: ScoredFrames | None = None,
             for im_id, _, _ in instances:
                 per_image[im_id] += 1
             jobs.append(Job(scene_id, obj_id, max(per_image.values())))
+    if wanted_objects is not None and (missing := wanted_objects - annotated):
+        raise ValueError(f"obj_ids {sorted(missing)} are not annotated in scenes {scenes} of {split_dir} "
+                         f"(annotated: {sorted(annotated)})")
     return jobs
 
 

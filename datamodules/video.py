@@ -248,9 +248,11 @@ class VideoSequence:
         cap = self._open()
         try:
             index = 0
-            while True:
+            while index < self._count:
                 ok, bgr = cap.read()
-                if not ok:
+                if not ok:  # counted (grabbed) but not decodable: a corrupt frame, or a truncated file
+                    log.warning("%s: decoding stopped at frame %d of %d; the frames after it are not tracked",
+                                self.path, index, self._count)
                     break
                 yield self._frame(index, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
                 index += 1

@@ -29,11 +29,10 @@ import json
 import shutil
 from pathlib import Path
 
-import imageio.v3 as iio
 import numpy as np
 import scipy.io
 
-from datamodules.bop import DatasetFormatError, mask_bop_box, origin_offset_of, require_file
+from datamodules.bop import DatasetFormatError, mask_bop_box, origin_offset_of, read_image, require_file
 from rbpf.camera import Intrinsics
 from rbpf.frame import Frame, ObjectAnnotation
 from rbpf.objects import pose_to_model_frame
@@ -177,14 +176,14 @@ class YcbvSequence:
         if not -len(self) <= index < len(self):
             raise IndexError(f"frame index {index} out of range for {len(self)} frames in {self.seq_dir}")
         stem = self.seq_dir / self.frame_ids[index % len(self)]
-        image = iio.imread(require_file(Path(f"{stem}-color.png"), "the RGB image"))[..., :3]
+        image = read_image(Path(f"{stem}-color.png"), "an 8-bit RGB image", ndim=3, dtypes=(np.uint8,))[..., :3]
         meta = read_meta(Path(f"{stem}-meta.mat"))
         height, width = image.shape[:2]
         depth = None
         if self.load_depth:
-            raw = iio.imread(require_file(Path(f"{stem}-depth.png"), "the uint16 depth image"))
+            raw = read_image(Path(f"{stem}-depth.png"), "the uint16 depth image", ndim=2)
             depth = (raw.astype(np.float64) / meta["factor_depth"]).astype(np.float32)
-        label = iio.imread(require_file(Path(f"{stem}-label.png"), "the label image")) if self.load_masks else None
+        label = read_image(Path(f"{stem}-label.png"), "the label image", ndim=2) if self.load_masks else None
         boxes = _read_boxes(require_file(Path(f"{stem}-box.txt"), "'class_name x1 y1 x2 y2' lines"))
         objects = []
         for cls, pose in zip(meta["cls_indexes"], meta["poses"]):

@@ -88,6 +88,7 @@ def build_tracker(settings, encoder, codebook, obj: ObjectModel, renderer_fn=Non
         ValueError: a bad setting, ``rgbd`` without a renderer or ``plusplus`` without a pose source.
     """
     settings = dict(settings)
+    _check_box_fill(settings.get("box_fill", FilterConfig.box_fill), codebook, obj)
     if settings.get("variant") == "single_frame":
         defaults = FilterConfig()
         s = {k: settings.get(k, getattr(defaults, k)) for k in SINGLE_FRAME_KEYS}
@@ -100,6 +101,17 @@ def build_tracker(settings, encoder, codebook, obj: ObjectModel, renderer_fn=Non
         raise ValueError("variant plusplus needs a pose_source (rbpf.filter.sources)")
     depth_renderer = MeshDepthRenderer(renderer_fn(), obj) if config.variant == "rgbd" else None
     return PoseRBPF(config, encoder, codebook, depth_renderer=depth_renderer, pose_source=pose_source)
+
+
+def _check_box_fill(box_fill: float, codebook, obj: ObjectModel) -> None:
+    """``box_fill`` must be the share of their side that the codebook's views fill with the object's diameter
+    (``view.fill`` at training): every RoI the tracker crops around a box, and the depth it reads from a box's
+    size, assume it. A one-line ValueError otherwise."""
+    view = codebook.view
+    fill = view.focal * obj.diameter / (view.z0 * view.size)  # CanonicalView.for_object, solved for fill
+    if abs(float(box_fill) - fill) > 1e-3 * fill:
+        raise ValueError(f"filter.box_fill={box_fill} but the codebook's views fill {fill:.4g} of their side with "
+                         f"{obj.name}'s diameter (view.fill at training): set filter.box_fill={fill:.4g}")
 
 
 @dataclass

@@ -425,7 +425,13 @@ class ObjectModel:
                 f"{path}: texture file {missing[0].name} is missing ({missing[0]}); "
                 "set `missing_texture: uniform` to render it in a uniform colour"
             )
-        raw = trimesh.load(path, force="mesh", process=False, skip_materials=True)
+        try:
+            raw = trimesh.load(path, force="mesh", process=False, skip_materials=True)
+        except Exception as e:  # trimesh raises many kinds on a broken file (a Git LFS pointer, a truncated download)
+            raise ValueError(f"{path}: cannot read this mesh ({type(e).__name__}: {e}); expected a valid "
+                             f"{path.suffix} file") from None
+        if not len(getattr(raw, "vertices", ())):
+            raise ValueError(f"{path}: no vertices; expected a triangle mesh (is the file empty or truncated?)")
         if isinstance(raw, trimesh.Trimesh):
             _check_geometry(raw, str(path))  # processing would drop non-finite vertices and their faces silently
         mesh = trimesh.load(path, force="mesh")

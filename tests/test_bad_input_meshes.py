@@ -77,6 +77,22 @@ def test_large_hull_diameter_is_exact_in_bounded_memory():
     assert peak < 200e6  # all pairs (pdist) would take 20480² / 2 · 8 B ≈ 1.7 GB
 
 
+# -- b2. files that are not meshes ----------------------------------------------------------------------
+@pytest.mark.parametrize("name, content", [
+    ("pointer.ply", b"version https://git-lfs.github.com/spec/v1\noid sha256:0123\nsize 4096\n"),  # not fetched
+    ("random.glb", bytes(range(256))),
+    ("empty.obj", b""),
+    ("text.obj", b"this is not a mesh\n"),
+])
+def test_a_file_that_is_not_a_mesh_is_refused_naming_the_file(tmp_path, name, content):
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(ValueError) as err:
+        ObjectModel.load(path)
+    text = _one_line(err)
+    assert str(path) in text and ("cannot read this mesh" in text or "no vertices" in text), text
+
+
 # -- c. scale and non-finite vertices --------------------------------------------------------------------
 @pytest.mark.parametrize("scale", [0.0, -1.0, -0.001, float("nan")])
 def test_non_positive_scale_is_refused(tmp_path, scale):

@@ -199,6 +199,110 @@ def test_bad_filter_settings_are_refused(kwargs, match):
     assert _one_line(e).startswith("filter config: ")
 
 
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a CUDA GPU is present: cuda is a usable device here")
+def test_cuda_on_a_machine_without_a_gpu_is_refused_naming_the_field(tmp_path):
+    from trainers.train import train
+
+    with pytest.raises(ValueError, match=r"filter.device=cuda but torch sees 0 CUDA GPU\(s\).*use filter.device=cpu") as e:
+        FilterConfig(device="cuda")
+    _one_line(e)
+    with pytest.raises(ValueError, match="codebook.device=cuda:1 but torch sees 0 CUDA GPU") as e:
+        train(_train_cfg(tmp_path, "codebook.device=cuda:1"), tmp_path / "run")
+    _one_line(e)
+    assert not (tmp_path / "run").exists()  # refused before any training
+
+
+def test_a_misspelt_device_is_refused_naming_the_field():
+    with pytest.raises(ValueError, match="filter.device='gpu' is not a device; expected cpu, cuda") as e:
+        FilterConfig(device="gpu")
+    _one_line(e)
+
+
+def test_a_box_fill_other_than_the_codebook_views_is_refused():
+    from types import SimpleNamespace
+
+    from rbpf.api import build_tracker
+
+    ae, book = _parts()  # CanonicalView(32, 72.0, 0.4): fill = 72 d / (0.4 · 32)
+    trained = SimpleNamespace(name="obj", diameter=0.8 * 0.4 * 32 / 72.0)  # trained at view.fill 0.8
+    assert isinstance(build_tracker({"variant": "rgb", "num_particles": 4}, ae, book, trained), PoseRBPF)
+    other = SimpleNamespace(name="obj", diameter=0.7 * 0.4 * 32 / 72.0)  # trained at view.fill 0.7
+    for variant in ("rgb", "single_frame"):
+        with pytest.raises(ValueError, match=r"filter.box_fill=0.8 but the codebook's views fill 0.7 of their side "
+                                             r"with obj's diameter .*set filter.box_fill=0.7") as e:
+            build_tracker({"variant": variant}, ae, book, other)
+        _one_line(e)
+    assert isinstance(build_tracker({"variant": "single_frame", "box_fill": 0.7}, ae, book, other),
+                      SingleFrameEstimator)
+
+
+# -- tracking and evaluation settings (before any model is loaded) ---------------------------------------
+def _track_cfg(*overrides):
+    from conftest import compose
+
+    return compose("track", ["preset=smoke", *overrides])
+
+
+def test_the_dataset_object_follows_the_trained_object_and_a_mismatch_is_refused():
+    from trainers.track import TrackError, validate
+
+    cfg = _track_cfg("object=bop", "object.obj_id=5", "data=ycbv")
+    assert cfg.data.obj_id == 5  # follows object.obj_id: the encoder of object 5 tracks object 5
+    validate(cfg)
+    assert _track_cfg("data=ycbv").data.obj_id == 1  # a mesh of ../shared: the config's own id
+    with pytest.raises(TrackError, match=r"data.obj_id=3 but object.obj_id=5: the encoder of object 5 would track "
+                                         r"object 3; set data.obj_id=5") as e:
+        validate(_track_cfg("object=bop", "object.obj_id=5", "data=ycbv", "data.obj_id=3"))
+    _one_line(e)
+    validate(_track_cfg("object=bop", "object.obj_id=5", "data=ycbv", "data.obj_id=3", "track.obj_id=3"))  # asked for
+
+
+def test_vsd_without_depth_is_refused_before_tracking():
+    from trainers.evaluate import EvaluateError, _validate
+    from trainers.track import TrackError, validate
+
+    with pytest.raises(TrackError, match="evaluation.vsd=true needs depth images: set data.load_depth=true") as e:
+        validate(_track_cfg("data=ycbv", "data.load_depth=false", "evaluation.vsd=true"))
+    _one_line(e)
+    validate(_track_cfg("data=ycbv", "evaluation.vsd=true"))
+    from conftest import compose
+
+    with pytest.raises(EvaluateError, match="evaluation.vsd=auto needs depth images: set dataset.load_depth=true") as e:
+        _validate(compose("evaluate", ["dataset.name=tless", "dataset.load_depth=false"]))
+    _one_line(e)
+    _validate(compose("evaluate", ["dataset.name=ycbv", "dataset.load_depth=false"]))  # auto: VSD off on YCB-V
+
+
+@pytest.mark.parametrize("override", ["dataset.scene_ids=48", "dataset.obj_ids=5", "dataset.obj_ids=[a]"])
+def test_ids_that_are_not_a_list_are_refused_naming_the_field(override):
+    from conftest import compose
+    from trainers.evaluate import EvaluateError, _validate
+
+    key = override.split("=")[0]
+    with pytest.raises(EvaluateError, match=rf"{key} must be null or a list of ids, e\.g\. {key}=\[") as e:
+        _validate(compose("evaluate", [override]))
+    _one_line(e)
+
+
+def test_the_demo_checks_its_tracking_settings_before_training(tmp_path, capsys):
+    from trainers.demo import main
+
+    assert main(["--preset", "smoke", "--variants", "rgb", "rbg", "--out", str(tmp_path / "demo"),
+                 "--train", f"paths.outputs={tmp_path}"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("demo: ") and "rbg" in err[-1], err
+    assert not (tmp_path / "models").exists()  # nothing was trained
+
+
+def test_codebook_errors_are_one_line_on_the_command_line(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "trainers.codebook", "preset=smoke", f"paths.outputs={tmp_path}",
+                           "action=make"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1
+    assert "Traceback" not in proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("codebook: ValueError: action must be one of") and "'make'" in last, last
+
+
 def test_unknown_filter_key_is_refused_by_name():
     with pytest.raises(ValueError, match="num_particle") as e:
         FilterConfig.from_dict({"num_particle": 3})
@@ -254,6 +358,11 @@ def _rewrite(path: Path, edit) -> None:
      "field 'cam_K' must be numbers"),
     (lambda s: iio.imwrite(s / "depth" / "000000.png", iio.imread(s / "depth" / "000000.png")[::2, ::2]),
      "image 0: Frame.depth must be"),
+    # a partly extracted archive: a truncated image; an image of another kind
+    (lambda s: (s / "rgb" / "000000.png").write_bytes((s / "rgb" / "000000.png").read_bytes()[:40]),
+     "000000.png: cannot read this image"),
+    (lambda s: iio.imwrite(s / "depth" / "000000.png", np.zeros((120, 160, 3), np.uint8)),
+     "000000.png: expected a one-channel depth image, got uint8 of shape (120, 160, 3)"),
 ])
 def test_bop_errors_show_their_cause_in_one_line(tmp_path, breakage, expected):
     line = _bop_error(tmp_path, breakage)
@@ -338,7 +447,11 @@ def _train_cfg(tmp_path, *overrides):
                                               ("data.val_batches=0", r"data.val_batches must be >= 1 \(the held-out"),
                                               ("optim.lr=0", "optim.lr must be a finite number > 0, got 0"),
                                               ("optim.lr=abc", "optim.lr must be a finite number > 0, got 'abc'"),
-                                              ("optim.warmup_steps=-5", "optim.warmup_steps must be >= 0")])
+                                              ("optim.warmup_steps=-5", "optim.warmup_steps must be >= 0"),
+                                              ("codebook.batch_size=0", "codebook.batch_size must be >= 1"),
+                                              ("view.fill=0", r"view.fill must be in \(0, 1\]"),
+                                              ("view.fill=80", r"view.fill must be in \(0, 1\].*got 80"),
+                                              ("codebook.device=gpu", "codebook.device='gpu' is not a device")])
 def test_bad_training_settings_fail_before_any_work(tmp_path, override, match):
     from trainers.train import train
 
@@ -346,6 +459,28 @@ def test_bad_training_settings_fail_before_any_work(tmp_path, override, match):
         train(_train_cfg(tmp_path, override), tmp_path / "run")
     _one_line(e)
     assert not (tmp_path / "run").exists() and not (tmp_path / "models").exists()  # nothing was trained
+
+
+def test_a_ckpt_path_that_is_not_this_networks_training_checkpoint_is_refused(tmp_path):
+    from trainers.jobs import build_object
+    from trainers.train import _checkpoint_step, build_module
+
+    cfg = _train_cfg(tmp_path)
+    module = build_module(cfg, build_object(cfg.object))
+    good = tmp_path / "last.ckpt"
+    torch.save({"state_dict": module.state_dict(), "global_step": 5}, good)
+    assert _checkpoint_step(good, module) == 5
+    exported = tmp_path / "encoder.pt"
+    torch.save({"weights": 1}, exported)
+    with pytest.raises(ValueError, match=r"encoder.pt is not a training checkpoint \(no state_dict\)") as e:
+        _checkpoint_step(exported, module)
+    _one_line(e)
+    other = {k: torch.zeros(v.shape[0] + 1, *v.shape[1:]) if v.ndim else v for k, v in module.state_dict().items()}
+    wider = tmp_path / "wider.ckpt"
+    torch.save({"state_dict": other, "global_step": 5}, wider)
+    with pytest.raises(ValueError, match=r"wider.ckpt holds another network \(.* is \(\d+.*this model's") as e:
+        _checkpoint_step(wider, module)
+    _one_line(e)
 
 
 def test_a_second_training_into_the_same_models_folder_is_refused(tmp_path):

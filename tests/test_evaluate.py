@@ -186,6 +186,8 @@ def test_two_instances_of_one_object_are_separate_targets(bench, full_run):
         assert len(matched) == len(set(matched))  # one target scores one instance
     assert len(split_jobs(bench["root"], "test")) == 6
     assert {(j.scene_id, j.obj_id): j.n_instances for j in split_jobs(bench["root"], "test")}[(2, 2)] == 2
+    with pytest.raises(ValueError, match=r"obj_ids \[30\] are not annotated in scenes .* \(annotated: \[1, 2\]\)"):
+        split_jobs(bench["root"], "test", obj_ids=[1, 30])
 
 
 def test_the_table_is_the_pooled_auc_of_the_jobs_scores(bench, full_run):

@@ -79,6 +79,36 @@ def test_a_video_file_is_counted_by_decoding(tmp_path, monkeypatch):
     assert len(seq) == 7 and len(list(seq)) == 7
 
 
+def test_a_video_that_stops_decoding_part_way_says_so(tmp_path, monkeypatch, caplog):
+    import logging
+
+    import datamodules.video as video
+
+    path = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (32, 24))
+    for i in range(7):
+        writer.write(np.full((24, 32, 3), 30 * i, np.uint8))
+    writer.release()
+    seq = VideoSequence(path, K_YAML)  # counted by grabbing: 7 frames
+    real = cv2.VideoCapture
+
+    class Corrupt:  # frame 4 grabs but does not decode (a damaged packet)
+        def __init__(self, *args):
+            self.cap, self.reads = real(*args), 0
+
+        def read(self):
+            self.reads += 1
+            return (False, None) if self.reads > 4 else self.cap.read()
+
+        def __getattr__(self, name):
+            return getattr(self.cap, name)
+
+    monkeypatch.setattr(video.cv2, "VideoCapture", Corrupt)
+    with caplog.at_level(logging.WARNING, logger="datamodules.video"):
+        assert [f.im_id for f in seq] == [0, 1, 2, 3]
+    assert f"{path}: decoding stopped at frame 4 of 7" in caplog.text
+
+
 def test_intrinsics_of_the_wrong_form_are_refused_naming_the_file(tmp_path):
     transposed = tmp_path / "matlab.yaml"
     transposed.write_text(yaml.safe_dump({"K": [[50, 0, 0], [0, 50, 0], [15.5, 11.5, 1]]}))

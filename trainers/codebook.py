@@ -13,12 +13,15 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 import time
 from pathlib import Path
 
 import hydra
 import numpy as np
 import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from datamodules.backgrounds import BackgroundSource
@@ -30,7 +33,7 @@ from rbpf.codebook import (Codebook, CanonicalView, best_similarities, build_cod
                            load_or_build, lookup_accuracy, to_tensor_images)
 from rbpf.io import write_text
 from rbpf.rotations import EulerGrid
-from trainers.jobs import build_object
+from trainers.jobs import build_object, run_task
 
 log = logging.getLogger(__name__)
 
@@ -225,32 +228,50 @@ def bench(cfg: DictConfig, obj, view: CanonicalView, subset: int = 1024) -> dict
     return out
 
 
-@hydra.main(config_path="../conf", config_name="codebook", version_base="1.3")
-def main(cfg: DictConfig) -> None:
+ACTIONS = ("build", "evaluate", "bench")
+
+
+def codebook_task(cfg: DictConfig, run_dir: str | Path) -> dict:
+    """``cfg.action`` on the object's codebook: ``build`` it (if missing or stale), ``evaluate`` its lookup
+    accuracy (building it first if needed), or ``bench`` the render / encode costs of building one.
+
+    Returns:
+        ``bench``: its timings; else ``codebook`` (path), ``grid_step_deg``, ``key`` and, for ``evaluate``, ``lookup``.
+    """
     from trainers.train import build_view, resolve_threads
 
+    if cfg.action not in ACTIONS:
+        raise ValueError(f"action must be one of {ACTIONS}, got action={cfg.action!r}")
     threads = resolve_threads(cfg)
     if threads is not None:
         torch.set_num_threads(threads)
-
     obj = build_object(cfg.object)
     view = build_view(cfg, obj)
     if cfg.action == "bench":
-        log.info("bench\n%s", json.dumps(bench(cfg, obj, view), indent=2))
-        return
-    if cfg.action not in ("build", "evaluate"):
-        raise ValueError(f"action must be 'build', 'evaluate' or 'bench', got {cfg.action!r}")
-    try:
-        encoder = load_encoder(cfg.encoder)
-        if encoder.input_size != view.size:
-            raise ValueError(f"encoder {cfg.encoder} takes {encoder.input_size}² inputs but model.input_size is "
-                             f"{view.size}; pick the preset it was trained with")
-        book, pr = build_and_save(cfg, obj, view, encoder, rebuild=bool(cfg.rebuild))
-    except (FileNotFoundError, ValueError) as exc:  # includes CodebookMismatchError
-        raise SystemExit(f"error: {exc}") from None
+        result = bench(cfg, obj, view)
+        log.info("bench\n%s", json.dumps(result, indent=2))
+        return result
+    encoder = load_encoder(cfg.encoder)
+    if encoder.input_size != view.size:
+        raise ValueError(f"encoder {cfg.encoder} takes {encoder.input_size}² inputs but model.input_size is "
+                         f"{view.size}; pick the preset it was trained with")
+    book, pr = build_and_save(cfg, obj, view, encoder, rebuild=bool(cfg.rebuild))  # CodebookMismatchError: one line
     log.info(f"codebook {cfg.codebook.path}: {book.grid}, key {book.key[:12]}…")
+    out = {"codebook": str(cfg.codebook.path), "grid_step_deg": book.grid.step_deg, "key": book.key}
     if cfg.action == "evaluate":
-        log.info("lookup\n%s", json.dumps(evaluate_and_save(cfg, obj, view, encoder, book, pr), indent=2))
+        out["lookup"] = evaluate_and_save(cfg, obj, view, encoder, book, pr)
+        log.info("lookup\n%s", json.dumps(out["lookup"], indent=2))
+    return out
+
+
+@hydra.main(config_path="../conf", config_name="codebook", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    """:func:`codebook_task` under the failure policy of :func:`trainers.jobs.run_task` (one-line errors, a
+    run manifest, a multirun that goes on past a failed job)."""
+    hc = HydraConfig.get()
+    code, _ = run_task("codebook", codebook_task, cfg, hc.runtime.output_dir, hc.mode == RunMode.MULTIRUN)
+    if code:
+        sys.exit(code)
 
 
 if __name__ == "__main__":

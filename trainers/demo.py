@@ -17,6 +17,7 @@ import json
 import os
 import platform
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -26,6 +27,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
 from rbpf import viz
+from trainers.jobs import one_line
 
 __all__ = ["compose_config", "report_table", "write_report", "main"]
 
@@ -138,20 +140,34 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="outputs/demo")
     args = parser.parse_args(argv)
 
+    try:
+        return _demo(args, train, track)
+    except Exception as exc:  # the one-line error a user reads, as every entry point gives it
+        print(f"demo: {one_line(exc)}", file=sys.stderr)
+        return 1
+
+
+def _demo(args, train, track) -> int:
+    from trainers.track import validate
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     common = [f"object={args.object}", f"preset={args.preset}"]
-    print(f"[demo] 1/3 encoder + codebook ({args.object}, preset {args.preset})", flush=True)
     train_cfg = compose_config("train", common + args.train)
+    track_cfgs = {}  # composed and checked before training: a misspelt variant or override fails in a second
+    for variant in args.variants:
+        overlay = ["output.save_overlay=true", "output.overlay_format=gif"] if variant == args.variants[-1] else []
+        track_cfgs[variant] = compose_config("track", common + [f"filter={variant}", "data=synthetic"] + overlay
+                                             + args.track)
+        validate(track_cfgs[variant])
+    print(f"[demo] 1/3 encoder + codebook ({args.object}, preset {args.preset})", flush=True)
     train_metrics = train(train_cfg, Path(train_cfg.paths.outputs) / "train" / args.object / args.preset)
     train_s = time.perf_counter() - start
 
     results: dict[str, dict] = {}
     print(f"[demo] 2/3 tracking with {', '.join(args.variants)}", flush=True)
-    for variant in args.variants:
-        overlay = ["output.save_overlay=true", "output.overlay_format=gif"] if variant == args.variants[-1] else []
-        cfg = compose_config("track", common + [f"filter={variant}", "data=synthetic"] + overlay + args.track)
+    for variant, cfg in track_cfgs.items():
         run_dir = out / "runs" / variant
         if run_dir.exists():
             shutil.rmtree(run_dir)

@@ -83,6 +83,13 @@ def _validate(cfg: DictConfig) -> None:
         raise EvaluateError(f"dataset.name={cfg.dataset.name!r} / method={cfg.method!r}: {exc}") from None
     if not 0 <= int(cfg.shard.index) < int(cfg.shard.count):
         raise EvaluateError(f"need 0 <= shard.index < shard.count, got {cfg.shard.index} of {cfg.shard.count}")
+    for key in ("scene_ids", "obj_ids"):
+        ids = cfg.dataset.get(key)
+        if ids is not None and not (OmegaConf.is_list(ids) and all(isinstance(i, int) for i in ids)):
+            raise EvaluateError(f"dataset.{key} must be null or a list of ids, e.g. dataset.{key}=[{ids}], got {ids!r}")
+    if vsd_enabled(cfg) and not cfg.dataset.load_depth:
+        raise EvaluateError(f"evaluation.vsd={cfg.evaluation.vsd} needs depth images: set dataset.load_depth=true "
+                            f"(or evaluation.vsd=false)")
 
 
 def scored_frames(cfg: DictConfig) -> ScoredFrames:

@@ -294,6 +294,13 @@ def validate(cfg: DictConfig) -> None:
         raise TrackError(f"output.overlay_format must be 'gif' or 'mp4', got {cfg.output.overlay_format!r}")
     if cfg.track.max_frames is not None and int(cfg.track.max_frames) < 1:
         raise TrackError(f"track.max_frames must be null or >= 1, got {cfg.track.max_frames}")
+    if cfg.evaluation.vsd and (cfg.data.get("load_depth") is False or (_is_video(cfg.data) and not cfg.data.get("depth"))):
+        raise TrackError("evaluation.vsd=true needs depth images: set data.load_depth=true (a dataset) or "
+                         "data.depth=<folder> (a video)")
+    object_id, data_id = cfg.object.get("obj_id"), cfg.data.get("obj_id")
+    if cfg.track.obj_id is None and None not in (object_id, data_id) and int(object_id) != int(data_id):
+        raise TrackError(f"data.obj_id={data_id} but object.obj_id={object_id}: the encoder of object {object_id} "
+                         f"would track object {data_id}; set data.obj_id={object_id} (or track.obj_id)")
 
 
 def build_tracker(cfg: DictConfig, encoder, codebook, obj, obj_id: int, renderer_fn):
@@ -376,6 +383,14 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
             log.error("track: failed after %d of %d frames; their poses and diagnostics are in %s/*.partial.csv",
                       len(tracked.records), n, run_dir)
             raise
+        # Estimates are in the model frame; written in the frame of the sequence's own ground truth.
+        # every tracked frame with an estimate gets a row, annotated or not (metrics use the annotated ones);
+        # written before scoring, so that a failure there loses no tracked frame
+        estimates = write_estimates(run_dir / "estimates.csv", [r.record for r in results], scene_id, obj_id,
+                                    getattr(seq, "origin_offset", None))
+        if bop_name is not None:
+            write_text(run_dir / bop_name, estimates.read_text())
+        diagnostics.write(run_dir / "diagnostics.csv")
         records = evaluation_cb.records
         evaluation = None
         if records:  # metrics only where ground truth exists
@@ -403,13 +418,6 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
             "sequence": str(getattr(seq, "scene_dir", cfg.data.get("_target_"))),
             "coverage": None if evaluation is None else evaluation.coverage,
         })
-        # Estimates are in the model frame; written in the frame of the sequence's own ground truth.
-        # every tracked frame with an estimate gets a row, annotated or not (metrics use the annotated ones)
-        estimates = write_estimates(run_dir / "estimates.csv", [r.record for r in results], scene_id, obj_id,
-                                    getattr(seq, "origin_offset", None))
-        if bop_name is not None:
-            write_text(run_dir / bop_name, estimates.read_text())
-        diagnostics.write(run_dir / "diagnostics.csv")
         if evaluation is not None:
             with atomic_path(run_dir / "distances.npz") as tmp, tmp.open("wb") as f:
                 np.savez(f, add=evaluation.add, adds=evaluation.adds, im_id=np.array([r.im_id for r in records]),

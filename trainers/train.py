@@ -48,7 +48,7 @@ from rbpf.autoencoder import load_autoencoder, save_autoencoder, topk_for_size
 from rbpf.codebook import CanonicalView, Codebook, codebook_key, codebook_spread, collapse_warning
 from rbpf.io import load_torch, write_json
 from rbpf.rotations import EulerGrid
-from rbpf.precision import training_precision
+from rbpf.precision import training_precision, usable_device
 from trainers.autoencoder import AAEModule
 from trainers.jobs import Terminated, build_object, make_loggers, run_task
 
@@ -308,6 +308,24 @@ def _checkpoints(ckpt_dir: Path) -> list[Path]:
                                                            key=lambda p: p.stat().st_mtime, reverse=True) if p.is_file()]
 
 
+def _checkpoint_step(path: Path, module: AAEModule) -> int:
+    """The global step of the explicit ``ckpt_path`` checkpoint, once it is known to be a training checkpoint
+    whose weights fit ``module`` (one-line ValueErrors otherwise: an exported ``encoder.pt``, another network)."""
+    blob = load_torch(path, "ckpt_path checkpoint")
+    if not isinstance(blob, dict) or not isinstance(blob.get("state_dict"), dict):
+        raise ValueError(f"ckpt_path: {path} is not a training checkpoint (no state_dict); expected a run's "
+                         "checkpoints/last.ckpt or a step checkpoint, not an exported encoder.pt")
+    mine = module.state_dict()
+    shared = [k for k in blob["state_dict"] if k in mine]
+    wrong = [k for k in shared if tuple(blob["state_dict"][k].shape) != tuple(mine[k].shape)]
+    if not shared or wrong:
+        what = f"{wrong[0]} is {tuple(blob['state_dict'][wrong[0]].shape)}, this model's " \
+               f"{tuple(mine[wrong[0]].shape)}" if wrong else "none of its weights are this model's"
+        raise ValueError(f"ckpt_path: {path} holds another network ({what}); pass the model settings (preset, "
+                         "model.*) it was trained with")
+    return int(blob.get("global_step", 0))
+
+
 def _resume_checkpoint(ckpt_dir: Path, resume_key: str, max_steps: int | None = None) -> tuple[Path, int] | None:
     """The newest readable checkpoint of this configuration in ``ckpt_dir`` (``last.ckpt`` first, then the
     step checkpoints) at a step within ``max_steps``, and its global step, or None. An unreadable one (a kill while
@@ -385,13 +403,16 @@ def validate(cfg: DictConfig) -> None:
             ("data.num_workers", cfg.data.num_workers, lambda v: int(v) >= 0, ">= 0"),
             ("data.val_batches", cfg.data.val_batches, lambda v: int(v) >= 1, ">= 1 (the held-out loss)"),
             ("optim.lr", cfg.optim.lr, lambda v: 0 < float(v) < math.inf, "a finite number > 0"),
-            ("optim.warmup_steps", cfg.optim.get("warmup_steps", 0), lambda v: int(v) >= 0, ">= 0")):
+            ("optim.warmup_steps", cfg.optim.get("warmup_steps", 0), lambda v: int(v) >= 0, ">= 0"),
+            ("codebook.batch_size", cfg.codebook.batch_size, lambda v: int(v) >= 1, ">= 1 (views rendered at once)"),
+            ("view.fill", cfg.view.fill, lambda v: 0 < float(v) <= 1, "in (0, 1] (the object's share of the crop)")):
         try:
             good = ok(value)
         except (TypeError, ValueError):
             good = False
         if not good:
             raise ValueError(f"{key} must be {expected}, got {value!r}")
+    usable_device(cfg.codebook.device, "codebook.device")
 
 
 def train(cfg: DictConfig, run_dir: str | Path) -> dict:
@@ -495,7 +516,7 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
                          logger=make_loggers(cfg, run_dir),
                          callbacks=build_callbacks(cfg, ckpt_dir) + [_CheckpointOnSigterm(last)])
     if cfg.get("ckpt_path"):
-        resume = (Path(cfg.ckpt_path), int(load_torch(cfg.ckpt_path, "ckpt_path checkpoint").get("global_step", 0)))
+        resume = (Path(cfg.ckpt_path), _checkpoint_step(Path(cfg.ckpt_path), module))
         if resume[1] > int(cfg.trainer.max_steps):  # fit would stop at once and export its weights as this run's
             raise ValueError(f"ckpt_path: {resume[0]} is at step {resume[1]}, past trainer.max_steps="
                              f"{cfg.trainer.max_steps}; its weights are not a {cfg.trainer.max_steps}-step encoder "

@@ -5,7 +5,7 @@ _target_: datamodules.bop.BopSequence
 root: ${oc.env:BOP_ROOT,datasets/bop}/tless
 split: test_primesense
 scene_id: 1
-obj_id: 2
+obj_id: ${oc.select:object.obj_id,2}  # object=bop's obj_id, else 2
 load_depth: true
 load_masks: false
 box: obj

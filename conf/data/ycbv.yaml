@@ -5,7 +5,7 @@ _target_: datamodules.bop.BopSequence
 root: ${oc.env:BOP_ROOT,datasets/bop}/ycbv
 split: test
 scene_id: 48
-obj_id: 1           # 002_master_chef_can
+obj_id: ${oc.select:object.obj_id,1}  # object=bop's obj_id, else 1 (002_master_chef_can)
 load_depth: true
 load_masks: false
 box: obj            # obj: full silhouette box; visib: visible-part box

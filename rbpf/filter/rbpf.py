@@ -39,7 +39,7 @@ from rbpf.filter.resample import effective_sample_size, stratified_resample, sys
 from rbpf.filter.sources import box_depth_range, matched_box_translation
 from rbpf.filter.state import ParticleState
 from rbpf.filter.variants import observation_models
-from rbpf.precision import compute_dtype
+from rbpf.precision import compute_dtype, usable_device
 from rbpf.rotations import egocentric_to_allocentric
 
 
@@ -175,6 +175,7 @@ class FilterConfig:
         for ok, message in checks:
             if not ok:
                 raise ValueError(f"filter config: {message}")
+        usable_device(self.device, "filter.device")
 
     @classmethod
     def from_dict(cls, values: dict) -> "FilterConfig":
