@@ -359,7 +359,10 @@ class BopSequence:
         depth = None
         if self.load_depth:
             cam_path = self.scene_dir / "scene_camera.json"
-            scale = json_field(self._camera[key], "depth_scale", cam_path, f"image {im_id}", 1)[0]
+            scale = float(json_field(self._camera[key], "depth_scale", cam_path, f"image {im_id}", 1)[0])
+            if not 0 < scale < np.inf:  # 0 would make every pixel missing depth, silently
+                raise DatasetFormatError(f"{cam_path}: image {im_id} depth_scale must be > 0 (millimetres per depth "
+                                         f"unit, 1.0 or 0.1 in BOP), got {scale}")
             raw = read_image(self._image_path("depth", im_id, (".png", ".tif")), "a one-channel depth image", ndim=2)
             depth = (raw.astype(np.float64) * (scale / 1000.0)).astype(np.float32)
         objects = []

@@ -30,7 +30,8 @@ CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 #: worker and the tests then share two cores: measured 2026-12-24 with this machine's AVX2 kernels
 #: (``ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2``), the suite took 10 min 50 s (user CPU 20.0 min, the fit
 #: 10.0 min) with both threads and 7 min 6 s (user CPU 11.3 min, the fit 6.1 min) with one; lookup 98 / 62 / 39 %
-#: and 99 / 63 / 44 %.
+#: and 99 / 63 / 44 %. On a real AVX2-only host (2026-12-24) the one-thread fit took 11.2 min (0.90 steps/s), the
+#: suite's critical path there: the clean-clone suite 15 min 25 s with its setup, against 16 min 47 s before.
 #: ``RBPF_TEST_MODELS=<folder>`` keeps it between sessions (a developer's shortcut: the folder is reused while
 #: its train key matches; CI trains it afresh).
 TRAIN_OVERRIDES = ["object=default", "preset=cpu", "trainer.max_steps=600", "trainer.val_check_interval=600",

@@ -257,6 +257,35 @@ def test_the_dataset_object_follows_the_trained_object_and_a_mismatch_is_refused
     validate(_track_cfg("object=bop", "object.obj_id=5", "data=ycbv", "data.obj_id=3", "track.obj_id=3"))  # asked for
 
 
+@pytest.mark.parametrize("override, match", [
+    ("output.overlay_fps=0", "output.overlay_fps must be a number > 0, got 0"),
+    ("output.overlay_every=0", r"output.overlay_every must be >= 1 \(every n-th frame\), got 0"),
+    ("evaluation.baseline_sigma_deg=0", r"evaluation.baseline_sigma_deg must be > 0 \(degrees\)"),
+    ("evaluation.vsd_tau=-0.02", r"evaluation.vsd_tau must be > 0 \(metres\), got -0.02"),
+    ("evaluation.distribution_frame=-1", "evaluation.distribution_frame must be null"),
+    ("track.max_frames=0", "track.max_frames must be null or >= 1, got 0"),
+    ("boxes=first", r"boxes=first needs boxes.first=\[x0,y0,x1,y1\]"),
+    ("boxes=first boxes.first=[100,50,40,30]", r"corners \[x0,y0,x1,y1\] with x1 > x0 .*not x, y, width, height"),
+])
+def test_bad_tracking_settings_fail_before_any_work(tmp_path, override, match):
+    from trainers.track import TrackError, track
+
+    with pytest.raises(TrackError, match=match) as e:
+        track(_track_cfg(*override.split()), tmp_path / "run")  # before the models are looked for
+    _one_line(e)
+    assert not any((tmp_path / "run").iterdir())
+
+
+def test_vsd_settings_of_an_evaluation_are_checked_when_vsd_is_on():
+    from conftest import compose
+    from trainers.evaluate import EvaluateError, _validate
+
+    with pytest.raises(EvaluateError, match=r"evaluation.vsd_delta must be > 0 \(metres\), got 0") as e:
+        _validate(compose("evaluate", ["dataset.name=tless", "evaluation.vsd_delta=0"]))
+    _one_line(e)
+    _validate(compose("evaluate", ["dataset.name=ycbv", "evaluation.vsd_delta=0"]))  # auto: VSD off, not read
+
+
 def test_vsd_without_depth_is_refused_before_tracking():
     from trainers.evaluate import EvaluateError, _validate
     from trainers.track import TrackError, validate
@@ -358,6 +387,8 @@ def _rewrite(path: Path, edit) -> None:
      "field 'cam_K' must be numbers"),
     (lambda s: iio.imwrite(s / "depth" / "000000.png", iio.imread(s / "depth" / "000000.png")[::2, ::2]),
      "image 0: Frame.depth must be"),
+    (lambda s: _rewrite(s / "scene_camera.json", lambda t: t["0"].update(depth_scale=0)),
+     "image 0 depth_scale must be > 0"),
     # a partly extracted archive: a truncated image; an image of another kind
     (lambda s: (s / "rgb" / "000000.png").write_bytes((s / "rgb" / "000000.png").read_bytes()[:40]),
      "000000.png: cannot read this image"),

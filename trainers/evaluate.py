@@ -51,7 +51,7 @@ from rbpf.objects import pose_to_mesh_frame
 from rbpf.render import LazyRenderer
 from rbpf.tables import YCBV_SYMMETRIC_IDS, object_table, plot_object_curves, table_markdown, write_tables
 from rbpf.tracking import MIN_BOX_SIDE_PX, DetectionBoxes, associate_boxes, jitter_box, run_sequence
-from trainers.jobs import build_object, config_hash, read_manifest, run_task, write_manifest
+from trainers.jobs import build_object, check_settings, config_hash, read_manifest, run_task, write_manifest
 from trainers.track import (build_tracker, filter_settings, load_models, min_score, validate_boxes,
                             warn_if_not_consecutive)
 
@@ -87,6 +87,9 @@ def _validate(cfg: DictConfig) -> None:
         ids = cfg.dataset.get(key)
         if ids is not None and not (OmegaConf.is_list(ids) and all(isinstance(i, int) for i in ids)):
             raise EvaluateError(f"dataset.{key} must be null or a list of ids, e.g. dataset.{key}=[{ids}], got {ids!r}")
+    if vsd_enabled(cfg):
+        check_settings(((f"evaluation.{k}", cfg.evaluation[k], lambda v: 0 < float(v) < math.inf, "> 0 (metres)")
+                        for k in ("vsd_delta", "vsd_tau")), EvaluateError)
     if vsd_enabled(cfg) and not cfg.dataset.load_depth:
         raise EvaluateError(f"evaluation.vsd={cfg.evaluation.vsd} needs depth images: set dataset.load_depth=true "
                             f"(or evaluation.vsd=false)")

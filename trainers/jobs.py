@@ -25,12 +25,24 @@ from omegaconf import DictConfig, OmegaConf
 
 from rbpf.io import write_json
 
-__all__ = ["build_object", "make_loggers", "log_to_loggers", "one_line", "config_hash", "MANIFEST", "write_manifest", "read_manifest", "run_task", "sweep_identity", "FailedJobsExit",
+__all__ = ["build_object", "check_settings", "make_loggers", "log_to_loggers", "one_line", "config_hash", "MANIFEST", "write_manifest", "read_manifest", "run_task", "sweep_identity", "FailedJobsExit",
            "Terminated"]
 
 log = logging.getLogger(__name__)
 
 MANIFEST = "run.json"
+
+
+def check_settings(checks, error: type[Exception] = ValueError) -> None:
+    """Each ``(key, value, ok, expected)`` of ``checks`` passes ``ok(value)``, or ``error`` is raised in one line:
+    ``"<key> must be <expected>, got <value>"`` (a value ``ok`` cannot even read, ``"abc"`` for a number, fails)."""
+    for key, value, ok, expected in checks:
+        try:
+            good = bool(ok(value))
+        except (TypeError, ValueError):
+            good = False
+        if not good:
+            raise error(f"{key} must be {expected}, got {value!r}")
 
 
 def one_line(exc: BaseException) -> str:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import sys
 from pathlib import Path
 
@@ -47,7 +48,7 @@ from rbpf.render import LazyRenderer
 from rbpf.rotations import egocentric_to_allocentric
 from rbpf.tracking import (Callback, DetectionBoxes, DiagnosticsRecorder, DistributionSnapshot, EvaluationRecorder,
                            FirstFrameBox, OverlayRecorder, StandInBoxes, run_sequence)
-from trainers.jobs import build_object, log_to_loggers, make_loggers, run_task
+from trainers.jobs import build_object, check_settings, log_to_loggers, make_loggers, run_task
 
 log = logging.getLogger(__name__)
 
@@ -273,6 +274,9 @@ def validate_boxes(bx, sources=BOX_SOURCES, error=None) -> None:
             raise error(f"boxes.file: missing {bx.file} (boxes={bx.source})")
     if bx.source == "first" and (bx.first is None or len(bx.first) != 4):
         raise error(f"boxes=first needs boxes.first=[x0,y0,x1,y1] (pixels), got {bx.first}")
+    if bx.source == "first" and not (float(bx.first[0]) < float(bx.first[2]) and float(bx.first[1]) < float(bx.first[3])):
+        raise error(f"boxes.first must be the corners [x0,y0,x1,y1] with x1 > x0 and y1 > y0 (not x, y, width, "
+                    f"height), got {list(bx.first)}")
     if bx.min_score is not None and not isinstance(bx.min_score, (int, float)):
         raise error(f"boxes.min_score must be a number or null (every detection), got {bx.min_score!r}")
     try:
@@ -292,8 +296,17 @@ def validate(cfg: DictConfig) -> None:
                          "boxes=first boxes.first=[x0,y0,x1,y1] or boxes=csv boxes.file=<detections.csv>")
     if cfg.output.overlay_format not in ("gif", "mp4"):
         raise TrackError(f"output.overlay_format must be 'gif' or 'mp4', got {cfg.output.overlay_format!r}")
-    if cfg.track.max_frames is not None and int(cfg.track.max_frames) < 1:
-        raise TrackError(f"track.max_frames must be null or >= 1, got {cfg.track.max_frames}")
+    positive = lambda v: 0 < float(v) < math.inf
+    ev = cfg.evaluation
+    check_settings((
+        ("track.max_frames", cfg.track.max_frames, lambda v: v is None or int(v) >= 1, "null or >= 1"),
+        ("output.overlay_every", cfg.output.overlay_every, lambda v: int(v) >= 1, ">= 1 (every n-th frame)"),
+        ("output.overlay_fps", cfg.output.overlay_fps, positive, "a number > 0"),
+        ("evaluation.baseline_sigma_deg", ev.baseline_sigma_deg, positive, "> 0 (degrees)"),
+        ("evaluation.vsd_delta", ev.vsd_delta, positive, "> 0 (metres)"),
+        ("evaluation.vsd_tau", ev.vsd_tau, positive, "> 0 (metres)"),
+        ("evaluation.distribution_frame", ev.distribution_frame, lambda v: v is None or int(v) >= 0,
+         "null (the middle frame) or a frame index >= 0")), TrackError)
     if cfg.evaluation.vsd and (cfg.data.get("load_depth") is False or (_is_video(cfg.data) and not cfg.data.get("depth"))):
         raise TrackError("evaluation.vsd=true needs depth images: set data.load_depth=true (a dataset) or "
                          "data.depth=<folder> (a video)")

@@ -50,7 +50,7 @@ from rbpf.io import load_torch, write_json
 from rbpf.rotations import EulerGrid
 from rbpf.precision import training_precision, usable_device
 from trainers.autoencoder import AAEModule
-from trainers.jobs import Terminated, build_object, make_loggers, run_task
+from trainers.jobs import Terminated, build_object, check_settings, make_loggers, run_task
 
 log = logging.getLogger(__name__)
 
@@ -398,20 +398,14 @@ def validate(cfg: DictConfig) -> None:
         raise ValueError(f"codebook.eval_n must be >= 1, got {cfg.codebook.eval_n}")
     if int(cfg.trainer.max_steps) < 1:
         raise ValueError(f"trainer.max_steps must be >= 1, got {cfg.trainer.max_steps}")
-    for key, value, ok, expected in (
+    check_settings((
             ("data.batch_size", cfg.data.batch_size, lambda v: int(v) >= 1, ">= 1"),
             ("data.num_workers", cfg.data.num_workers, lambda v: int(v) >= 0, ">= 0"),
             ("data.val_batches", cfg.data.val_batches, lambda v: int(v) >= 1, ">= 1 (the held-out loss)"),
             ("optim.lr", cfg.optim.lr, lambda v: 0 < float(v) < math.inf, "a finite number > 0"),
             ("optim.warmup_steps", cfg.optim.get("warmup_steps", 0), lambda v: int(v) >= 0, ">= 0"),
             ("codebook.batch_size", cfg.codebook.batch_size, lambda v: int(v) >= 1, ">= 1 (views rendered at once)"),
-            ("view.fill", cfg.view.fill, lambda v: 0 < float(v) <= 1, "in (0, 1] (the object's share of the crop)")):
-        try:
-            good = ok(value)
-        except (TypeError, ValueError):
-            good = False
-        if not good:
-            raise ValueError(f"{key} must be {expected}, got {value!r}")
+            ("view.fill", cfg.view.fill, lambda v: 0 < float(v) <= 1, "in (0, 1] (the object's share of the crop)")))
     usable_device(cfg.codebook.device, "codebook.device")
 
 
