@@ -11,3 +11,6 @@ encoder: ${paths.models}/encoder.pt
 hydra:
   run:
     dir: ${paths.outputs}/codebook/${object.name}/${preset_name}
+  sweep:                  # its own folders: a codebook job must not write into a training job's run.json
+    dir: ${paths.outputs}/codebook/multirun
+    subdir: ${object.name}/${preset_name}/${hydra.job.num}

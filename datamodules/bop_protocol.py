@@ -22,6 +22,7 @@ Convention: metres in memory, millimetres in the CSV; boxes ``(x0, y0, x1, y1)``
 from __future__ import annotations
 
 import csv
+import logging
 import re
 from collections import defaultdict
 from collections.abc import Iterable, Mapping
@@ -32,6 +33,8 @@ import numpy as np
 
 from datamodules.bop import DatasetFormatError, json_field, load_json, require_file, scene_table
 from rbpf.io import atomic_path
+
+log = logging.getLogger(__name__)
 
 __all__ = ["Job", "ScoredFrames", "read_test_targets", "read_keyframes", "split_jobs", "scene_instances",
            "bop_results_name", "parse_bop_results_name", "write_dataset_csv",
@@ -153,11 +156,12 @@ def scene_instances(root: str | Path, split: str, scene_id: int) -> dict[int, li
 def split_jobs(root: str | Path, split: str, scored: ScoredFrames | None = None, scene_ids=None,
                obj_ids=None) -> list[Job]:
     """The jobs of a split: every scene (or ``scene_ids``) × every object annotated in it (or ``obj_ids``) that
-    the protocol scores in at least one frame, with the most instances of the object found in one image.
+    the protocol scores in at least one frame, with the most instances of the object found in one image. An id
+    of ``obj_ids`` that none of the scenes annotates is named in a warning (a typo, or an object absent from
+    ``scene_ids``).
 
     Raises:
         FileNotFoundError / DatasetFormatError: a missing split folder or scene file (one line).
-        ValueError: an id of ``obj_ids`` that no scene of the split annotates (one line).
     """
     scored = scored or ScoredFrames()
     split_dir = Path(root) / split
@@ -184,9 +188,9 @@ def split_jobs(root: str | Path, split: str, scored: ScoredFrames | None = None,
             for im_id, _, _ in instances:
                 per_image[im_id] += 1
             jobs.append(Job(scene_id, obj_id, max(per_image.values())))
-    if wanted_objects is not None and (missing := wanted_objects - annotated):
-        raise ValueError(f"obj_ids {sorted(missing)} are not annotated in scenes {scenes} of {split_dir} "
-                         f"(annotated: {sorted(annotated)})")
+    if wanted_objects is not None and (missing := wanted_objects - annotated):  # a typo, or absent from these scenes
+        log.warning("obj_ids %s are not annotated in scenes %s of %s (annotated: %s): no jobs for them",
+                    sorted(missing), scenes, split_dir, sorted(annotated))
     return jobs
 
 

@@ -25,6 +25,7 @@ from rbpf.camera import Intrinsics
 from rbpf.codebook import Codebook, CodebookMismatchError, codebook_key, codebook_spread, collapse_warning
 from rbpf.filter import FilterConfig, MeshDepthRenderer, PoseRBPF
 from rbpf.filter.single_frame import SingleFrameEstimator
+from rbpf.precision import usable_device
 from rbpf.frame import Frame
 from rbpf.objects import (OBJECT_CONFIG_SUFFIXES, ObjectModel, default_object, load_object, pose_to_mesh_frame,
                           read_object_config)
@@ -88,6 +89,7 @@ def build_tracker(settings, encoder, codebook, obj: ObjectModel, renderer_fn=Non
         ValueError: a bad setting, ``rgbd`` without a renderer or ``plusplus`` without a pose source.
     """
     settings = dict(settings)
+    usable_device(settings.get("device", "cpu"), "filter.device")
     _check_box_fill(settings.get("box_fill", FilterConfig.box_fill), codebook, obj)
     if settings.get("variant") == "single_frame":
         defaults = FilterConfig()

@@ -22,20 +22,20 @@ __all__ = ["native_bf16", "compute_dtype", "training_precision", "usable_device"
 log = logging.getLogger(__name__)
 
 
-def usable_device(value, field: str = "device") -> torch.device:
-    """``value`` as a :class:`torch.device` this machine has, or a one-line ValueError naming ``field``: a
-    misspelt device (``gpu``), or ``cuda`` (``cuda:1``) where torch sees no (or fewer) CUDA GPUs."""
+def usable_device(value, field: str = "device", here: bool = True) -> torch.device:
+    """``value`` as a :class:`torch.device`, or a one-line ValueError naming ``field``: a misspelt device
+    (``gpu``), and with ``here`` ``cuda`` (``cuda:1``) where torch sees no (or fewer) CUDA GPUs on this machine."""
     try:
         device = torch.device(value)
     except (RuntimeError, TypeError) as exc:
         raise ValueError(f"{field}={value!r} is not a device; expected cpu, cuda or cuda:<index> ({exc})") from None
-    if device.type == "cuda":
+    if device.type not in ("cpu", "cuda"):
+        raise ValueError(f"{field}={value!r}: rbpf runs on cpu or cuda devices")
+    if device.type == "cuda" and here:
         count = torch.cuda.device_count() if torch.cuda.is_available() else 0
         if (device.index or 0) >= count:
             raise ValueError(f"{field}={value} but torch sees {count} CUDA GPU(s) on this machine "
                              f"(torch {torch.__version__}, CUDA build: {torch.version.cuda or 'no'}); use {field}=cpu")
-    elif device.type != "cpu":
-        raise ValueError(f"{field}={value!r}: rbpf runs on cpu or cuda devices")
     return device
 
 

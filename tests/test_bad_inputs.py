@@ -4,6 +4,7 @@ Meshes have their own suite (test_bad_input_meshes.py); kills are in test_kills.
 
 import json
 import logging
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -203,13 +204,27 @@ def test_bad_filter_settings_are_refused(kwargs, match):
 def test_cuda_on_a_machine_without_a_gpu_is_refused_naming_the_field(tmp_path):
     from trainers.train import train
 
-    with pytest.raises(ValueError, match=r"filter.device=cuda but torch sees 0 CUDA GPU\(s\).*use filter.device=cpu") as e:
-        FilterConfig(device="cuda")
-    _one_line(e)
+    from conftest import compose
+    from trainers.codebook import codebook_task
+    from trainers.evaluate import EvaluateError, _validate
+    from trainers.track import TrackError, validate
+
+    cuda = r"filter.device=cuda but torch sees 0 CUDA GPU\(s\) on this machine .*use filter.device=cpu"
+    for variant in ("rgb", "single_frame"):
+        with pytest.raises(TrackError, match=cuda) as e:
+            validate(_track_cfg("device=cuda", f"filter={variant}"))
+        _one_line(e)
+    with pytest.raises(EvaluateError, match=cuda):
+        _validate(compose("evaluate", ["device=cuda", "action=track"]))
+    _validate(compose("evaluate", ["device=cuda", "action=collect"]))  # a GPU run's files, collected on a CPU node
+    FilterConfig(device="cuda")  # a config may be checked where it does not run
     with pytest.raises(ValueError, match="codebook.device=cuda:1 but torch sees 0 CUDA GPU") as e:
         train(_train_cfg(tmp_path, "codebook.device=cuda:1"), tmp_path / "run")
     _one_line(e)
     assert not (tmp_path / "run").exists()  # refused before any training
+    with pytest.raises(ValueError, match="codebook.device=cuda but torch sees 0 CUDA GPU"):
+        codebook_task(compose("codebook", ["preset=smoke", f"paths.outputs={tmp_path}", "codebook.device=cuda"]),
+                      tmp_path / "codebook")
 
 
 def test_a_misspelt_device_is_refused_naming_the_field():
@@ -266,6 +281,8 @@ def test_the_dataset_object_follows_the_trained_object_and_a_mismatch_is_refused
     ("track.max_frames=0", "track.max_frames must be null or >= 1, got 0"),
     ("boxes=first", r"boxes=first needs boxes.first=\[x0,y0,x1,y1\]"),
     ("boxes=first boxes.first=[100,50,40,30]", r"corners \[x0,y0,x1,y1\] with x1 > x0 .*not x, y, width, height"),
+    ("boxes=first boxes.first=[a,50,140,130]", r"boxes.first must be 4 numbers \[x0,y0,x1,y1\] \(pixels\), got \['a'"),
+    ("output.overlay_every=inf", "output.overlay_every must be >= 1"),
 ])
 def test_bad_tracking_settings_fail_before_any_work(tmp_path, override, match):
     from trainers.track import TrackError, track
@@ -302,13 +319,14 @@ def test_vsd_without_depth_is_refused_before_tracking():
     _validate(compose("evaluate", ["dataset.name=ycbv", "dataset.load_depth=false"]))  # auto: VSD off on YCB-V
 
 
-@pytest.mark.parametrize("override", ["dataset.scene_ids=48", "dataset.obj_ids=5", "dataset.obj_ids=[a]"])
-def test_ids_that_are_not_a_list_are_refused_naming_the_field(override):
+@pytest.mark.parametrize("override, example", [("dataset.scene_ids=48", "[48]"), ("dataset.obj_ids=5", "[5]"),
+                                               ("dataset.obj_ids=[a]", "[48,49]")])
+def test_ids_that_are_not_a_list_are_refused_naming_the_field(override, example):
     from conftest import compose
     from trainers.evaluate import EvaluateError, _validate
 
     key = override.split("=")[0]
-    with pytest.raises(EvaluateError, match=rf"{key} must be null or a list of ids, e\.g\. {key}=\[") as e:
+    with pytest.raises(EvaluateError, match=rf"{key} must be null or a list of ids, e\.g\. {key}={re.escape(example)}, got") as e:
         _validate(compose("evaluate", [override]))
     _one_line(e)
 
@@ -494,7 +512,7 @@ def test_bad_training_settings_fail_before_any_work(tmp_path, override, match):
 
 def test_a_ckpt_path_that_is_not_this_networks_training_checkpoint_is_refused(tmp_path):
     from trainers.jobs import build_object
-    from trainers.train import _checkpoint_step, build_module
+    from trainers.train import _checkpoint_step, build_module, train
 
     cfg = _train_cfg(tmp_path)
     module = build_module(cfg, build_object(cfg.object))
@@ -504,7 +522,7 @@ def test_a_ckpt_path_that_is_not_this_networks_training_checkpoint_is_refused(tm
     exported = tmp_path / "encoder.pt"
     torch.save({"weights": 1}, exported)
     with pytest.raises(ValueError, match=r"encoder.pt is not a training checkpoint \(no state_dict\)") as e:
-        _checkpoint_step(exported, module)
+        train(_train_cfg(tmp_path, f"ckpt_path={exported}"), tmp_path / "run")  # refused before fitting
     _one_line(e)
     other = {k: torch.zeros(v.shape[0] + 1, *v.shape[1:]) if v.ndim else v for k, v in module.state_dict().items()}
     wider = tmp_path / "wider.ckpt"

@@ -6,6 +6,7 @@ encoders with 45° codebooks: the tests check the protocol, files and tables, no
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 
 import numpy as np
@@ -186,8 +187,16 @@ def test_two_instances_of_one_object_are_separate_targets(bench, full_run):
         assert len(matched) == len(set(matched))  # one target scores one instance
     assert len(split_jobs(bench["root"], "test")) == 6
     assert {(j.scene_id, j.obj_id): j.n_instances for j in split_jobs(bench["root"], "test")}[(2, 2)] == 2
-    with pytest.raises(ValueError, match=r"obj_ids \[30\] are not annotated in scenes .* \(annotated: \[1, 2\]\)"):
-        split_jobs(bench["root"], "test", obj_ids=[1, 30])
+
+
+def test_object_ids_no_scene_annotates_are_named_not_silently_dropped(bench, caplog):
+    with caplog.at_level(logging.WARNING, logger="datamodules.bop_protocol"):  # a typo such as 30 for 3
+        assert {j.obj_id for j in split_jobs(bench["root"], "test", obj_ids=[1, 30])} == {1}
+    assert "obj_ids [30] are not annotated in scenes" in caplog.text and "(annotated: [1, 2])" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="datamodules.bop_protocol"):
+        split_jobs(bench["root"], "test", obj_ids=[1, 2])
+    assert "not annotated" not in caplog.text
 
 
 def test_the_table_is_the_pooled_auc_of_the_jobs_scores(bench, full_run):

@@ -118,6 +118,20 @@ def test_detector_stand_in_box_noise_and_misses():
     assert np.allclose(a[2:] - a[:2], [40.0, 80.0])  # centre noise only: same size
 
 
+def test_a_failure_while_scoring_keeps_the_tracked_estimates(track_overrides, tmp_path, monkeypatch):
+    import trainers.track as track_module
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the scoring broke")
+
+    monkeypatch.setattr(track_module, "_evaluate", broken)
+    cfg = compose("track", track_overrides + ["filter=single_frame", "track.max_frames=4"])
+    with pytest.raises(RuntimeError, match="the scoring broke"):
+        track(cfg, tmp_path)
+    assert [r["im_id"] for r in read_estimates(tmp_path / "estimates.csv")] == [0, 1, 2, 3]  # written before scoring
+    assert (tmp_path / "diagnostics.csv").is_file() and not (tmp_path / "metrics.json").exists()
+
+
 def test_track_end_to_end_outputs(track_overrides, tmp_path):
     from datamodules.bop import BopSequence
     from omegaconf import OmegaConf

@@ -238,10 +238,11 @@ def codebook_task(cfg: DictConfig, run_dir: str | Path) -> dict:
     Returns:
         ``bench``: its timings; else ``codebook`` (path), ``grid_step_deg``, ``key`` and, for ``evaluate``, ``lookup``.
     """
-    from trainers.train import build_view, resolve_threads
+    from trainers.train import build_view, resolve_threads, validate
 
     if cfg.action not in ACTIONS:
         raise ValueError(f"action must be one of {ACTIONS}, got action={cfg.action!r}")
+    validate(cfg)  # the codebook's settings (grid, batch size, device, view) as training checks them
     threads = resolve_threads(cfg)
     if threads is not None:
         torch.set_num_threads(threads)

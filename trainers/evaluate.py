@@ -45,6 +45,7 @@ from datamodules.bop_protocol import (Job, ScoredFrames, bop_results_name, check
                                       scene_instances, split_jobs, write_dataset_csv)
 from rbpf.evaluation import FrameRecord, match_below_threshold, match_instances, vsd_errors
 from rbpf.filter import FilterConfig
+from rbpf.precision import usable_device
 from rbpf.io import atomic_path, json_safe, write_json
 from rbpf.metrics import VSD_CORRECT, VSD_MIN_VISIB, add, adds, rotation_error_sym
 from rbpf.objects import pose_to_mesh_frame
@@ -77,6 +78,11 @@ def _validate(cfg: DictConfig) -> None:
     values, _ = filter_settings(cfg)
     if values.get("variant") != "single_frame":
         FilterConfig.from_dict(values)  # a bad filter setting fails here, not in every job
+    if cfg.action != "collect":  # collecting reads the jobs' files: a CUDA run is collected on any machine
+        try:
+            usable_device(values.get("device", "cpu"), "filter.device")
+        except ValueError as exc:
+            raise EvaluateError(str(exc)) from None
     try:  # the collect step names its BOP results file so: fail now, not after every job
         bop_results_name(cfg.method, cfg.dataset.name, cfg.dataset.split)
     except ValueError as exc:
@@ -86,7 +92,9 @@ def _validate(cfg: DictConfig) -> None:
     for key in ("scene_ids", "obj_ids"):
         ids = cfg.dataset.get(key)
         if ids is not None and not (OmegaConf.is_list(ids) and all(isinstance(i, int) for i in ids)):
-            raise EvaluateError(f"dataset.{key} must be null or a list of ids, e.g. dataset.{key}=[{ids}], got {ids!r}")
+            example = f"[{ids}]" if isinstance(ids, int) else "[48,49]"
+            raise EvaluateError(f"dataset.{key} must be null or a list of ids, e.g. dataset.{key}={example}, got "
+                                f"{OmegaConf.to_container(ids) if OmegaConf.is_list(ids) else ids!r}")
     if vsd_enabled(cfg):
         check_settings(((f"evaluation.{k}", cfg.evaluation[k], lambda v: 0 < float(v) < math.inf, "> 0 (metres)")
                         for k in ("vsd_delta", "vsd_tau")), EvaluateError)

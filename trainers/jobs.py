@@ -39,7 +39,7 @@ def check_settings(checks, error: type[Exception] = ValueError) -> None:
     for key, value, ok, expected in checks:
         try:
             good = bool(ok(value))
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             good = False
         if not good:
             raise error(f"{key} must be {expected}, got {value!r}")

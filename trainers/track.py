@@ -44,6 +44,7 @@ from rbpf.api import load_models as _load_models
 from rbpf.evaluation import CoverageSpec, evaluate_sequence, vsd_errors
 from rbpf.filter import FilterConfig, NoisyGroundTruthSource, SingleFrameSource
 from rbpf.io import atomic_path, json_safe, write_json, write_text
+from rbpf.precision import usable_device
 from rbpf.render import LazyRenderer
 from rbpf.rotations import egocentric_to_allocentric
 from rbpf.tracking import (Callback, DetectionBoxes, DiagnosticsRecorder, DistributionSnapshot, EvaluationRecorder,
@@ -274,9 +275,14 @@ def validate_boxes(bx, sources=BOX_SOURCES, error=None) -> None:
             raise error(f"boxes.file: missing {bx.file} (boxes={bx.source})")
     if bx.source == "first" and (bx.first is None or len(bx.first) != 4):
         raise error(f"boxes=first needs boxes.first=[x0,y0,x1,y1] (pixels), got {bx.first}")
-    if bx.source == "first" and not (float(bx.first[0]) < float(bx.first[2]) and float(bx.first[1]) < float(bx.first[3])):
-        raise error(f"boxes.first must be the corners [x0,y0,x1,y1] with x1 > x0 and y1 > y0 (not x, y, width, "
-                    f"height), got {list(bx.first)}")
+    if bx.source == "first":
+        try:
+            x0, y0, x1, y1 = (float(v) for v in bx.first)
+        except (TypeError, ValueError):
+            raise error(f"boxes.first must be 4 numbers [x0,y0,x1,y1] (pixels), got {list(bx.first)}") from None
+        if not (x0 < x1 and y0 < y1):
+            raise error(f"boxes.first must be the corners [x0,y0,x1,y1] with x1 > x0 and y1 > y0 (not x, y, width, "
+                        f"height), got {list(bx.first)}")
     if bx.min_score is not None and not isinstance(bx.min_score, (int, float)):
         raise error(f"boxes.min_score must be a number or null (every detection), got {bx.min_score!r}")
     try:
@@ -290,6 +296,10 @@ def validate(cfg: DictConfig) -> None:
     values, _ = filter_settings(cfg)
     if values.get("variant") != "single_frame":
         FilterConfig.from_dict(values)
+    try:
+        usable_device(values.get("device", "cpu"), "filter.device")  # single_frame too
+    except ValueError as exc:
+        raise TrackError(str(exc)) from None
     validate_boxes(cfg.boxes)
     if str(cfg.boxes.source) == "gt" and _is_video(cfg.data):
         raise TrackError("boxes=gt takes the annotated boxes, and a video (data=video) has none: start from "

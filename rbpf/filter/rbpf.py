@@ -175,7 +175,7 @@ class FilterConfig:
         for ok, message in checks:
             if not ok:
                 raise ValueError(f"filter config: {message}")
-        usable_device(self.device, "filter.device")
+        usable_device(self.device, "filter.device", here=False)  # a config may be checked where it does not run
 
     @classmethod
     def from_dict(cls, values: dict) -> "FilterConfig":
