@@ -341,15 +341,6 @@ def test_the_demo_checks_its_tracking_settings_before_training(tmp_path, capsys)
     assert not (tmp_path / "models").exists()  # nothing was trained
 
 
-def test_codebook_errors_are_one_line_on_the_command_line(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "trainers.codebook", "preset=smoke", f"paths.outputs={tmp_path}",
-                           "action=make"], cwd=REPO, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 1
-    assert "Traceback" not in proc.stderr
-    last = proc.stderr.strip().splitlines()[-1]
-    assert last.startswith("codebook: ValueError: action must be one of") and "'make'" in last, last
-
-
 def test_unknown_filter_key_is_refused_by_name():
     with pytest.raises(ValueError, match="num_particle") as e:
         FilterConfig.from_dict({"num_particle": 3})
@@ -573,13 +564,17 @@ def test_another_configurations_checkpoints_are_parked_not_overwritten(tmp_path,
     assert _resume_checkpoint(ckpt, "b" * 64) == (ckpt / "last.ckpt", 7)  # and B from its step 7
 
 
-def test_train_errors_are_one_line_on_the_command_line(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "trainers.train", "preset=smoke", f"paths.outputs={tmp_path}",
-                           "codebook.grid_step_deg=7"], cwd=REPO, capture_output=True, text=True, timeout=120)
+@pytest.mark.parametrize("tool, override, expected", [
+    ("train", "codebook.grid_step_deg=7", "train: ValueError: "),
+    ("codebook", "action=make", "codebook: ValueError: action must be one of"),  # under run_task since 2026-12-24
+])
+def test_entry_point_errors_are_one_line_on_the_command_line(tmp_path, tool, override, expected):
+    proc = subprocess.run([sys.executable, "-m", f"trainers.{tool}", "preset=smoke", f"paths.outputs={tmp_path}",
+                           override], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1
     assert "Traceback" not in proc.stderr
     last = proc.stderr.strip().splitlines()[-1]
-    assert last.startswith("train: ValueError: ") and "7" in last
+    assert last.startswith(expected) and override.split("=")[1] in last, last
 
 
 def test_renderer_left_open_at_exit_prints_nothing():
