@@ -3,6 +3,8 @@ the dataclass. ``conf/filter`` and ``conf/data/synthetic*`` build on schemas mad
 SequenceConfig and ``data.augment`` on AugmentConfig's (trainers.schemas), so they hold only what differs, a key
 without a field fails at composition and so does a value of the wrong type."""
 
+import subprocess
+import sys
 from dataclasses import MISSING, fields
 from pathlib import Path
 
@@ -10,7 +12,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from conftest import compose
-from datamodules.render_ae import AugmentConfig
+from datamodules.augment_config import AugmentConfig
 from datamodules.synthetic import SequenceConfig
 from rbpf.filter import FilterConfig
 
@@ -149,3 +151,15 @@ def test_the_benchmark_times_the_cpu_preset_s_own_network_and_grid():
     assert CPU_PRESET_NETWORK == {"input_size": cfg.model.input_size, "channels": tuple(cfg.model.channels),
                                   "code_dim": cfg.model.code_dim}
     assert CPU_PRESET_GRID_DEG == cfg.codebook.grid_step_deg
+
+
+def test_the_schemas_leave_lightning_out_of_the_entry_points_that_do_not_train():
+    """Registering the schemas (every ``import trainers``) loads no Lightning: ``trainers.evaluate`` and
+    ``trainers.compare`` never load it, ``trainers.track`` only for its logger once the settings are checked, so
+    their ``--help`` and one-line errors come 5 s sooner on a 2-core AVX2 host (``track --help`` 13.9 → 8.5 s,
+    2026-12-25)."""
+    probe = ("import sys, trainers.track, trainers.evaluate, trainers.compare; "
+             "print(sorted(m for m in ('lightning', 'lightning.pytorch', 'torchmetrics') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], cwd=CONF.parent, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[]"

@@ -1,7 +1,7 @@
 """Hydra structured configs made from the library's dataclasses: one source for every default.
 
 The library's settings dataclasses (:class:`rbpf.filter.FilterConfig`, :class:`datamodules.synthetic.SequenceConfig`,
-:class:`datamodules.render_ae.AugmentConfig`) hold every field and its default. :func:`register` stores a schema of each in Hydra's ConfigStore, and the YAML
+:class:`datamodules.augment_config.AugmentConfig`) hold every field and its default. :func:`register` stores a schema of each in Hydra's ConfigStore, and the YAML
 files that configure them list it first in their defaults, so a YAML file holds only what differs from the
 dataclass. Every field can then be overridden on the command line without ``+`` (it exists), a key without a
 field fails at composition (the node is a struct), and a value of the wrong type fails there too, in one line
@@ -67,7 +67,7 @@ def schema_of(cls, extra: tuple = (), target: str | None = None) -> type:
 
 
 def _schemas() -> dict[tuple[str, str], Any]:
-    from datamodules.render_ae import AugmentConfig
+    from datamodules.augment_config import AugmentConfig
     from datamodules.synthetic import PRESETS, SequenceConfig
     from rbpf.filter import FilterConfig
 
