@@ -1,11 +1,11 @@
 """Hydra structured configs made from the library's dataclasses: one source for every default.
 
-The library's settings dataclasses (:class:`rbpf.filter.FilterConfig`, :class:`datamodules.synthetic.SequenceConfig`,
-:class:`datamodules.augment_config.AugmentConfig`) hold every field and its default. :func:`register` stores a schema of each in Hydra's ConfigStore, and the YAML
-files that configure them list it first in their defaults, so a YAML file holds only what differs from the
-dataclass. Every field can then be overridden on the command line without ``+`` (it exists), a key without a
-field fails at composition (the node is a struct), and a value of the wrong type fails there too, in one line
-naming the key.
+The library's settings dataclasses (:class:`rbpf.filter.FilterConfig`,
+:class:`datamodules.synthetic.SequenceConfig`, :class:`datamodules.augment_config.AugmentConfig`) hold every field
+and its default. :func:`register` stores a schema of each in Hydra's ConfigStore, and the YAML files that configure
+them list it first in their defaults, so a YAML file holds only what differs from the dataclass. Every field can
+then be overridden on the command line without ``+`` (it exists), a key without a field fails at composition (the
+node is a struct), and a value of the wrong type fails there too, in one line naming the key.
 
     conf/filter/rgb.yaml:        defaults: [/schema/filter@_here_, _self_]      → FilterConfig (+ the plusplus ``source``)
     conf/data/synthetic.yaml:    defaults: [/schema/synthetic@_here_, _self_]   → SequenceConfig
