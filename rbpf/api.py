@@ -190,6 +190,7 @@ class Tracker:
                                  f"{sorted(SINGLE_FRAME_KEYS)}")
         else:
             FilterConfig.from_dict({**settings, "variant": variant, "device": device})  # bad settings fail first
+        usable_device(device, "device")  # before the models are moved to it: one line, not torch's
         model = cls._object(obj)
         encoder, book = load_models(models_dir, model, device)
         renderer = LazyRenderer()

@@ -225,6 +225,11 @@ def test_cuda_on_a_machine_without_a_gpu_is_refused_naming_the_field(tmp_path):
     with pytest.raises(ValueError, match="codebook.device=cuda but torch sees 0 CUDA GPU"):
         codebook_task(compose("codebook", ["preset=smoke", f"paths.outputs={tmp_path}", "codebook.device=cuda"]),
                       tmp_path / "codebook")
+    from rbpf.api import Tracker
+
+    with pytest.raises(ValueError, match="device=cuda but torch sees 0 CUDA GPU") as e:  # before any model loads
+        Tracker.load(tmp_path / "no-models", device="cuda")
+    _one_line(e)
 
 
 def test_a_misspelt_device_is_refused_naming_the_field():
@@ -320,7 +325,7 @@ def test_vsd_without_depth_is_refused_before_tracking():
 
 
 @pytest.mark.parametrize("override, example", [("dataset.scene_ids=48", "[48]"), ("dataset.obj_ids=5", "[5]"),
-                                               ("dataset.obj_ids=[a]", "[48,49]")])
+                                               ("dataset.obj_ids=[a]", "[1,5]"), ("dataset.scene_ids=[a]", "[48,49]")])
 def test_ids_that_are_not_a_list_are_refused_naming_the_field(override, example):
     from conftest import compose
     from trainers.evaluate import EvaluateError, _validate

@@ -159,7 +159,7 @@ def test_the_schemas_leave_lightning_out_of_the_entry_points_that_do_not_train()
     their ``--help`` and one-line errors come 5 s sooner on a 2-core AVX2 host (``track --help`` 13.9 → 8.5 s,
     2026-12-25)."""
     probe = ("import sys, trainers.track, trainers.evaluate, trainers.compare; "
-             "print(sorted(m for m in ('lightning', 'lightning.pytorch', 'torchmetrics') if m in sys.modules))")
+             "print(sorted(m for m in ('lightning', 'lightning.pytorch', 'torchmetrics', 'scipy.signal') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", probe], cwd=CONF.parent, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "[]"

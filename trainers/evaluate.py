@@ -92,7 +92,7 @@ def _validate(cfg: DictConfig) -> None:
     for key in ("scene_ids", "obj_ids"):
         ids = cfg.dataset.get(key)
         if ids is not None and not (OmegaConf.is_list(ids) and all(isinstance(i, int) for i in ids)):
-            example = f"[{ids}]" if isinstance(ids, int) else "[48,49]"
+            example = f"[{ids}]" if isinstance(ids, int) else {"scene_ids": "[48,49]", "obj_ids": "[1,5]"}[key]
             raise EvaluateError(f"dataset.{key} must be null or a list of ids, e.g. dataset.{key}={example}, got "
                                 f"{OmegaConf.to_container(ids) if OmegaConf.is_list(ids) else ids!r}")
     if vsd_enabled(cfg):

@@ -19,5 +19,5 @@ backgrounds:              # datamodules.backgrounds.BackgroundSource; null → b
   procedural_prob: 0.0    # share of procedural backgrounds
   min_scale: 0.2
   colour_jitter: 0.3
-# augment: datamodules.render_ae.AugmentConfig, every field and its default from the dataclass (/schema/augment,
+# augment: datamodules.augment_config.AugmentConfig, every field and its default from the dataclass (/schema/augment,
 # made from it by trainers.schemas); the presets set what differs (conf/preset/train/<preset>.yaml).
