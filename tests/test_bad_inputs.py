@@ -334,6 +334,7 @@ def test_ids_that_are_not_a_list_are_refused_naming_the_field(override, example)
     with pytest.raises(EvaluateError, match=rf"{key} must be null or a list of ids, e\.g\. {key}={re.escape(example)}, got") as e:
         _validate(compose("evaluate", [override]))
     _one_line(e)
+    _validate(compose("evaluate", ["dataset.scene_ids=[000048]"]))  # BOP's folder name: the id 48, as split_jobs reads it
 
 
 def test_the_demo_checks_its_tracking_settings_before_training(tmp_path, capsys):

@@ -71,6 +71,11 @@ class EvaluateError(RuntimeError):
 
 
 # -- composition ------------------------------------------------------------------------------------------
+def _is_id(value) -> bool:
+    """An id as Hydra reads it: an int, or digits with leading zeros (``[000048]``, as BOP names its folders)."""
+    return (isinstance(value, int) and not isinstance(value, bool)) or (isinstance(value, str) and value.isdigit())
+
+
 def _validate(cfg: DictConfig) -> None:
     if cfg.action not in ACTIONS:
         raise EvaluateError(f"action must be one of {ACTIONS}, got {cfg.action!r}")
@@ -91,7 +96,7 @@ def _validate(cfg: DictConfig) -> None:
         raise EvaluateError(f"need 0 <= shard.index < shard.count, got {cfg.shard.index} of {cfg.shard.count}")
     for key in ("scene_ids", "obj_ids"):
         ids = cfg.dataset.get(key)
-        if ids is not None and not (OmegaConf.is_list(ids) and all(isinstance(i, int) for i in ids)):
+        if ids is not None and not (OmegaConf.is_list(ids) and all(_is_id(i) for i in ids)):
             example = f"[{ids}]" if isinstance(ids, int) else {"scene_ids": "[48,49]", "obj_ids": "[1,5]"}[key]
             raise EvaluateError(f"dataset.{key} must be null or a list of ids, e.g. dataset.{key}={example}, got "
                                 f"{OmegaConf.to_container(ids) if OmegaConf.is_list(ids) else ids!r}")
