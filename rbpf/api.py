@@ -109,8 +109,7 @@ def _check_box_fill(box_fill: float, codebook, obj: ObjectModel) -> None:
     """``box_fill`` must be the share of their side that the codebook's views fill with the object's diameter
     (``view.fill`` at training): every RoI the tracker crops around a box, and the depth it reads from a box's
     size, assume it. A one-line ValueError otherwise."""
-    view = codebook.view
-    fill = view.focal * obj.diameter / (view.z0 * view.size)  # CanonicalView.for_object, solved for fill
+    fill = codebook.view.fill(obj.diameter)
     if abs(float(box_fill) - fill) > 1e-3 * fill:
         raise ValueError(f"filter.box_fill={box_fill} but the codebook's views fill {fill:.4g} of their side with "
                          f"{obj.name}'s diameter (view.fill at training): set filter.box_fill={fill:.4g}")

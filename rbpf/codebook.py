@@ -80,6 +80,11 @@ class CanonicalView:
         focal = 2.25 * size if focal is None else float(focal)
         return cls(int(size), float(focal), float(focal * obj.diameter / (fill * size)))
 
+    def fill(self, diameter: float) -> float:
+        """The share of the side an object of ``diameter`` metres spans at ``z0``: :meth:`for_object`'s ``fill``,
+        ``focal · diameter / (z0 · size)``."""
+        return float(self.focal * diameter / (self.z0 * self.size))
+
     @property
     def intrinsics(self) -> Intrinsics:
         c = (self.size - 1) / 2

@@ -394,11 +394,9 @@ def validate(cfg: DictConfig) -> None:
     """Check the settings read after training (codebook grid, evaluation sizes) before any work starts, so a
     bad value fails in a second, not after hours of training."""
     EulerGrid(float(cfg.codebook.grid_step_deg))  # raises for a step that does not divide 360° and 180°
-    if int(cfg.codebook.get("eval_n", 1)) < 1:
-        raise ValueError(f"codebook.eval_n must be >= 1, got {cfg.codebook.eval_n}")
-    if int(cfg.trainer.max_steps) < 1:
-        raise ValueError(f"trainer.max_steps must be >= 1, got {cfg.trainer.max_steps}")
     check_settings((
+            ("codebook.eval_n", cfg.codebook.get("eval_n", 1), lambda v: int(v) >= 1, ">= 1"),
+            ("trainer.max_steps", cfg.trainer.max_steps, lambda v: int(v) >= 1, ">= 1"),
             ("data.batch_size", cfg.data.batch_size, lambda v: int(v) >= 1, ">= 1"),
             ("data.num_workers", cfg.data.num_workers, lambda v: int(v) >= 0, ">= 0"),
             ("data.val_batches", cfg.data.val_batches, lambda v: int(v) >= 1, ">= 1 (the held-out loss)"),
