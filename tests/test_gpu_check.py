@@ -7,10 +7,11 @@ import pytest
 
 @pytest.mark.slow
 def test_reduced_gpu_check_runs_every_check_on_the_cpu(tmp_path):
-    from trainers.gpu_check import main
+    from trainers.gpu_check import main, preset_network
 
     report = main(["--reduced", "--out", str(tmp_path)])
     assert report["mode"] == "reduced (CPU)" and report["device"] == "cpu"
+    assert report["network"] == preset_network("smoke") and preset_network("paper")["channels"] == [128, 256, 256, 512]
     for name in ("renderer", "filter", "codebook", "training"):
         assert not (isinstance(report[name], dict) and "error" in report[name]), (name, report[name])
     assert {(r["variant"], r["particles"]) for r in report["filter"]} == {("rgb", 50), ("rgbd", 50)}

@@ -4,15 +4,15 @@ On one CUDA GPU (≤ 8 minutes) it exercises every CUDA path of the framework an
 ``<out>/gpu_check.json`` and ``gpu_check.md``:
 
 1. the renderer on EGL (the platform it picked, one render);
-2. filter frame rate at full settings (5° grid = 191,808 bins, the paper's 128² network, random weights) for
+2. filter frame rate at full settings (5° grid = 191,808 bins, the `paper` preset's 128² network, random weights) for
    50 / 100 / 200 / 400 particles, RGB and RGB-D, ``filter.device=cuda``, next to the paper's figures;
 3. a real codebook build over the 5° grid (191,808 renders through EGL, encoded on the GPU), wall time;
 4. paper-preset training with online rendering, ``trainer=gpu`` then ``trainer=ddp`` (one device): step time,
    samples/s, peak GPU memory.
 
-Without CUDA it runs a reduced version of the same steps on the CPU (50 particles, a 45° codebook grid, a few
-``smoke`` training steps) so the script itself stays tested (``tests/test_gpu_check.py``); its figures say
-``reduced``.
+Without CUDA it runs a reduced version of the same steps on the CPU (the ``smoke`` preset's network instead of the
+paper's, 50 particles, a 45° codebook grid, a few ``smoke`` training steps) so the script itself stays tested
+(``tests/test_gpu_check.py``); its figures say ``reduced``.
 """
 
 from __future__ import annotations
@@ -52,21 +52,45 @@ def check_renderer() -> dict:
     return {"platform": platform, "first_render_s": round(seconds, 4), "drawn_pixels": int((out.depth > 0).sum())}
 
 
-def check_filter(device: str, particles: list[int], frames: int) -> list[dict]:
-    """:func:`rbpf.benchmark.run_one` at full settings on ``device``, RGB and RGB-D."""
+def preset_network(preset: str) -> dict:
+    """The network of a training preset: :class:`rbpf.autoencoder.AutoEncoder`'s arguments from the train
+    config's ``model`` (``conf/model/aae.yaml`` with ``conf/preset/train/<preset>.yaml``), without the
+    trainer's memory-format switch."""
+    from omegaconf import OmegaConf
+
+    from trainers.demo import compose_config
+
+    model = OmegaConf.to_container(compose_config("train", [f"preset={preset}"]).model, resolve=True)
+    model.pop("channels_last", None)
+    return model
+
+
+def _encoder(network: dict, device: str = "cpu"):
+    """A randomly initialised :class:`rbpf.autoencoder.AutoEncoder` of ``network`` in eval mode, and the
+    default object's canonical view at its input size."""
     from rbpf.autoencoder import AutoEncoder
+    from rbpf.codebook import CanonicalView
+    from rbpf.objects import default_object
+
+    encoder = AutoEncoder(**network).eval().to(device)
+    return encoder, CanonicalView.for_object(default_object(), encoder.input_size)
+
+
+def check_filter(device: str, particles: list[int], frames: int, network: dict) -> list[dict]:
+    """:func:`rbpf.benchmark.run_one` on the 5° grid (191,808 bins) on ``device``, RGB and RGB-D, with a
+    randomly initialised encoder of ``network`` (:func:`preset_network`)."""
     from rbpf.benchmark import _frames, run_one
-    from rbpf.codebook import CanonicalView, Codebook
+    from rbpf.codebook import Codebook
     from rbpf.filter import MeshDepthRenderer
     from rbpf.objects import default_object
     from rbpf.render import Renderer
     from rbpf.rotations import EulerGrid
 
     torch.manual_seed(0)
-    encoder = AutoEncoder(128, (128, 256, 256, 512), 128).eval()
+    encoder, view = _encoder(network)
     grid = EulerGrid(5.0)
-    codebook = Codebook(torch.nn.functional.normalize(torch.randn(grid.size, 128), dim=1), grid,
-                        CanonicalView(128, 288.0, 0.8), "random-gpu-check")
+    codebook = Codebook(torch.nn.functional.normalize(torch.randn(grid.size, int(network["code_dim"])), dim=1),
+                        grid, view, "random-gpu-check")
     rows = []
     with Renderer(64, 64) as renderer:
         for variant in ("rgb", "rgbd"):
@@ -81,19 +105,18 @@ def check_filter(device: str, particles: list[int], frames: int) -> list[dict]:
     return rows
 
 
-def check_codebook(device: str, step_deg: float) -> dict:
-    """Build a real codebook of the default object (untrained 128² encoder) over the ``step_deg`` grid."""
-    from rbpf.autoencoder import AutoEncoder
-    from rbpf.codebook import CanonicalView, build_codebook
+def check_codebook(device: str, step_deg: float, network: dict) -> dict:
+    """Build a real codebook of the default object (an untrained encoder of ``network``) over the ``step_deg``
+    grid."""
+    from rbpf.codebook import build_codebook
     from rbpf.objects import default_object
     from rbpf.render import Renderer
     from rbpf.rotations import EulerGrid
 
     obj = default_object()
-    view = CanonicalView.for_object(obj, 128)
+    encoder, view = _encoder(network, device)
     grid = EulerGrid(step_deg)
-    encoder = AutoEncoder(128).eval().to(device)
-    with Renderer(128, 128) as renderer:
+    with Renderer(view.size, view.size) as renderer:
         book, seconds = _timed(lambda: build_codebook(encoder, renderer, obj, grid, view, batch_size=512,
                                                       device=device, progress=False))
     print(f"codebook {grid.size} views: {seconds:.1f} s", flush=True)
@@ -128,14 +151,16 @@ def run_checks(out: Path, reduced: bool) -> dict:
     from trainers.jobs import one_line
 
     device = "cuda" if torch.cuda.is_available() and not reduced else "cpu"
+    preset = "smoke" if reduced else "paper"
+    network = preset_network(preset)
     plan = {
         "renderer": check_renderer,
-        "filter": lambda: check_filter(device, [50] if reduced else [50, 100, 200, 400], 2 if reduced else 8),
-        "codebook": lambda: check_codebook(device, 45.0 if reduced else 5.0),
-        "training": lambda: [check_training(out, "smoke" if reduced else "paper", t, 4 if reduced else 30)
+        "filter": lambda: check_filter(device, [50] if reduced else [50, 100, 200, 400], 2 if reduced else 8, network),
+        "codebook": lambda: check_codebook(device, 45.0 if reduced else 5.0, network),
+        "training": lambda: [check_training(out, preset, t, 4 if reduced else 30)
                              for t in (("cpu",) if reduced else ("gpu", "ddp"))],
     }
-    report = {"mode": "reduced (CPU)" if reduced else "full (CUDA)", "device": device,
+    report = {"mode": "reduced (CPU)" if reduced else "full (CUDA)", "device": device, "network": network,
               "gpu": torch.cuda.get_device_name() if torch.cuda.is_available() else None, "torch": torch.__version__}
     t0 = time.perf_counter()
     for name, fn in plan.items():
