@@ -362,11 +362,13 @@ def track(cfg: DictConfig, run_dir: str | Path) -> dict:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     validate(cfg)
-    loggers = make_loggers(cfg, run_dir)  # a missing logger extra fails now, not after the whole sequence
     torch.manual_seed(int(cfg.seed))
     obj = build_object(cfg.object)
     variant = str(cfg.filter.variant)
     encoder, codebook = load_models(cfg, obj, str(cfg.filter.device))
+    # a missing logger extra fails now, not after the whole sequence; after the models, whose absence is the
+    # commoner mistake and is then told before the loggers' imports (Lightning's: seconds)
+    loggers = make_loggers(cfg, run_dir)
     renderer_fn = LazyRenderer(128, 128)  # made on first use, shared by every part of the run
 
     try:
