@@ -1,5 +1,5 @@
 """The domain-randomisation settings of the auto-encoder's training pairs (:class:`AugmentConfig`), apart from
-:mod:`datamodules.render_ae`, which renders and composes them: a plain dataclass with no heavy import, so that the
+:mod:`datamodules.ae_stream`, which renders and composes them: a plain dataclass with no heavy import, so that the
 Hydra schema made from it (:mod:`trainers.schemas`, registered whenever ``trainers`` is imported) does not load
 Lightning (and the torchmetrics and SciPy signal modules it brings) into every entry point: ``trainers.evaluate``
 and ``trainers.compare`` never need it, ``trainers.track`` only for its logger."""
@@ -13,7 +13,7 @@ __all__ = ["AugmentConfig"]
 
 @dataclass
 class AugmentConfig:
-    """Domain-randomisation settings (what they act on: :mod:`datamodules.render_ae`).
+    """Domain-randomisation settings (what they act on: :mod:`datamodules.ae_stream`).
 
     Args:
         shift_px: max crop shift in pixels at 128² (scaled with the image size).
@@ -67,7 +67,7 @@ class AugmentConfig:
 
     @property
     def sprites_per_sample(self) -> int:
-        """Sprites :func:`datamodules.render_ae.compose` consumes per sample (occluders in front, clutter behind)."""
+        """Sprites :func:`datamodules.ae_stream.compose` consumes per sample (occluders in front, clutter behind)."""
         return int(self.n_distractors) + int(self.n_clutter)
 
     def __post_init__(self) -> None:

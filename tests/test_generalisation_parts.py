@@ -409,7 +409,7 @@ def test_lost_threshold_calibration_hand_computed():
 
 
 def test_compose_pastes_clutter_behind_and_retextures_sprites():
-    from datamodules.render_ae import AugmentConfig, RenderedViews, Sprites, compose
+    from datamodules.ae_stream import AugmentConfig, RenderedViews, Sprites, compose
 
     S, B = 16, 2
     views = RenderedViews(np.tile(np.eye(3), (B, 1, 1)), np.zeros((B, 2)), np.ones(B),
@@ -426,7 +426,7 @@ def test_compose_pastes_clutter_behind_and_retextures_sprites():
 
 
 def test_retextured_sprites_keep_their_silhouette_and_get_a_pattern():
-    from datamodules.render_ae import _retexture
+    from datamodules.ae_stream import _retexture
 
     S = 16
     images = np.full((3, S, S, 3), 90, np.uint8)

@@ -4,7 +4,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from datamodules.backgrounds import BackgroundSource, folder_photos, packaged_photos
-from datamodules.render_ae import AEPairStream, AugmentConfig, RingPool, Sprites, batch_augment, fresh_batch
+from datamodules.ae_stream import AEPairStream, AugmentConfig, RingPool, Sprites, batch_augment, fresh_batch
 from rbpf.codebook import CanonicalView
 from rbpf.objects import default_object
 
@@ -75,7 +75,7 @@ def test_reshift_moves_each_pooled_view_anew_as_its_recorded_shift_says():
     """``reshift``: a rendered view is translated by whole pixels at every composition; the recorded shift stays
     the crop's (the object's centroid obeys the same affine map as a rendered shift) and changes between two
     compositions of the same views."""
-    from datamodules.render_ae import compose
+    from datamodules.ae_stream import compose
 
     obj = default_object()
     aug = AugmentConfig(distractor_pool=8, reshift=True, n_distractors=0)

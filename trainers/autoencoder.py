@@ -1,7 +1,7 @@
 """LightningModule of the Augmented Auto-Encoder: top-k L2 training, held-out validation, image grids.
 
 Convention:
-    Batches are ``(input, target)`` float ``(B, 3, S, S)`` in [0, 1] (see datamodules.render_ae). Image grids
+    Batches are ``(input, target)`` float ``(B, 3, S, S)`` in [0, 1] (see datamodules.ae_stream). Image grids
     are rows of ``input | target | reconstruction`` triplets.
 """
 

@@ -25,7 +25,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from datamodules.backgrounds import BackgroundSource
-from datamodules.render_ae import (AEPairStream, AugmentConfig, PairRenderer, background_batch, benchmark_stream,
+from datamodules.ae_stream import (AEPairStream, AugmentConfig, PairRenderer, background_batch, benchmark_stream,
                                    fresh_batch)
 from rbpf.autoencoder import AutoEncoder, load_encoder, topk_l2_loss
 from rbpf.codebook import (Codebook, CanonicalView, best_similarities, build_codebook, calibrate_lost_threshold,

@@ -49,7 +49,7 @@ def lookup_factors(cfg, obj, view, encoder, book, n: int = 200, seed: int = 7) -
     from omegaconf import OmegaConf
 
     from datamodules.backgrounds import BackgroundSource
-    from datamodules.render_ae import AugmentConfig, PairRenderer, fresh_batch
+    from datamodules.ae_stream import AugmentConfig, PairRenderer, fresh_batch
     from rbpf.codebook import lookup_accuracy
     from trainers.codebook import HELDOUT_AUGMENT, pair_renderer
 
@@ -129,7 +129,7 @@ def _shift_profile_for(cfg, obj, view, encoder, book, n: int = 100, seed: int = 
     """:func:`shift_profile` of ``n`` views with every augmentation off (:data:`ISOLATED`) but random lights."""
     from omegaconf import OmegaConf
 
-    from datamodules.render_ae import AugmentConfig, PairRenderer, fresh_batch
+    from datamodules.ae_stream import AugmentConfig, PairRenderer, fresh_batch
 
     aug = AugmentConfig(**{**OmegaConf.to_container(cfg.data.augment, resolve=True), **ISOLATED})
     p = PairRenderer(obj, view, aug, None, np.random.default_rng(seed))  # no photos, no occluders to load
