@@ -31,7 +31,7 @@ from rbpf.objects import (OBJECT_CONFIG_SUFFIXES, ObjectModel, default_object, l
                           read_object_config)
 from rbpf.render import LazyRenderer
 
-__all__ = ["Tracker", "TrackResult", "load_models", "build_tracker", "SINGLE_FRAME_KEYS"]
+__all__ = ["Tracker", "TrackResult", "load_models", "build_tracker", "tracker_box_fill", "SINGLE_FRAME_KEYS"]
 
 #: The :class:`rbpf.filter.FilterConfig` fields the single-frame baseline reads.
 SINGLE_FRAME_KEYS = ("similarity_sigma", "lost_threshold", "box_fill", "bf16_encoder")
@@ -80,8 +80,10 @@ def build_tracker(settings, encoder, codebook, obj: ObjectModel, renderer_fn=Non
     :data:`SINGLE_FRAME_KEYS` (the dataclass defaults where absent).
 
     Args:
-        settings: FilterConfig fields (a mapping).
-        obj: the tracked object (``rgbd`` renders its depth).
+        settings: FilterConfig fields (a mapping); ``box_fill`` unset or None → the codebook views' fill of
+            ``obj`` (:func:`tracker_box_fill`).
+        obj: the tracked object (``rgbd`` renders its depth; its diameter and the codebook's view give
+            ``box_fill``).
         renderer_fn: returns the shared renderer (:class:`rbpf.render.LazyRenderer`); needed by ``rgbd``.
         pose_source: the external pose source of ``plusplus`` (:mod:`rbpf.filter.sources`).
 
@@ -90,7 +92,7 @@ def build_tracker(settings, encoder, codebook, obj: ObjectModel, renderer_fn=Non
     """
     settings = dict(settings)
     usable_device(settings.get("device", "cpu"), "filter.device")
-    _check_box_fill(settings.get("box_fill", FilterConfig.box_fill), codebook, obj)
+    settings["box_fill"] = tracker_box_fill(settings.get("box_fill"), codebook, obj)
     if settings.get("variant") == "single_frame":
         defaults = FilterConfig()
         s = {k: settings.get(k, getattr(defaults, k)) for k in SINGLE_FRAME_KEYS}
@@ -105,14 +107,23 @@ def build_tracker(settings, encoder, codebook, obj: ObjectModel, renderer_fn=Non
     return PoseRBPF(config, encoder, codebook, depth_renderer=depth_renderer, pose_source=pose_source)
 
 
-def _check_box_fill(box_fill: float, codebook, obj: ObjectModel) -> None:
-    """``box_fill`` must be the share of their side that the codebook's views fill with the object's diameter
-    (``view.fill`` at training): every RoI the tracker crops around a box, and the depth it reads from a box's
-    size, assume it. A one-line ValueError otherwise."""
+def tracker_box_fill(box_fill: float | None, codebook, obj: ObjectModel) -> float:
+    """The ``box_fill`` of a tracker of ``obj`` on ``codebook``: the share of their side that the codebook's
+    views fill with the object's diameter (``view.fill`` at training), which every RoI the tracker crops around
+    a box, and the depth it reads from a box's size, assume. ``None`` → that share (read from the object, so
+    codebooks built before they stored the diameter work too).
+
+    Raises:
+        ValueError: in one line, for a ``box_fill`` other than that share.
+    """
     fill = codebook.view.fill(obj.diameter)
+    if box_fill is None:
+        return fill
     if abs(float(box_fill) - fill) > 1e-3 * fill:
         raise ValueError(f"filter.box_fill={box_fill} but the codebook's views fill {fill:.4g} of their side with "
-                         f"{obj.name}'s diameter (view.fill at training): set filter.box_fill={fill:.4g}")
+                         f"{obj.name}'s diameter (view.fill at training): leave filter.box_fill unset (null) or "
+                         f"set it to {fill:.4g}")
+    return float(box_fill)
 
 
 @dataclass

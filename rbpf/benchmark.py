@@ -337,7 +337,8 @@ def main(argv=None) -> dict:
     encoder = AutoEncoder(128, (128, 256, 256, 512), 128).eval()
     grid = EulerGrid(5.0)
     codes = torch.nn.functional.normalize(torch.randn(grid.size, 128), dim=1)
-    codebook = Codebook(codes, grid, CanonicalView(128, 288.0, 0.8), "random-benchmark")
+    view = CanonicalView(128, 288.0, 0.8)  # an object whose diameter fills 0.8 of the side, as the presets train
+    codebook = Codebook(codes, grid, view, "random-benchmark", {"diameter": view.diameter(0.8)})
     floor = encoder_floor(encoder, 100) if args.device == "cpu" and not args.memory_only else None
     renderer = None
     results = []
@@ -349,8 +350,9 @@ def main(argv=None) -> dict:
 
     small = AutoEncoder(**CPU_PRESET_NETWORK).eval()
     coarse = EulerGrid(CPU_PRESET_GRID_DEG)
-    small_book = Codebook(torch.nn.functional.normalize(torch.randn(coarse.size, 128), dim=1), coarse,
-                          CanonicalView(64, 144.0, 0.8), "random-benchmark-cpu")
+    small_view = CanonicalView(64, 144.0, 0.8)
+    small_book = Codebook(torch.nn.functional.normalize(torch.randn(coarse.size, 128), dim=1), coarse, small_view,
+                          "random-benchmark-cpu", {"diameter": small_view.diameter(0.8)})
     memory = {} if args.no_memory else {
         # the paper's state: 200 particles × 191,808 bins (a few frames: the buffers are allocated at once)
         "full_200": memory_profile(encoder, codebook, 200, _frames(4, False), 12 if args.quick else 30,

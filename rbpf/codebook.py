@@ -85,6 +85,11 @@ class CanonicalView:
         ``focal · diameter / (z0 · size)``."""
         return float(self.focal * diameter / (self.z0 * self.size))
 
+    def diameter(self, fill: float) -> float:
+        """The diameter in metres that spans ``fill`` of the side at ``z0``: the inverse of :meth:`fill`,
+        ``z0 · fill · size / focal``."""
+        return float(self.z0 * fill * self.size / self.focal)
+
     @property
     def intrinsics(self) -> Intrinsics:
         c = (self.size - 1) / 2
@@ -179,6 +184,14 @@ class Codebook:
         self._cast: dict = {}
 
     @property
+    def view_fill(self) -> float | None:
+        """The share of the view's side the object's diameter spans (``view.fill`` at training,
+        :meth:`CanonicalView.fill` of the diameter stored at build); None for a codebook built before the
+        diameter was stored."""
+        diameter = self.meta.get("diameter")
+        return None if diameter is None else self.view.fill(float(diameter))
+
+    @property
     def diagonal_range(self) -> tuple[float, float] | None:
         """(min, max) box diagonal over the views, pixels in the canonical image; None without boxes."""
         if self.boxes is None:
@@ -252,7 +265,8 @@ def build_codebook(encoder, renderer, obj, grid: EulerGrid, view: CanonicalView,
         autocast: bf16 autocast for the encoder.
 
     Returns:
-        :class:`Codebook` with ``meta`` holding timings (render and encode seconds, renders/s, encodes/s).
+        :class:`Codebook` with ``meta`` holding the object's name and ``diameter`` (metres: the views' fill, see
+        :attr:`Codebook.view_fill`) and timings (render and encode seconds, renders/s, encodes/s).
     """
     from tqdm import tqdm
 
@@ -274,7 +288,7 @@ def build_codebook(encoder, renderer, obj, grid: EulerGrid, view: CanonicalView,
     bar.close()
     codes = torch.nn.functional.normalize(codes, dim=-1)
     key = codebook_key(obj, view, grid, encoder, settings)
-    meta = {"object": obj.name, "render_s": t_render, "encode_s": t_encode, "renders_per_s": grid.size / t_render,
+    meta = {"object": obj.name, "diameter": float(obj.diameter), "render_s": t_render, "encode_s": t_encode, "renders_per_s": grid.size / t_render,
             "encodes_per_s": grid.size / t_encode, "render_settings": settings}
     return Codebook(codes, grid, view, key, meta, view_boxes(obj, grid, view))
 

@@ -41,7 +41,8 @@ def _parts():
     ae = AutoEncoder(32, (4, 8, 8, 8), 16).eval()
     grid = EulerGrid(30.0)
     codes = torch.nn.functional.normalize(torch.randn(grid.size, 16, generator=torch.Generator().manual_seed(1)), dim=1)
-    return ae, Codebook(codes, grid, CanonicalView(32, 72.0, 0.4), "test", {"lost_threshold": 0.5})
+    view = CanonicalView(32, 72.0, 0.4)  # an object whose diameter fills 0.8 of the views' side
+    return ae, Codebook(codes, grid, view, "test", {"lost_threshold": 0.5, "diameter": view.diameter(0.8)})
 
 
 # -- images, intrinsics, depth ---------------------------------------------------------------------------
@@ -190,7 +191,7 @@ def test_bad_box_source_settings_are_refused(kwargs, match):
     (dict(init_centre_jitter=-0.1), "init_centre_jitter must be >= 0"),
     (dict(num_particles=0), "num_particles must be >= 1"),
     (dict(similarity_sigma=0.0), "similarity_sigma and depth_sigma must be > 0"),
-    (dict(box_fill=1.5), r"box_fill must be in \(0, 1\]"),
+    (dict(box_fill=1.5), r"box_fill must be null \(the codebook's view fill\) or in \(0, 1\]"),
     (dict(plusplus_fraction=2.0), r"plusplus_fraction must be in \[0, 1\]"),
     (dict(variant="rgbx"), "variant must be one of"),
 ])
@@ -238,22 +239,32 @@ def test_a_misspelt_device_is_refused_naming_the_field():
     _one_line(e)
 
 
-def test_a_box_fill_other_than_the_codebook_views_is_refused():
+def test_box_fill_defaults_to_the_codebook_views_and_another_is_refused():
+    from dataclasses import replace
     from types import SimpleNamespace
 
     from rbpf.api import build_tracker
+    from rbpf.filter.sources import resolve_box_fill
 
-    ae, book = _parts()  # CanonicalView(32, 72.0, 0.4): fill = 72 d / (0.4 · 32)
-    trained = SimpleNamespace(name="obj", diameter=0.8 * 0.4 * 32 / 72.0)  # trained at view.fill 0.8
-    assert isinstance(build_tracker({"variant": "rgb", "num_particles": 4}, ae, book, trained), PoseRBPF)
+    ae, book = _parts()  # CanonicalView(32, 72.0, 0.4): fill = 72 d / (0.4 · 32); meta diameter at fill 0.8
+    assert PoseRBPF(FilterConfig(num_particles=4), ae, book).box_fill == pytest.approx(0.8)  # from the codebook
     other = SimpleNamespace(name="obj", diameter=0.7 * 0.4 * 32 / 72.0)  # trained at view.fill 0.7
+    # unset: the share the object's diameter fills in the codebook's views (read from the object)
+    assert build_tracker({"variant": "rgb", "num_particles": 4}, ae, book, other).box_fill == pytest.approx(0.7)
+    assert build_tracker({"variant": "single_frame", "box_fill": None}, ae, book, other).fill == pytest.approx(0.7)
     for variant in ("rgb", "single_frame"):
         with pytest.raises(ValueError, match=r"filter.box_fill=0.8 but the codebook's views fill 0.7 of their side "
-                                             r"with obj's diameter .*set filter.box_fill=0.7") as e:
-            build_tracker({"variant": variant}, ae, book, other)
+                                             r"with obj's diameter .*unset \(null\) or set it to 0.7") as e:
+            build_tracker({"variant": variant, "box_fill": 0.8}, ae, book, other)
         _one_line(e)
     assert isinstance(build_tracker({"variant": "single_frame", "box_fill": 0.7}, ae, book, other),
                       SingleFrameEstimator)
+    # a codebook built before it kept the diameter: the library cannot tell its fill, and says what to set
+    old = replace(book, meta={})
+    with pytest.raises(ValueError, match=r"predates its stored object diameter.*set filter.box_fill") as e:
+        PoseRBPF(FilterConfig(num_particles=4), ae, old)
+    _one_line(e)
+    assert resolve_box_fill(0.75, old) == 0.75
 
 
 # -- tracking and evaluation settings (before any model is loaded) ---------------------------------------

@@ -28,6 +28,9 @@ def test_canonical_view_fills_the_image(setup):
     obj, _, view, _, renderer, _, _ = setup
     assert view.intrinsics.cx == pytest.approx(15.5) and view.focal == pytest.approx(2.25 * 32)
     assert view.z0 == pytest.approx(view.focal * obj.diameter / (0.8 * 32))
+    assert view.fill(obj.diameter) == pytest.approx(0.8) and view.diameter(0.8) == pytest.approx(obj.diameter)
+    # the codebook keeps the object's diameter, so a tracker reads the views' fill from it (filter.box_fill unset)
+    assert setup[-1].meta["diameter"] == obj.diameter and setup[-1].view_fill == pytest.approx(0.8)
     # The object's image never exceeds the diameter's projection (0.8 · size) in any of several views.
     poses = canonical_poses(EulerGrid(30).matrices(torch.float64)[::97].numpy(), view)
     depth = renderer.render_many(obj, poses, view.intrinsics, depth_only=True).depth

@@ -194,7 +194,8 @@ def test_rgbd_filter_estimates_match_with_either_renderer(renderer):
     ae = AutoEncoder(32, (4, 8, 8, 8), 16).eval()
     grid = EulerGrid(30.0)
     codes = torch.nn.functional.normalize(torch.randn(grid.size, 16, generator=torch.Generator().manual_seed(1)), dim=1)
-    book = Codebook(codes, grid, CanonicalView(32, 72.0, 0.4), "test")
+    view = CanonicalView(32, 72.0, 0.4)
+    book = Codebook(codes, grid, view, "test", {"diameter": view.diameter(0.8)})
     cfg = FilterConfig(variant="rgbd", num_particles=30, init_hypotheses=30, depth_size=32, lost_threshold=-1.0)
     runs = []
     for batched in (False, True):

@@ -19,7 +19,8 @@ def _parts(code_dim=16):
     ae = AutoEncoder(32, (4, 8, 8, 8), code_dim).eval()
     grid = EulerGrid(30.0)
     codes = torch.nn.functional.normalize(torch.randn(grid.size, code_dim, generator=torch.Generator().manual_seed(1)), dim=1)
-    return ae, Codebook(codes, grid, CanonicalView(32, 72.0, 0.4), "test")
+    view = CanonicalView(32, 72.0, 0.4)  # an object whose diameter fills 0.8 of the views' side
+    return ae, Codebook(codes, grid, view, "test", {"diameter": view.diameter(0.8)})
 
 
 def _frames(n=4, depth=False):
@@ -158,7 +159,7 @@ def test_box_check_flags_an_estimate_whose_box_disagrees_with_the_detector():
 
     ae, cb = _parts()
     boxes = torch.tensor([[7.5, 9.5, 23.5, 21.5]]).expand(cb.grid.size, 4).contiguous()  # every view's box
-    cb = Codebook(cb.codes, cb.grid, cb.view, "test", {}, boxes)
+    cb = Codebook(cb.codes, cb.grid, cb.view, "test", cb.meta, boxes)
     frames = _frames(4)
     f = PoseRBPF(FilterConfig(num_particles=8, init_hypotheses=8, lost_threshold=-1.0, box_check_iou=0.5), ae, cb)
     f.step(frames[0], BOX)
@@ -184,7 +185,7 @@ def test_init_box_sigma_starts_at_the_depth_whose_box_matches_the_start_box():
 
     ae, cb = _parts()
     boxes = torch.tensor([[7.5, 7.5, 23.5, 23.5]]).expand(cb.grid.size, 4).contiguous()
-    cb = Codebook(cb.codes, cb.grid, cb.view, "test", {}, boxes)
+    cb = Codebook(cb.codes, cb.grid, cb.view, "test", cb.meta, boxes)
     z_true = 0.4 * (300.0 / 72.0) / (60.0 / 16.0)
     for seed in range(3):
         cfg = FilterConfig(num_particles=8, init_hypotheses=16, lost_threshold=-1.0, init_depth="range",
@@ -207,7 +208,7 @@ def test_box_sigma_multiplies_each_weight_by_its_box_agreement_in_frames_with_a_
 
     ae, cb = _parts()
     boxes = torch.tensor([[7.5, 7.5, 23.5, 23.5]]).expand(cb.grid.size, 4).contiguous()
-    cb = Codebook(cb.codes, cb.grid, cb.view, "test", {}, boxes)
+    cb = Codebook(cb.codes, cb.grid, cb.view, "test", cb.meta, boxes)
     frames = _frames(2)
     z = torch.linspace(0.36, 0.56, 8)
     centre = torch.tensor([80.0, 60.0])  # BOX's centre
@@ -293,7 +294,7 @@ def _rgbd_filter(boxes=False, **overrides):
         pytest.skip(f"no offscreen OpenGL here: {exc}")
     ae, cb = _parts()
     if boxes:
-        cb = Codebook(cb.codes, cb.grid, cb.view, "test", {},
+        cb = Codebook(cb.codes, cb.grid, cb.view, "test", cb.meta,
                       torch.tensor([[7.5, 9.5, 23.5, 21.5]]).expand(cb.grid.size, 4).contiguous())
     cfg = FilterConfig(variant="rgbd", num_particles=6, init_hypotheses=6, depth_size=16, lost_threshold=-1.0,
                        **overrides)

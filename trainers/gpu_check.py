@@ -90,7 +90,7 @@ def check_filter(device: str, particles: list[int], frames: int, network: dict) 
     encoder, view = _encoder(network)
     grid = EulerGrid(5.0)
     codebook = Codebook(torch.nn.functional.normalize(torch.randn(grid.size, int(network["code_dim"])), dim=1),
-                        grid, view, "random-gpu-check")
+                        grid, view, "random-gpu-check", {"diameter": default_object().diameter})
     rows = []
     with Renderer(64, 64) as renderer:
         for variant in ("rgb", "rgbd"):

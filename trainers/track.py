@@ -41,6 +41,7 @@ from datamodules.synthetic import SequenceConfig, synthetic_scene
 from rbpf import viz
 from rbpf.api import build_tracker as _build_tracker
 from rbpf.api import load_models as _load_models
+from rbpf.api import tracker_box_fill
 from rbpf.evaluation import CoverageSpec, evaluate_sequence, vsd_errors
 from rbpf.filter import FilterConfig, NoisyGroundTruthSource, SingleFrameSource
 from rbpf.io import atomic_path, json_safe, write_json, write_text
@@ -344,8 +345,8 @@ def build_tracker(cfg: DictConfig, encoder, codebook, obj, obj_id: int, renderer
             pose_source = NoisyGroundTruthSource(obj_id, source["rotation_noise_deg"], source["translation_noise"],
                                                  source["dropout"], source["seed"])
         else:  # cfg.filter holds every FilterConfig field (its schema); build_tracker checks them below
-            pose_source = SingleFrameSource(encoder, codebook, values["box_fill"], values["bf16_encoder"],
-                                            values["device"])
+            fill = tracker_box_fill(values["box_fill"], codebook, obj)
+            pose_source = SingleFrameSource(encoder, codebook, fill, values["bf16_encoder"], values["device"])
     return _build_tracker(values, encoder, codebook, obj, renderer_fn, pose_source)
 
 

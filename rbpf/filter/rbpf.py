@@ -36,7 +36,7 @@ from rbpf.filter.motion import constant_velocity_prior, rotation_blur_operators,
 from rbpf.filter.observation import (FusedEncoder, box_likelihood, crop_rois, gaussian_likelihood_, image_tensor,
                                      rotation_likelihood, rotation_posterior, translation_likelihood)
 from rbpf.filter.resample import effective_sample_size, stratified_resample, systematic_resample
-from rbpf.filter.sources import box_depth_range, matched_box_translation
+from rbpf.filter.sources import box_depth_range, matched_box_translation, resolve_box_fill
 from rbpf.filter.state import ParticleState
 from rbpf.filter.variants import observation_models
 from rbpf.precision import compute_dtype, usable_device
@@ -88,7 +88,8 @@ class FilterConfig:
     box every frame);
     RGB-D (``depth_size`` px, ``depth_margin`` m, ``depth_tau`` m, ``depth_sigma``); PoseRBPF++ (``plusplus_fraction``,
     ``plusplus_translation_sigma`` m); boxes (``box_fill``: share of the codebook RoI side covered by the
-    object's diameter, for ``gt_box`` translations); ``sync_timings`` (synchronise CUDA per stage).
+    object's diameter, None → the codebook's, ``view.fill`` at training: :func:`rbpf.filter.sources.resolve_box_fill`);
+    ``sync_timings`` (synchronise CUDA per stage).
     """
 
     variant: str = "rgb"
@@ -127,7 +128,7 @@ class FilterConfig:
     depth_sigma: float = 0.1
     plusplus_fraction: float = 0.5
     plusplus_translation_sigma: tuple = (0.005, 0.005, 0.01)
-    box_fill: float = 0.8
+    box_fill: float | None = None
     sync_timings: bool = True
 
     def __post_init__(self) -> None:
@@ -169,7 +170,8 @@ class FilterConfig:
             (0.0 <= self.ess_threshold <= 1.0, "ess_threshold must be in [0, 1]"),
             (self.init_hypotheses >= 1 and self.depth_size >= 1, "init_hypotheses and depth_size must be >= 1"),
             (self.encoder_batch >= 1, "encoder_batch must be >= 1 (RoIs encoded at once)"),
-            (0.0 < self.box_fill <= 1.0, "box_fill must be in (0, 1]"),
+            (self.box_fill is None or 0.0 < self.box_fill <= 1.0,
+             "box_fill must be null (the codebook's view fill) or in (0, 1]"),
             (self.neighbourhood_deg > 0, "neighbourhood_deg must be > 0"),
         ]
         for ok, message in checks:
@@ -273,6 +275,7 @@ class PoseRBPF:
                                 and not self._box_every_frame)
         self._update_gets_box = any(m.wants_box for m in self.models) or self._box_likelihood
         self.lost_threshold = resolve_lost_threshold(config.lost_threshold, codebook)
+        self.box_fill = resolve_box_fill(config.box_fill, codebook)
         unused = [k for k in ("box_check_iou", "init_box_sigma", "box_sigma") if getattr(config, k) is not None]
         if unused and self._box_table is None:
             import warnings
@@ -369,7 +372,7 @@ class PoseRBPF:
         if cfg.init_depth == "range":
             ranges = [(cfg.init_z_range, h)]
         else:
-            z_min, z_max = box_depth_range(box, K, self.codebook, cfg.box_fill, cfg.init_depth_margin)
+            z_min, z_max = box_depth_range(box, K, self.codebook, self.box_fill, cfg.init_depth_margin)
             ranges = [((max(z_min, 1e-3), max(z_max, z_min + 1e-6)), h)]
             measured = next((d for d in (m.depth_prior(self, frame, box) for m in self.models) if d is not None),
                              None)
@@ -387,7 +390,7 @@ class PoseRBPF:
 
     def _diameter(self) -> float:
         """The object's diameter in metres, from the canonical view (``z0 = focal · d / (fill · size)``)."""
-        return self.view.z0 * self.config.box_fill * self.view.size / self.view.focal
+        return self.view.diameter(self.box_fill)
 
     @torch.no_grad()
     def initialize(self, frame: Frame, box) -> Estimate:
@@ -453,7 +456,7 @@ class PoseRBPF:
             self._tick("likelihood", t0)
             return self._started(top, z_min, z_max)
         # the best hypothesis re-placed with the box of its best view (that view's scale and centre offset)
-        refined = matched_box_translation(box, K, self.codebook, best_bins[best], cfg.box_fill)
+        refined = matched_box_translation(box, K, self.codebook, best_bins[best], self.box_fill)
         codes_r, boxes_r, t0 = self._codes(image, refined[None], K, t0)
         both = torch.cat((sims[best:best + 1], self.codebook.similarity(codes_r)))
         lik2, _, bins2, top2 = rotation_likelihood(both, cfg.similarity_sigma)  # one φ centre for the pair

@@ -35,19 +35,20 @@ class SingleFrameEstimator:
         similarity_sigma: std of the rotation likelihood (only shapes the returned distribution).
         lost_threshold: a frame whose best similarity is below this is flagged lost (None → the codebook's
             calibrated threshold, see :func:`rbpf.filter.rbpf.resolve_lost_threshold`).
-        box_fill: share of the codebook RoI side covered by the object's diameter (see :func:`box_roi`).
+        box_fill: share of the codebook RoI side covered by the object's diameter (see :func:`box_roi`; None →
+            the codebook's, :func:`rbpf.filter.sources.resolve_box_fill`).
         bf16: bf16 autocast for the encoder.
         device: where to compute.
     """
 
     def __init__(self, encoder, codebook, similarity_sigma: float = 0.05, lost_threshold: float | None = None,
-                 box_fill: float = 0.8, bf16: bool = True, device="cpu") -> None:
+                 box_fill: float | None = None, bf16: bool = True, device="cpu") -> None:
         self.device = torch.device(device)
         self.encoder = encoder.to(self.device).eval()
         self.lookup = BoxLookup(self.encoder, codebook, box_fill, bf16, self.device)
         self.codebook, self.grid = codebook, codebook.grid
         self.sigma, self.lost_threshold = float(similarity_sigma), resolve_lost_threshold(lost_threshold, codebook)
-        self.fill, self.bf16 = float(box_fill), bool(bf16)
+        self.fill, self.bf16 = self.lookup.fill, bool(bf16)
         self.rotations = self.grid.matrices(torch.float32, self.device)
         self.distribution: Tensor | None = None
         self.lost = False

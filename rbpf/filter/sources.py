@@ -72,6 +72,23 @@ class NoisyGroundTruthSource:
         return (_axis_angle(noise_r) @ pose[:3, :3]).float(), (pose[:3, 3] + noise_t).float()
 
 
+def resolve_box_fill(value: float | None, codebook) -> float:
+    """``value`` when set, else the share of their side the codebook's views fill with the object's diameter
+    (:attr:`rbpf.codebook.Codebook.view_fill`: ``view.fill`` at training).
+
+    Raises:
+        ValueError: in one line, for ``value=None`` and a codebook built before it stored the object's diameter.
+    """
+    if value is not None:
+        return float(value)
+    fill = codebook.view_fill
+    if fill is None:
+        raise ValueError(f"the codebook of {codebook.meta.get('object', '?')} predates its stored object diameter, "
+                         f"so its views' fill is unknown: set filter.box_fill to the view.fill it was trained with "
+                         f"(0.8 by default) or rebuild it (trainers.codebook)")
+    return fill
+
+
 def box_roi(box: Tensor, fill: float) -> Tensor:
     """Square RoI around a 2D object box: same centre, side ``max(w, h) / fill`` (the codebook views fill
     ``fill`` of their side with the object's diameter).
@@ -98,22 +115,24 @@ def box_translation(box: Tensor, K: Tensor, view, fill: float) -> Tensor:
     return backproject(centre, z, K)
 
 
-def matched_box_translation(box: Tensor, K: Tensor, codebook, bins: Tensor, fill: float = 0.8) -> Tensor:
+def matched_box_translation(box: Tensor, K: Tensor, codebook, bins: Tensor, fill: float | None = None) -> Tensor:
     """Translation from a tight 2D box and the codebook bin(s) matched to it: the box of the matched view
     (stored with the codebook) sets the scale and the centre offset (:func:`rbpf.camera.translation_from_box`).
-    Falls back to :func:`box_translation` for a codebook without view boxes.
+    Falls back to :func:`box_translation` (at ``fill``, None → :func:`resolve_box_fill`'s) for a codebook without
+    view boxes.
 
     Shape: box (4,), K (3, 3), bins () or (N,) → (3,) or (N, 3)
     """
     view = codebook.view
     if codebook.boxes is None:
-        t = box_translation(box, K, view, fill)
+        t = box_translation(box, K, view, resolve_box_fill(fill, codebook))
         return t if bins.ndim == 0 else t.expand(len(bins), 3)
     ref = codebook.boxes.to(box.device)[bins]
     return translation_from_box(box.expand(ref.shape), K, ref, view.z0, view.focal, (view.size - 1) / 2)
 
 
-def box_depth_range(box: Tensor, K: Tensor, codebook, fill: float = 0.8, margin: float = 0.05) -> tuple[float, float]:
+def box_depth_range(box: Tensor, K: Tensor, codebook, fill: float | None = None,
+                    margin: float = 0.05) -> tuple[float, float]:
     """The depths the object can have given its tight 2D box, over all rotations of the codebook (from the
     smallest and largest view-box diagonals), widened by ``margin``. Without view boxes: the diameter rule's
     depth is an upper bound, and the range reaches down to a third of it.
@@ -124,7 +143,7 @@ def box_depth_range(box: Tensor, K: Tensor, codebook, fill: float = 0.8, margin:
 
     view = codebook.view
     if codebook.boxes is None:
-        z = float(box_translation(box, K, view, fill)[2])
+        z = float(box_translation(box, K, view, resolve_box_fill(fill, codebook))[2])
         return z / 3.0, z * (1.0 + margin)
     return depth_range_from_box(box, K, codebook.diagonal_range, view.z0, view.focal, margin)
 
@@ -139,7 +158,8 @@ class BoxLookup:
     Args:
         encoder: object with ``.encode(x)``.
         codebook: :class:`rbpf.codebook.Codebook`.
-        fill: share of the RoI side covered by the object's diameter in the codebook views.
+        fill: share of the RoI side covered by the object's diameter in the codebook views (None → the
+            codebook's, :func:`resolve_box_fill`).
         bf16: bf16 autocast for the encoder.
         device: where to compute.
         refine: re-crop passes at the estimated translation.
@@ -147,7 +167,9 @@ class BoxLookup:
     Returns (call): similarities (M,), best bin (), translation (3,) of the last pass.
     """
 
-    def __init__(self, encoder, codebook, fill: float = 0.8, bf16: bool = True, device="cpu", refine: int = 1) -> None:
+    def __init__(self, encoder, codebook, fill: float | None = None, bf16: bool = True, device="cpu",
+                 refine: int = 1) -> None:
+        fill = resolve_box_fill(fill, codebook)
         if not 0.0 < fill <= 1.0:
             raise ValueError(f"box_fill must be in (0, 1], got {fill}")
         if refine < 0:
@@ -176,7 +198,7 @@ class SingleFrameSource:
     """The auto-encoder's single-frame estimate at the box (:class:`BoxLookup`, same arguments), converted to
     egocentric."""
 
-    def __init__(self, encoder, codebook, fill: float = 0.8, bf16: bool = True, device="cpu") -> None:
+    def __init__(self, encoder, codebook, fill: float | None = None, bf16: bool = True, device="cpu") -> None:
         self.lookup = BoxLookup(encoder, codebook, fill, bf16, device)
         self.device = self.lookup.device
         self._rotations = codebook.grid.matrices(torch.float32, self.device)

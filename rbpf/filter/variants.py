@@ -163,7 +163,7 @@ class BoxTranslation(ObservationModel):
         if box is None:
             raise ValueError("filter variant 'gt_box' needs the 2D box of every frame")
         filt.state.translations[:] = matched_box_translation(filt._box(box, frame), K, filt.codebook,
-                                                             self._estimate_bin(filt), filt.config.box_fill)
+                                                             self._estimate_bin(filt), filt.box_fill)
 
     @staticmethod
     def _estimate_bin(filt) -> Tensor:
