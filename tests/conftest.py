@@ -1,5 +1,5 @@
 """Shared fixtures: a small auto-encoder of the default object trained from scratch (the ``cpu`` recipe for
-600 steps), its codebook, and a short synthetic sequence with one full-occlusion span — all in a session tmp dir,
+400 steps), its codebook, and a short synthetic sequence with one full-occlusion span — all in a session tmp dir,
 so the tracking tests are reproducible on a fresh clone (they never read outputs/). The encoder trains in a
 subprocess from the end of collection on, while the tests that do not need it run; those that do run last."""
 
@@ -17,24 +17,21 @@ import trainers  # noqa: F401  (registers the structured-config schemas conf/ bu
 CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 #: The test encoder: the `cpu` preset's recipe (pooled renders, procedural backgrounds, BatchNorm, the
-#: code-consistency loss, cosine schedule) for 600 of its 2,400 steps and on the 15° grid, evaluated on 100
-#: held-out views (which also calibrates its failure threshold). On the 2-core AVX-512 machine without AMX (bf16),
-#: 2026-12-21: 395 s of fitting (1.52 steps/s) and 487 s in all on idle cores. Trained beside the other tests
-#: (:class:`_FixtureTraining`), it is the suite's longest path: at 900 steps (until 2026-12-21) it ran 12 of a
-#: clean clone's 13-minute test run, with every other test done 2.75 minutes before it (lookup clean / held-out
-#: 99 / 42 %, RGB ADD AUC 73.3); at 600 steps 99 / 44 % and 70.5 (test_tracking_accuracy.py has the rest); with the
-#: preset's ``code_hard_share: 0.5`` (2026-12-21, clean clone) lookup clean / augmented / held-out 98 / 62 / 39 %,
-#: 439 s of fitting beside the other tests.
-#: ``threads=1``: it trains beside the other tests, so it takes one core, as the preset's ``threads: auto`` already
-#: does in bf16. In fp32 (an AVX2-only CPU) ``auto`` takes both cores, and two spinning OpenMP threads, the render
-#: worker and the tests then share two cores: measured 2026-12-24 with this machine's AVX2 kernels
-#: (``ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2``), the suite took 10 min 50 s (user CPU 20.0 min, the fit
-#: 10.0 min) with both threads and 7 min 6 s (user CPU 11.3 min, the fit 6.1 min) with one; lookup 98 / 62 / 39 %
-#: and 99 / 63 / 44 %. On a real AVX2-only host (2026-12-24) the one-thread fit took 11.2 min (0.90 steps/s), the
-#: suite's critical path there: the clean-clone suite 15 min 25 s with its setup, against 16 min 47 s before.
+#: code-consistency loss, cosine schedule) for 400 of its 2,400 steps and on the 15° grid, evaluated on 100
+#: held-out views (which also calibrates its failure threshold). It trains beside the other tests
+#: (:class:`_FixtureTraining`) and is the suite's critical path on 2-core hosts: the tests that need it wait for
+#: it. ``threads=1``: beside the tests it takes one core (the preset's ``threads: auto`` takes both in fp32, and
+#: two spinning OpenMP threads, the render worker and the tests then share two cores: 2026-12-24, the suite
+#: 10 min 50 s → 7 min 6 s). By steps: lookup clean / augmented / held-out and ADD AUC RGB / RGB-D / single frame
+#: (2-core AVX2-only hosts in fp32, 2026-12-25; the 600-step tracking figures from 12-21's bf16 host)
+#:     300 steps   98 / 55 / 36 %   67.3 / 82.1 / 72.2   (RGB's median rotation error 7.0°, the single frame's 7.6°)
+#:     400 steps   97 / 63 / 38 %   76.5 / 85.4 / 70.6   (5.9° and 8.5°)
+#:     600 steps   99 / 63 / 44 %   70.5 / 80.0 / 68.0   (5.0° and 10.3°)
+#: 400 keeps every floor of test_tracking_accuracy.py with a margin (300 leaves RGB's rotation lead at 0.6°) for
+#: two thirds of the fit that is the suite's critical path (600 steps: 1,350 s at 0.44 steps/s on 12-25's host).
 #: ``RBPF_TEST_MODELS=<folder>`` keeps it between sessions (a developer's shortcut: the folder is reused while
 #: its train key matches; CI trains it afresh).
-TRAIN_OVERRIDES = ["object=default", "preset=cpu", "trainer.max_steps=600", "trainer.val_check_interval=600",
+TRAIN_OVERRIDES = ["object=default", "preset=cpu", "trainer.max_steps=400", "trainer.val_check_interval=400",
                    "trainer.enable_progress_bar=false", "codebook.grid_step_deg=15", "codebook.eval_n=100",
                    "resume=false", "reuse=false", "threads=1"]
 

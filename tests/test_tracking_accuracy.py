@@ -16,8 +16,11 @@ from datamodules.bop import read_estimates
 from trainers.track import track
 
 PARTICLES = "filter.num_particles=100"
-# Floors: the values measured on this machine with the fixture encoder (cpu-recipe steps: 900 until 2026-12-21,
-# 600 since), with margin. The 600-step fixture (AVX-512 bf16, 2026-12-21, the box likelihood on): RGB ADD AUC
+# Floors: the values measured with the fixture encoder (cpu-recipe steps: 900 until 2026-12-21, 600 until
+# 2026-12-25, 400 since), with margin. The 400-step fixture (AVX2 fp32, 2026-12-25): RGB ADD AUC 76.5 (77 % of
+# the visible frames within a tenth of the diameter), rotation 5.9° against the single frame's 8.5°, translation
+# 0.82 vs 1.52 cm, RGB-D 85.4, single frame 70.6; lost at frames 18 and 24, median ADD 0.6 cm before the
+# occlusion, 1.0–1.8 cm after it. The 600-step fixture (AVX-512 bf16, 2026-12-21, the box likelihood on): RGB ADD AUC
 # 70.5 (63 % of the visible frames within a tenth of the diameter), rotation 5.0° against the single frame's
 # 10.3°, translation 0.88 vs 1.60 cm, RGB-D 80.0, single frame 68.0. The 900-step one, measured (seed 0): RGB
 # ADD < 10 % of the diameter on 30 % of the visible frames, ADD AUC 64.1, median rotation error 6.6°, translation
@@ -28,7 +31,9 @@ PARTICLES = "filter.num_particles=100"
 # recovery is "within 2.5× the level before, or within 0.3 d" (a very accurate start must not fail it).
 # Trained in bf16 on AVX-512 without AMX (2026-12-20): RGB ADD AUC 72.1 (43 % of the visible frames within a
 # tenth of the diameter), rotation 4.8° against the single frame's 8.4°, RGB-D 82.9, single frame 69.8.
-RGB_ACC_FLOOR = 0.15
+# RGB_ACC_FLOOR: 13 points below the lowest share of the current recipe (43 %, bf16 2026-12-20); the AUC floors are
+# the issue's targets (RGB 50, RGB-D 70).
+RGB_ACC_FLOOR = 0.30
 RGB_AUC_FLOOR = 50.0
 RGBD_AUC_FLOOR = 70.0
 RECOVERY_RATIO = 2.5
@@ -36,10 +41,13 @@ RECOVERY_DIAMETERS = 0.3
 RECOVERY_FRAMES = 10
 # The fixture encoder on 100 held-out views, clean / held-out backgrounds: 98 / 52 % (AMX bf16, threshold 0.65,
 # balanced error 0.135), 99 / 42 % (AVX2 fp32, 2026-12-18), 99 / 42 % (AVX-512 bf16, threshold 0.58, balanced
-# error 0.125, 2026-12-20); at 600 steps 99 / 44 % (threshold 0.52, balanced error 0.135, 2026-12-21). Floors
-# below the lowest: clean by 8 points, held-out by 10 (~2 binomial std at n = 100, p = 0.42).
+# error 0.125, 2026-12-20); at 600 steps 99 / 44 % (threshold 0.52, balanced error 0.135, 2026-12-21); at 400
+# steps 97 / 38 % (AVX2 fp32, threshold 0.60, balanced error 0.140, 2026-12-25). Floors below the lowest: clean by
+# 7 points, held-out by 10 (~2 binomial std at n = 100, p = 0.38). Random lights alone (lookup_factors, 60 views):
+# 93.3 % at 400 steps, 95.0 % at 300; floor 5 views below.
 CLEAN_LOOKUP_FLOOR = 0.90
-HELDOUT_LOOKUP_FLOOR = 0.32
+HELDOUT_LOOKUP_FLOOR = 0.28
+LIGHTS_LOOKUP_FLOOR = 0.85
 LOST_CALIBRATION_ERROR = 0.25
 
 def _run(track_overrides, root: Path, name: str, extra: list[str]) -> dict:
@@ -89,7 +97,8 @@ def test_fixture_encoder_puts_the_object_at_its_true_depth(trained_models, seque
     """trainers.generalisation.sequence_depth_profile on the test sequence: the RoI of the true translation scores
     best at the true depth (the banana's 600-step encoder peaked at 0.65–0.85 of it, and its RGB filter settled
     there). Measured with three 900-step fixture encoders: median peak 1.0 in each, the mean best similarity at the
-    true depth above that at 0.75× and 1.3× by 0.30 / 0.34 / 0.24; the 600-step one 1.0 and 0.30; floor 0.12."""
+    true depth above that at 0.75× and 1.3× by 0.30 / 0.34 / 0.24; the 600-step one 1.0 and 0.30; the 400-step one
+    1.0 and 0.22 (300 steps: 0.21); floor 0.12."""
     from omegaconf import OmegaConf
 
     from datamodules.synthetic import synthetic_scene
@@ -111,7 +120,7 @@ def test_fixture_encoder_puts_the_object_at_its_true_depth(trained_models, seque
 
 def test_lookup_factors_take_one_augmentation_at_a_time(trained_models):
     """trainers.generalisation.lookup_factors on the fixture encoder: one share per factor, the same rotations for
-    every factor, and lookup with random lights alone as good as on clean views (floor as for clean)."""
+    every factor, and lookup with random lights alone nearly as good as on clean views."""
     from rbpf.api import load_models
     from trainers.generalisation import lookup_factors
     from trainers.jobs import build_object
@@ -126,7 +135,7 @@ def test_lookup_factors_take_one_augmentation_at_a_time(trained_models):
     assert list(shares) == ["lights only", "shift (training)", "shift (held-out)", "zoom (held-out)", "occluders",
                             "colour, blur, noise", "training backgrounds", "held-out backgrounds", "held-out, all"]
     assert all(0.0 <= v <= 1.0 for v in shares.values())
-    assert shares["lights only"] >= CLEAN_LOOKUP_FLOOR
+    assert shares["lights only"] >= LIGHTS_LOOKUP_FLOOR
 
 
 def test_rgb_tracking_beats_the_single_frame_baseline_in_rotation(runs):
