@@ -42,7 +42,8 @@ log = logging.getLogger(__name__)
 def load_models(models_dir: str | Path, obj: ObjectModel, device="cpu") -> tuple[AutoEncoder, Codebook]:
     """The encoder and codebook of ``models_dir`` (``encoder.pt``, ``codebook.pt``), checked against each other
     and ``obj``: the codebook must have been built with this encoder for this mesh (its provenance key). Warns
-    when the codebook is collapsed.
+    when the codebook is collapsed. A codebook built before it kept the object's diameter (its views' fill,
+    :attr:`rbpf.codebook.Codebook.view_fill`) gets ``obj``'s.
 
     Raises:
         FileNotFoundError: a file is missing. CodebookMismatchError / ValueError: they do not belong together.
@@ -67,6 +68,7 @@ def load_models(models_dir: str | Path, obj: ObjectModel, device="cpu") -> tuple
                                     "the object settings the models were trained with, or rebuild the codebook "
                                     "with python -m trainers.codebook object=<its object> preset=<its preset> "
                                     "rebuild=true")
+    book.meta.setdefault("diameter", float(obj.diameter))  # a codebook built before it kept it (the key: this mesh)
     warning = collapse_warning(book.meta.get("spread") or codebook_spread(book.codes), f"{obj.name} ({book_path})")
     if warning:
         log.warning(warning)

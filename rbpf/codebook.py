@@ -160,7 +160,8 @@ class Codebook:
         grid: the rotation grid (row ``m`` ↔ bin ``m``).
         view: canonical view the codes were rendered in.
         key: provenance key (see :func:`provenance_key`).
-        meta: free-form information (object name, build time, ...).
+        meta: information about the build (object name, timings, ...); ``diameter`` (metres, the object's) gives
+            the views' fill (:attr:`view_fill`), and ``lost_threshold`` the calibrated failure threshold.
         boxes: the tight 2D box of every view in the canonical image (continuous pixels, edge to edge), for
             translations from a 2D box (:func:`rbpf.camera.translation_from_box`); None in codebooks built
             before they were stored.

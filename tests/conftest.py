@@ -23,7 +23,8 @@ CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 #: it. ``threads=1``: beside the tests it takes one core (the preset's ``threads: auto`` takes both in fp32, and
 #: two spinning OpenMP threads, the render worker and the tests then share two cores: 2026-12-24, the suite
 #: 10 min 50 s → 7 min 6 s). By steps: lookup clean / augmented / held-out and ADD AUC RGB / RGB-D / single frame
-#: (2-core AVX2-only hosts in fp32, 2026-12-25; the 600-step tracking figures from 12-21's bf16 host)
+#: (2-core AVX2-only hosts in fp32, 2026-12-24/25; the 600-step tracking figures from 12-21's bf16 host, so 76.5
+#: against 70.5 is not a step effect)
 #:     300 steps   98 / 55 / 36 %   67.3 / 82.1 / 72.2   (RGB's median rotation error 7.0°, the single frame's 7.6°)
 #:     400 steps   97 / 63 / 38 %   76.5 / 85.4 / 70.6   (5.9° and 8.5°)
 #:     600 steps   99 / 63 / 44 %   70.5 / 80.0 / 68.0   (5.0° and 10.3°)

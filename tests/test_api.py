@@ -72,3 +72,23 @@ def test_result_and_bad_inputs(trained_models):
     assert tracker.step(image, K, box=(40, 30, 100, 90)).R is not None
     tracker.reset()
     assert tracker.step(image, K).R is None
+
+
+def test_load_models_gives_an_older_codebook_its_object_s_diameter(trained_models, tmp_path):
+    """A codebook saved before it kept the object's diameter: rbpf.api.load_models, which checked its key against
+    the object, fills it in, so a PoseRBPF built on it directly reads the views' fill (0.8, the cpu preset's)."""
+    import shutil
+
+    from rbpf.api import load_models
+    from rbpf.codebook import Codebook
+    from rbpf.filter import FilterConfig, PoseRBPF
+    from rbpf.objects import default_object
+
+    book = Codebook.load(trained_models / "codebook.pt")
+    book.meta.pop("diameter", None)
+    book.save(tmp_path / "codebook.pt")
+    shutil.copy(trained_models / "encoder.pt", tmp_path / "encoder.pt")
+    assert Codebook.load(tmp_path / "codebook.pt").view_fill is None
+    encoder, loaded = load_models(tmp_path, default_object())
+    assert loaded.meta["diameter"] == default_object().diameter and loaded.view_fill == pytest.approx(0.8)
+    assert PoseRBPF(FilterConfig(num_particles=4), encoder, loaded).box_fill == pytest.approx(0.8)

@@ -244,27 +244,29 @@ def test_box_fill_defaults_to_the_codebook_views_and_another_is_refused():
     from types import SimpleNamespace
 
     from rbpf.api import build_tracker
-    from rbpf.filter.sources import resolve_box_fill
 
     ae, book = _parts()  # CanonicalView(32, 72.0, 0.4): fill = 72 d / (0.4 · 32); meta diameter at fill 0.8
     assert PoseRBPF(FilterConfig(num_particles=4), ae, book).box_fill == pytest.approx(0.8)  # from the codebook
+    with pytest.raises(ValueError, match=r"box_fill=0.7 but the codebook's views fill 0.8 of their side .*unset "
+                                         r"\(null\) or set it to 0.8") as e:
+        PoseRBPF(FilterConfig(num_particles=4, box_fill=0.7), ae, book)
+    _one_line(e)
+    # a codebook built before it kept the diameter: the library alone cannot tell its fill, and says what to do
+    old = replace(book, meta={})
+    with pytest.raises(ValueError, match=r"predates its stored object diameter.*rbpf.api.load_models") as e:
+        PoseRBPF(FilterConfig(num_particles=4), ae, old)
+    _one_line(e)
+    # the API knows the object: unset, the share its diameter fills in the codebook's views
     other = SimpleNamespace(name="obj", diameter=0.7 * 0.4 * 32 / 72.0)  # trained at view.fill 0.7
-    # unset: the share the object's diameter fills in the codebook's views (read from the object)
-    assert build_tracker({"variant": "rgb", "num_particles": 4}, ae, book, other).box_fill == pytest.approx(0.7)
-    assert build_tracker({"variant": "single_frame", "box_fill": None}, ae, book, other).fill == pytest.approx(0.7)
+    assert build_tracker({"variant": "rgb", "num_particles": 4}, ae, old, other).box_fill == pytest.approx(0.7)
+    assert build_tracker({"variant": "single_frame", "box_fill": None}, ae, old, other).fill == pytest.approx(0.7)
     for variant in ("rgb", "single_frame"):
         with pytest.raises(ValueError, match=r"filter.box_fill=0.8 but the codebook's views fill 0.7 of their side "
                                              r"with obj's diameter .*unset \(null\) or set it to 0.7") as e:
-            build_tracker({"variant": variant, "box_fill": 0.8}, ae, book, other)
+            build_tracker({"variant": variant, "box_fill": 0.8}, ae, old, other)
         _one_line(e)
-    assert isinstance(build_tracker({"variant": "single_frame", "box_fill": 0.7}, ae, book, other),
+    assert isinstance(build_tracker({"variant": "single_frame", "box_fill": 0.7}, ae, old, other),
                       SingleFrameEstimator)
-    # a codebook built before it kept the diameter: the library cannot tell its fill, and says what to set
-    old = replace(book, meta={})
-    with pytest.raises(ValueError, match=r"predates its stored object diameter.*set filter.box_fill") as e:
-        PoseRBPF(FilterConfig(num_particles=4), ae, old)
-    _one_line(e)
-    assert resolve_box_fill(0.75, old) == 0.75
 
 
 # -- tracking and evaluation settings (before any model is loaded) ---------------------------------------

@@ -19,8 +19,9 @@ PARTICLES = "filter.num_particles=100"
 # Floors: the values measured with the fixture encoder (cpu-recipe steps: 900 until 2026-12-21, 600 until
 # 2026-12-25, 400 since), with margin. The 400-step fixture (AVX2 fp32, 2026-12-25): RGB ADD AUC 76.5 (77 % of
 # the visible frames within a tenth of the diameter), rotation 5.9° against the single frame's 8.5°, translation
-# 0.82 vs 1.52 cm, RGB-D 85.4, single frame 70.6; lost at frames 18 and 24, median ADD 0.6 cm before the
-# occlusion, 1.0–1.8 cm after it. The 600-step fixture (AVX-512 bf16, 2026-12-21, the box likelihood on): RGB ADD AUC
+# 0.82 vs 1.52 cm, RGB-D 85.4, single frame 70.6; lost at frames 18 and 24, and after the occlusion back to
+# about 3× its level before (0.3–1.4 cm before, 0.7–1.8 cm after): the recovery test passes by its 0.3 d clause.
+# The 600-step fixture (AVX-512 bf16, 2026-12-21, the box likelihood on): RGB ADD AUC
 # 70.5 (63 % of the visible frames within a tenth of the diameter), rotation 5.0° against the single frame's
 # 10.3°, translation 0.88 vs 1.60 cm, RGB-D 80.0, single frame 68.0. The 900-step one, measured (seed 0): RGB
 # ADD < 10 % of the diameter on 30 % of the visible frames, ADD AUC 64.1, median rotation error 6.6°, translation
@@ -31,8 +32,9 @@ PARTICLES = "filter.num_particles=100"
 # recovery is "within 2.5× the level before, or within 0.3 d" (a very accurate start must not fail it).
 # Trained in bf16 on AVX-512 without AMX (2026-12-20): RGB ADD AUC 72.1 (43 % of the visible frames within a
 # tenth of the diameter), rotation 4.8° against the single frame's 8.4°, RGB-D 82.9, single frame 69.8.
-# RGB_ACC_FLOOR: 13 points below the lowest share of the current recipe (43 %, bf16 2026-12-20); the AUC floors are
-# the targets (RGB 50, RGB-D 70).
+# RGB_ACC_FLOOR: far below the 400-step fixture's 77 % (AVX2 fp32) and the 600-step one's 63 % (bf16), 13 points
+# below the lowest bf16 share measured (43 %, 900 steps, 2026-12-20); the 900-step seed-0 run's 30 % (before
+# 2026-12-21) sits on it. The AUC floors are the targets (RGB 50, RGB-D 70).
 RGB_ACC_FLOOR = 0.30
 RGB_AUC_FLOOR = 50.0
 RGBD_AUC_FLOOR = 70.0

@@ -144,7 +144,8 @@ def evaluate_and_save(cfg: DictConfig, obj, view: CanonicalView, encoder: AutoEn
     path.parent.mkdir(parents=True, exist_ok=True)
     write_text(path, json.dumps({"object": obj.name, "preset": cfg.preset_name, "grid_step_deg": book.grid.step_deg,
                                 "codebook_key": book.key, **result}, indent=2))
-    book.meta.update(lookup={k: result[k] for k in ("clean", "augmented", "heldout")}, spread=result["spread"],
+    book.meta.update(diameter=float(obj.diameter),  # what an older codebook lacks for its views' fill
+                     lookup={k: result[k] for k in ("clean", "augmented", "heldout")}, spread=result["spread"],
                      lost_threshold=result["lost_threshold"]["lost_threshold"],
                      lost_calibration=result["lost_threshold"], collapsed=result["collapsed"],
                      lookup_symmetry=symmetry_tag(obj.symmetry))

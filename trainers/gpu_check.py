@@ -76,9 +76,10 @@ def _encoder(network: dict, device: str = "cpu"):
     return encoder, CanonicalView.for_object(default_object(), encoder.input_size)
 
 
-def check_filter(device: str, particles: list[int], frames: int, network: dict) -> list[dict]:
+def check_filter(device: str, particles: list[int], frames: int, network: dict, paper_network: bool) -> list[dict]:
     """:func:`rbpf.benchmark.run_one` on the 5° grid (191,808 bins) on ``device``, RGB and RGB-D, with a
-    randomly initialised encoder of ``network`` (:func:`preset_network`)."""
+    randomly initialised encoder of ``network`` (:func:`preset_network`); ``× paper`` only for the paper's
+    network (``paper_network``)."""
     from rbpf.benchmark import _frames, run_one
     from rbpf.codebook import Codebook
     from rbpf.filter import MeshDepthRenderer
@@ -99,7 +100,7 @@ def check_filter(device: str, particles: list[int], frames: int, network: dict) 
             for n in particles:
                 r = run_one(encoder, codebook, n, variant, True, clip, device, depth)
                 r["paper_fps"] = PAPER_FPS[variant].get(n)
-                r["vs_paper"] = round(r["fps"] / r["paper_fps"], 2) if r["paper_fps"] else None
+                r["vs_paper"] = round(r["fps"] / r["paper_fps"], 2) if r["paper_fps"] and paper_network else None
                 rows.append(r)
                 print(f"filter {variant} N={n}: {r['fps']} fps (paper {r['paper_fps']})", flush=True)
     return rows
@@ -151,16 +152,16 @@ def run_checks(out: Path, reduced: bool) -> dict:
     from trainers.jobs import one_line
 
     device = "cuda" if torch.cuda.is_available() and not reduced else "cpu"
-    preset = "smoke" if reduced else "paper"
-    network = preset_network(preset)
+    preset = "smoke" if reduced else "paper"  # whose network the filter and codebook checks run
     plan = {
         "renderer": check_renderer,
-        "filter": lambda: check_filter(device, [50] if reduced else [50, 100, 200, 400], 2 if reduced else 8, network),
-        "codebook": lambda: check_codebook(device, 45.0 if reduced else 5.0, network),
+        "filter": lambda: check_filter(device, [50] if reduced else [50, 100, 200, 400], 2 if reduced else 8,
+                                       preset_network(preset), not reduced),
+        "codebook": lambda: check_codebook(device, 45.0 if reduced else 5.0, preset_network(preset)),
         "training": lambda: [check_training(out, preset, t, 4 if reduced else 30)
                              for t in (("cpu",) if reduced else ("gpu", "ddp"))],
     }
-    report = {"mode": "reduced (CPU)" if reduced else "full (CUDA)", "device": device, "network": network,
+    report = {"mode": "reduced (CPU)" if reduced else "full (CUDA)", "device": device, "network": preset,
               "gpu": torch.cuda.get_device_name() if torch.cuda.is_available() else None, "torch": torch.__version__}
     t0 = time.perf_counter()
     for name, fn in plan.items():
@@ -177,7 +178,8 @@ def run_checks(out: Path, reduced: bool) -> dict:
 
 
 def markdown(report: dict) -> str:
-    lines = [f"# GPU check — {report['mode']}, device {report['device']}, GPU {report['gpu']}, torch {report['torch']}",
+    lines = [f"# GPU check — {report['mode']}, device {report['device']}, GPU {report['gpu']}, torch {report['torch']}, "
+             f"the {report['network']} preset's network",
              "", f"wall time {report['wall_s']} s"]
     if isinstance(report.get("filter"), list):
         lines += ["", "| variant | particles | fps | paper fps | × paper | frame ms |", "|---|---|---|---|---|---|"]

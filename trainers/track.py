@@ -344,7 +344,8 @@ def build_tracker(cfg: DictConfig, encoder, codebook, obj, obj_id: int, renderer
         if source["kind"] == "noisy_gt":
             pose_source = NoisyGroundTruthSource(obj_id, source["rotation_noise_deg"], source["translation_noise"],
                                                  source["dropout"], source["seed"])
-        else:  # cfg.filter holds every FilterConfig field (its schema); build_tracker checks them below
+        else:  # cfg.filter holds every FilterConfig field (its schema); box_fill is resolved here, the rest
+            # build_tracker checks below
             fill = tracker_box_fill(values["box_fill"], codebook, obj)
             pose_source = SingleFrameSource(encoder, codebook, fill, values["bf16_encoder"], values["device"])
     return _build_tracker(values, encoder, codebook, obj, renderer_fn, pose_source)

@@ -73,20 +73,30 @@ class NoisyGroundTruthSource:
 
 
 def resolve_box_fill(value: float | None, codebook) -> float:
-    """``value`` when set, else the share of their side the codebook's views fill with the object's diameter
-    (:attr:`rbpf.codebook.Codebook.view_fill`: ``view.fill`` at training).
+    """The share of their side the codebook's views fill with the object's diameter
+    (:attr:`rbpf.codebook.Codebook.view_fill`: ``view.fill`` at training); ``value``, when set, must equal it
+    (or stands in for it with a codebook that did not keep the diameter).
 
     Raises:
-        ValueError: in one line, for ``value=None`` and a codebook built before it stored the object's diameter.
+        ValueError: in one line, for a ``value`` outside (0, 1] or other than the codebook's fill, and for
+            ``value=None`` with a codebook that did not keep the object's diameter.
     """
-    if value is not None:
-        return float(value)
     fill = codebook.view_fill
-    if fill is None:
-        raise ValueError(f"the codebook of {codebook.meta.get('object', '?')} predates its stored object diameter, "
-                         f"so its views' fill is unknown: set filter.box_fill to the view.fill it was trained with "
-                         f"(0.8 by default) or rebuild it (trainers.codebook)")
-    return fill
+    if value is None:
+        if fill is None:
+            raise ValueError(f"the codebook of {codebook.meta.get('object', '?')} predates its stored object "
+                             f"diameter, so its views' fill is unknown: load it with rbpf.api.load_models (which "
+                             f"knows the object), set filter.box_fill to the view.fill it was trained with (0.8 by "
+                             f"default), or store it with python -m trainers.codebook action=evaluate")
+        value = fill
+    value = float(value)
+    if not 0.0 < value <= 1.0:
+        raise ValueError(f"box_fill must be in (0, 1], got {value}")
+    if fill is not None and abs(value - fill) > 1e-3 * fill:
+        raise ValueError(f"box_fill={value} but the codebook's views fill {fill:.4g} of their side with "
+                         f"{codebook.meta.get('object', 'the object')}'s diameter (view.fill at training): leave it "
+                         f"unset (null) or set it to {fill:.4g}")
+    return value
 
 
 def box_roi(box: Tensor, fill: float) -> Tensor:
@@ -170,8 +180,6 @@ class BoxLookup:
     def __init__(self, encoder, codebook, fill: float | None = None, bf16: bool = True, device="cpu",
                  refine: int = 1) -> None:
         fill = resolve_box_fill(fill, codebook)
-        if not 0.0 < fill <= 1.0:
-            raise ValueError(f"box_fill must be in (0, 1], got {fill}")
         if refine < 0:
             raise ValueError(f"lookup refine passes must be >= 0, got {refine}")
         self.encoder, self.codebook, self.fill, self.bf16 = encoder, codebook, float(fill), bool(bf16)
