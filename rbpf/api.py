@@ -25,6 +25,7 @@ from rbpf.camera import Intrinsics
 from rbpf.codebook import Codebook, CodebookMismatchError, codebook_key, codebook_spread, collapse_warning
 from rbpf.filter import FilterConfig, MeshDepthRenderer, PoseRBPF
 from rbpf.filter.single_frame import SingleFrameEstimator
+from rbpf.filter.sources import resolve_box_fill
 from rbpf.precision import usable_device
 from rbpf.frame import Frame
 from rbpf.objects import (OBJECT_CONFIG_SUFFIXES, ObjectModel, default_object, load_object, pose_to_mesh_frame,
@@ -116,16 +117,10 @@ def tracker_box_fill(box_fill: float | None, codebook, obj: ObjectModel) -> floa
     codebooks built before they stored the diameter work too).
 
     Raises:
-        ValueError: in one line, for a ``box_fill`` other than that share.
+        ValueError: in one line, for a ``box_fill`` other than that share
+            (:func:`rbpf.filter.sources.resolve_box_fill`).
     """
-    fill = codebook.view.fill(obj.diameter)
-    if box_fill is None:
-        return fill
-    if abs(float(box_fill) - fill) > 1e-3 * fill:
-        raise ValueError(f"filter.box_fill={box_fill} but the codebook's views fill {fill:.4g} of their side with "
-                         f"{obj.name}'s diameter (view.fill at training): leave filter.box_fill unset (null) or "
-                         f"set it to {fill:.4g}")
-    return float(box_fill)
+    return resolve_box_fill(box_fill, codebook, obj.diameter, obj.name)
 
 
 @dataclass

@@ -289,7 +289,8 @@ def build_codebook(encoder, renderer, obj, grid: EulerGrid, view: CanonicalView,
     bar.close()
     codes = torch.nn.functional.normalize(codes, dim=-1)
     key = codebook_key(obj, view, grid, encoder, settings)
-    meta = {"object": obj.name, "diameter": float(obj.diameter), "render_s": t_render, "encode_s": t_encode, "renders_per_s": grid.size / t_render,
+    meta = {"object": obj.name, "diameter": float(obj.diameter), "render_s": t_render, "encode_s": t_encode,
+            "renders_per_s": grid.size / t_render,
             "encodes_per_s": grid.size / t_encode, "render_settings": settings}
     return Codebook(codes, grid, view, key, meta, view_boxes(obj, grid, view))
 

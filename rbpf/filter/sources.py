@@ -72,19 +72,21 @@ class NoisyGroundTruthSource:
         return (_axis_angle(noise_r) @ pose[:3, :3]).float(), (pose[:3, 3] + noise_t).float()
 
 
-def resolve_box_fill(value: float | None, codebook) -> float:
-    """The share of their side the codebook's views fill with the object's diameter
-    (:attr:`rbpf.codebook.Codebook.view_fill`: ``view.fill`` at training); ``value``, when set, must equal it
-    (or stands in for it with a codebook that did not keep the diameter).
+def resolve_box_fill(value: float | None, codebook, diameter: float | None = None, name: str | None = None) -> float:
+    """The share of their side the codebook's views fill with the object's diameter (``view.fill`` at training:
+    :attr:`rbpf.codebook.Codebook.view_fill`, or :meth:`~rbpf.codebook.CanonicalView.fill` of ``diameter`` when
+    given); ``value``, when set, must equal it (or stands in for it with a codebook that did not keep the
+    diameter). ``name``: the object's, for the error (default: the codebook's).
 
     Raises:
-        ValueError: in one line, for a ``value`` outside (0, 1] or other than the codebook's fill, and for
+        ValueError: in one line, for a ``value`` outside (0, 1] or other than the views' fill, and for
             ``value=None`` with a codebook that did not keep the object's diameter.
     """
-    fill = codebook.view_fill
+    fill = codebook.view_fill if diameter is None else codebook.view.fill(diameter)
+    name = name or codebook.meta.get("object", "the object")
     if value is None:
         if fill is None:
-            raise ValueError(f"the codebook of {codebook.meta.get('object', '?')} predates its stored object "
+            raise ValueError(f"the codebook of {name} predates its stored object "
                              f"diameter, so its views' fill is unknown: load it with rbpf.api.load_models (which "
                              f"knows the object), set filter.box_fill to the view.fill it was trained with (0.8 by "
                              f"default), or store it with python -m trainers.codebook action=evaluate")
@@ -93,9 +95,8 @@ def resolve_box_fill(value: float | None, codebook) -> float:
     if not 0.0 < value <= 1.0:
         raise ValueError(f"box_fill must be in (0, 1], got {value}")
     if fill is not None and abs(value - fill) > 1e-3 * fill:
-        raise ValueError(f"box_fill={value} but the codebook's views fill {fill:.4g} of their side with "
-                         f"{codebook.meta.get('object', 'the object')}'s diameter (view.fill at training): leave it "
-                         f"unset (null) or set it to {fill:.4g}")
+        raise ValueError(f"filter.box_fill={value} but the codebook's views fill {fill:.4g} of their side with "
+                         f"{name}'s diameter (view.fill at training): leave it unset (null) or set it to {fill:.4g}")
     return value
 
 
