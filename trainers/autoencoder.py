@@ -1,4 +1,5 @@
-"""LightningModule of the Augmented Auto-Encoder: top-k L2 training, held-out validation, image grids.
+"""LightningModule of the Augmented Auto-Encoder: top-k L2 training, held-out validation, image grids; the
+callback that saves a checkpoint on SIGTERM.
 
 Convention:
     Batches are ``(input, target)`` float ``(B, 3, S, S)`` in [0, 1] (see datamodules.ae_stream). Image grids
@@ -14,12 +15,13 @@ from pathlib import Path
 import lightning.pytorch as pl
 import numpy as np
 import torch
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 from torch import Tensor
 
 from rbpf.autoencoder import (AutoEncoder, code_consistency_loss, topk_l2_loss, view_thumbnails, wrong_scale_images,
                               zoom_images)
 
-__all__ = ["AAEModule", "image_grid"]
+__all__ = ["AAEModule", "CheckpointOnSigterm", "image_grid"]
 
 
 def image_grid(inp: Tensor, target: Tensor, recon: Tensor, n: int = 8) -> np.ndarray:
@@ -296,3 +298,16 @@ class AAEModule(pl.LightningModule):
         opt = torch.optim.Adam(self.model.parameters(), lr=self.lr)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, self.lr_factor)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+
+class CheckpointOnSigterm(pl.Callback):
+    """On SIGTERM Lightning stops at the next batch boundary with ``SIGTERMException`` (a ``SystemExit`` with
+    code 0, which a scheduler would count as success): save ``last.ckpt`` there; ``trainers.train`` then fails
+    with :class:`trainers.jobs.Terminated` so the job exits non-zero and a rerun resumes."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def on_exception(self, trainer: pl.Trainer, pl_module, exception: BaseException) -> None:
+        if isinstance(exception, SIGTERMException):
+            trainer.save_checkpoint(self.path)

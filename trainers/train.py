@@ -34,23 +34,26 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import hydra
-import lightning.pytorch as pl
 import torch
-from lightning.pytorch.utilities.exceptions import SIGTERMException
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from datamodules.render_ae import RenderAEDataModule
 from rbpf.autoencoder import load_autoencoder, save_autoencoder, topk_for_size
 from rbpf.codebook import CanonicalView, Codebook, codebook_key, codebook_spread, collapse_warning
 from rbpf.io import load_torch, write_json
 from rbpf.rotations import EulerGrid
 from rbpf.precision import training_precision, usable_device
-from trainers.autoencoder import AAEModule
 from trainers.jobs import Terminated, build_object, check_settings, make_loggers, run_task
+
+if TYPE_CHECKING:
+    import lightning.pytorch as pl
+
+    from datamodules.render_ae import RenderAEDataModule
+    from trainers.autoencoder import AAEModule
 
 log = logging.getLogger(__name__)
 
@@ -201,6 +204,8 @@ def resolve_topk(cfg: DictConfig, obj) -> int:
 
 def build_datamodule(cfg: DictConfig, obj, view: CanonicalView) -> RenderAEDataModule:
     """The training data: the keys of ``cfg.data`` are :class:`RenderAEDataModule`'s parameters, by name."""
+    from datamodules.render_ae import RenderAEDataModule
+
     return RenderAEDataModule(obj, view, seed=int(cfg.seed), **OmegaConf.to_container(cfg.data, resolve=True))
 
 
@@ -214,6 +219,8 @@ def _option(cfg: DictConfig, *path: str):
 
 
 def build_module(cfg: DictConfig, obj) -> AAEModule:
+    from trainers.autoencoder import AAEModule
+
     m, o = cfg.model, cfg.optim
     model = {"input_size": int(m.input_size), "channels": list(m.channels), "code_dim": int(m.code_dim),
              "norm": m.norm, "antialias": bool(_option(cfg, "model", "antialias"))}
@@ -377,19 +384,6 @@ def _resume_checkpoint(ckpt_dir: Path, resume_key: str, max_steps: int | None = 
     return None
 
 
-class _CheckpointOnSigterm(pl.Callback):
-    """On SIGTERM Lightning stops at the next batch boundary with ``SIGTERMException`` (a ``SystemExit`` with
-    code 0, which a scheduler would count as success): save ``last.ckpt`` there, then fail with
-    :class:`trainers.jobs.Terminated` so the job exits non-zero and a rerun resumes."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-
-    def on_exception(self, trainer: pl.Trainer, pl_module, exception: BaseException) -> None:
-        if isinstance(exception, SIGTERMException):
-            trainer.save_checkpoint(self.path)
-
-
 def validate(cfg: DictConfig) -> None:
     """Check the settings read after training (codebook grid, evaluation sizes) before any work starts, so a
     bad value fails in a second, not after hours of training."""
@@ -496,6 +490,11 @@ def _with_current_lookup(cfg: DictConfig, obj, view: CanonicalView, reused: dict
 
 
 def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir: Path) -> dict:
+    import lightning.pytorch as pl
+    from lightning.pytorch.utilities.exceptions import SIGTERMException
+
+    from trainers.autoencoder import CheckpointOnSigterm
+
     run_dir.mkdir(parents=True, exist_ok=True)
     pl.seed_everything(int(cfg.seed), workers=False, verbose=False)
     module, dm = build_module(cfg, obj), build_datamodule(cfg, obj, view)
@@ -506,7 +505,7 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
     last = ckpt_dir / "last.ckpt"
     trainer = pl.Trainer(**tk, max_epochs=-1, check_val_every_n_epoch=None, default_root_dir=run_dir,
                          logger=make_loggers(cfg, run_dir),
-                         callbacks=build_callbacks(cfg, ckpt_dir) + [_CheckpointOnSigterm(last)])
+                         callbacks=build_callbacks(cfg, ckpt_dir) + [CheckpointOnSigterm(last)])
     if cfg.get("ckpt_path"):
         resume = (Path(cfg.ckpt_path), _checkpoint_step(Path(cfg.ckpt_path), module))
         if resume[1] > int(cfg.trainer.max_steps):  # fit would stop at once and export its weights as this run's
@@ -527,7 +526,7 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
         # our own checkpoints (their resume key checked); older ones hold OmegaConf containers in their
         # hyper-parameters, which torch's weights-only loading refuses
         trainer.fit(module, datamodule=dm, ckpt_path=ckpt_path, weights_only=False)
-    except SIGTERMException as exc:  # a SystemExit(None); _CheckpointOnSigterm saved last.ckpt
+    except SIGTERMException as exc:  # a SystemExit(None); CheckpointOnSigterm saved last.ckpt
         raise Terminated(f"received SIGTERM at step {trainer.global_step}; saved {last}; rerun the same command "
                          "to resume") from exc
     fit_s = time.perf_counter() - t
