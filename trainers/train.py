@@ -318,7 +318,7 @@ def _checkpoints(ckpt_dir: Path) -> list[Path]:
 def _checkpoint_step(path: Path, module: AAEModule) -> int:
     """The global step of the explicit ``ckpt_path`` checkpoint, once it is known to be a training checkpoint
     whose weights fit ``module`` (one-line ValueErrors otherwise: an exported ``encoder.pt``, another network)."""
-    blob = load_torch(path, "ckpt_path checkpoint")
+    blob = load_torch(path, "ckpt_path checkpoint", mmap=True)  # the shapes only
     if not isinstance(blob, dict) or not isinstance(blob.get("state_dict"), dict):
         raise ValueError(f"ckpt_path: {path} is not a training checkpoint (no state_dict); expected a run's "
                          "checkpoints/last.ckpt or a step checkpoint, not an exported encoder.pt")
@@ -344,7 +344,8 @@ def _resume_checkpoint(ckpt_dir: Path, resume_key: str, max_steps: int | None = 
     parked until a run long enough comes, which then continues the further of the two."""
     def key_of(path: Path) -> tuple[str | None, int] | None:
         try:
-            blob = torch.load(path, map_location="cpu", weights_only=False)
+            # two scalars of the file: its tensors mapped, not read (a `paper` checkpoint is 239 MB)
+            blob = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
         except Exception as err:  # truncated / corrupt: fall back to the previous checkpoint
             log.warning("%s is unreadable (%s); trying the previous checkpoint", path, type(err).__name__)
             return None
