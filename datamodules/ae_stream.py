@@ -2,8 +2,8 @@
 background photos, occluder sprites and colour augmentation, as an endless ``IterableDataset``
 (:class:`AEPairStream`). Lightning stays out of this module (:mod:`datamodules.render_ae` holds the Lightning
 DataModule over it): a ``spawn`` DataLoader worker imports the stream's module and its parent's main module, so
-it starts without Lightning under a main that does not load it at import: a test, a benchmark, and
-``python -m trainers.train`` (and the demo), which loads Lightning only inside the fit.
+it starts without Lightning under a main that does not load it at import: a test, a benchmark, the demo, and
+``python -m trainers.train``, which loads Lightning only inside the fit.
 
 What is rendered (one GL context per process): for each sample a rotation uniform on SO(3) with the object
 origin at T0 = (0, 0, z0) of the canonical view, twice — the *input view* with random lights at jittered

@@ -63,11 +63,18 @@ def save_torch(obj, path: str | Path) -> Path:
     return Path(path)
 
 
+def _zip_format(path: Path) -> bool:
+    """Whether ``path`` starts like a zip archive (``torch.save``'s format since torch 1.6, the one it can map)."""
+    with path.open("rb") as f:
+        return f.read(4) == b"PK\x03\x04"
+
+
 def load_torch(path: str | Path, what: str, mmap: bool = False):
     """``torch.load`` (CPU) of ``path``, or a one-line :class:`CorruptFileError` naming it and ``what`` it held.
     ``mmap``: map the tensors' storage instead of reading it (a caller that reads metadata, shapes or a few
     tensors of a large file: a `paper` training checkpoint of 239 MB loads in 0.01 s instead of 0.07–0.15 s from
-    the page cache, more from a cold disk).
+    the page cache, more from a cold disk); torch maps only its zip format, so a file in another (an older
+    ``torch.save`` format, an empty file) is read as without it.
 
     Raises:
         FileNotFoundError: no file at ``path``.
@@ -76,7 +83,7 @@ def load_torch(path: str | Path, what: str, mmap: bool = False):
     if not path.is_file():
         raise FileNotFoundError(f"{what} not found: {path}")
     try:
-        return torch.load(path, map_location="cpu", weights_only=False, mmap=mmap)
+        return torch.load(path, map_location="cpu", weights_only=False, mmap=mmap and _zip_format(path))
     except Exception as err:  # truncated zip, wrong format, unpickling error: all mean "unreadable"
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise CorruptFileError(f"{path} is not a readable {what} (truncated or corrupt: {reason}); "

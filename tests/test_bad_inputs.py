@@ -567,6 +567,21 @@ def test_a_truncated_last_checkpoint_falls_back_to_the_previous_one(tmp_path, ca
     assert _resume_checkpoint(ckpt, "other") is None  # another configuration: start fresh
 
 
+def test_a_checkpoint_in_torch_s_older_format_is_read_not_taken_for_unreadable(tmp_path):
+    """The resume check maps a checkpoint's tensors (``mmap``), which torch does only for its zip format: a file
+    in the older format is read whole instead, not skipped as unreadable (and then overwritten by a fresh run)."""
+    from rbpf.io import load_torch
+    from trainers.train import _resume_checkpoint
+
+    ckpt = tmp_path / "checkpoints"
+    ckpt.mkdir()
+    torch.save({"resume_key": "k", "global_step": 7, "w": torch.ones(3)}, ckpt / "last.ckpt",
+               _use_new_zipfile_serialization=False)
+    assert not (ckpt / "last.ckpt").read_bytes().startswith(b"PK")
+    assert torch.equal(load_torch(ckpt / "last.ckpt", "checkpoint", mmap=True)["w"], torch.ones(3))
+    assert _resume_checkpoint(ckpt, "k") == (ckpt / "last.ckpt", 7)
+
+
 def test_another_configurations_checkpoints_are_parked_not_overwritten(tmp_path, caplog):
     from trainers.train import _resume_checkpoint
 

@@ -158,10 +158,10 @@ def test_the_schemas_leave_lightning_out_of_the_entry_points_that_do_not_train()
     ``trainers.compare`` and ``trainers.codebook`` never load it, ``trainers.track`` only for its logger once the
     settings are checked and the models loaded, so their ``--help`` and one-line errors come 5 s sooner on a
     2-core AVX2 host (``track --help`` 13.9 → 8.5 s, 2026-12-25); nor does the training pairs' stream. Nor does
-    importing ``trainers.train`` (or the demo, onboarding and generalisation entry points, which import it),
-    which loads Lightning only to fit: a spawned DataLoader worker imports its parent's main module, so the
-    training and validation workers of ``python -m trainers.train`` start without it (the import 9.3 → 5.0 s
-    there, each worker's start; the stream test's worker 24.5 → 11.3 s)."""
+    ``trainers.train``, which loads Lightning only to fit: a spawned DataLoader worker imports its parent's main
+    module, so the training and validation workers of ``python -m trainers.train`` start without it (the import
+    9.3 → 5.0 s there, each worker's start; the stream test's worker 24.5 → 11.3 s); the demo, onboarding and
+    generalisation entry points import it inside their functions and stay free of it too."""
     probe = ("import sys, trainers.track, trainers.evaluate, trainers.compare, trainers.codebook, datamodules.ae_stream, "
              "trainers.train, trainers.demo, trainers.onboard, trainers.generalisation; "
              "print(sorted(m for m in ('lightning', 'lightning.pytorch', 'torchmetrics', 'scipy.signal') if m in sys.modules))")

@@ -345,7 +345,7 @@ def _resume_checkpoint(ckpt_dir: Path, resume_key: str, max_steps: int | None = 
     def key_of(path: Path) -> tuple[str | None, int] | None:
         try:
             # two scalars of the file: its tensors mapped, not read (a `paper` checkpoint is 239 MB)
-            blob = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
+            blob = load_torch(path, "training checkpoint", mmap=True)
         except Exception as err:  # truncated / corrupt: fall back to the previous checkpoint
             log.warning("%s is unreadable (%s); trying the previous checkpoint", path, type(err).__name__)
             return None
