@@ -201,9 +201,27 @@ def test_bad_filter_settings_are_refused(kwargs, match):
     assert _one_line(e).startswith("filter config: ")
 
 
-@pytest.mark.skipif(torch.cuda.is_available(), reason="a CUDA GPU is present: cuda is a usable device here")
-def test_cuda_on_a_machine_without_a_gpu_is_refused_naming_the_field(tmp_path):
+def _no_gpu(monkeypatch, count: int = 0) -> None:
+    """torch sees ``count`` CUDA GPUs here (0: none), whatever the machine has: the refusals run on GPU hosts too."""
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: count > 0)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: count)
+
+
+def test_a_gpu_index_past_the_machine_s_gpus_is_refused_naming_the_count(monkeypatch):
+    from rbpf.precision import usable_device
+
+    _no_gpu(monkeypatch, count=1)
+    assert usable_device("cuda:0", "filter.device") == torch.device("cuda:0")
+    with pytest.raises(ValueError, match=r"filter.device=cuda:1 but torch sees 1 CUDA GPU\(s\) on this machine") as e:
+        usable_device("cuda:1", "filter.device")
+    _one_line(e)
+    assert usable_device("cuda:3", "filter.device", here=False) == torch.device("cuda:3")  # checked elsewhere
+
+
+def test_cuda_on_a_machine_without_a_gpu_is_refused_naming_the_field(tmp_path, monkeypatch):
     from trainers.train import train
+
+    _no_gpu(monkeypatch)  # also on a GPU host, where this test used to be skipped
 
     from conftest import compose
     from trainers.codebook import codebook_task
