@@ -32,7 +32,7 @@ from rbpf.objects import (OBJECT_CONFIG_SUFFIXES, ObjectModel, default_object, l
                           read_object_config)
 from rbpf.render import LazyRenderer
 
-__all__ = ["Tracker", "TrackResult", "load_models", "build_tracker", "tracker_box_fill", "SINGLE_FRAME_KEYS"]
+__all__ = ["Tracker", "TrackResult", "load_models", "build_tracker", "SINGLE_FRAME_KEYS"]
 
 #: The :class:`rbpf.filter.FilterConfig` fields the single-frame baseline reads.
 SINGLE_FRAME_KEYS = ("similarity_sigma", "lost_threshold", "box_fill", "bf16_encoder")
@@ -84,7 +84,8 @@ def build_tracker(settings, encoder, codebook, obj: ObjectModel, renderer_fn=Non
 
     Args:
         settings: FilterConfig fields (a mapping); ``box_fill`` unset or None → the codebook views' fill of
-            ``obj`` (:func:`tracker_box_fill`).
+            ``obj`` (:func:`rbpf.filter.sources.resolve_box_fill` with its diameter, so codebooks built before
+            they stored it work too; another value is refused in one line).
         obj: the tracked object (``rgbd`` renders its depth; its diameter and the codebook's view give
             ``box_fill``).
         renderer_fn: returns the shared renderer (:class:`rbpf.render.LazyRenderer`); needed by ``rgbd``.
@@ -95,7 +96,7 @@ def build_tracker(settings, encoder, codebook, obj: ObjectModel, renderer_fn=Non
     """
     settings = dict(settings)
     usable_device(settings.get("device", "cpu"), "filter.device")
-    settings["box_fill"] = tracker_box_fill(settings.get("box_fill"), codebook, obj)
+    settings["box_fill"] = resolve_box_fill(settings.get("box_fill"), codebook, obj.diameter, obj.name)
     if settings.get("variant") == "single_frame":
         defaults = FilterConfig()
         s = {k: settings.get(k, getattr(defaults, k)) for k in SINGLE_FRAME_KEYS}
@@ -108,19 +109,6 @@ def build_tracker(settings, encoder, codebook, obj: ObjectModel, renderer_fn=Non
         raise ValueError("variant plusplus needs a pose_source (rbpf.filter.sources)")
     depth_renderer = MeshDepthRenderer(renderer_fn(), obj) if config.variant == "rgbd" else None
     return PoseRBPF(config, encoder, codebook, depth_renderer=depth_renderer, pose_source=pose_source)
-
-
-def tracker_box_fill(box_fill: float | None, codebook, obj: ObjectModel) -> float:
-    """The ``box_fill`` of a tracker of ``obj`` on ``codebook``: the share of their side that the codebook's
-    views fill with the object's diameter (``view.fill`` at training), which every RoI the tracker crops around
-    a box, and the depth it reads from a box's size, assume. ``None`` → that share (read from the object, so
-    codebooks built before they stored the diameter work too).
-
-    Raises:
-        ValueError: in one line, for a ``box_fill`` other than that share
-            (:func:`rbpf.filter.sources.resolve_box_fill`).
-    """
-    return resolve_box_fill(box_fill, codebook, obj.diameter, obj.name)
 
 
 @dataclass

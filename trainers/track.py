@@ -41,9 +41,9 @@ from datamodules.synthetic import SequenceConfig, synthetic_scene
 from rbpf import viz
 from rbpf.api import build_tracker as _build_tracker
 from rbpf.api import load_models as _load_models
-from rbpf.api import tracker_box_fill
 from rbpf.evaluation import CoverageSpec, evaluate_sequence, vsd_errors
 from rbpf.filter import FilterConfig, NoisyGroundTruthSource, SingleFrameSource
+from rbpf.filter.sources import resolve_box_fill
 from rbpf.io import atomic_path, json_safe, write_json, write_text
 from rbpf.precision import usable_device
 from rbpf.render import LazyRenderer
@@ -336,6 +336,8 @@ def build_tracker(cfg: DictConfig, encoder, codebook, obj, obj_id: int, renderer
         renderer_fn: returns the shared :class:`rbpf.render.Renderer` (created on first use).
     """
     values, source = filter_settings(cfg)
+    # once, for the tracker and the single-frame pose source alike (None → the codebook views' fill)
+    values["box_fill"] = resolve_box_fill(values["box_fill"], codebook, obj.diameter, obj.name)
     pose_source = None
     if values["variant"] == "plusplus":
         if source is None or source.get("kind") not in _SOURCE_KINDS:
@@ -344,10 +346,9 @@ def build_tracker(cfg: DictConfig, encoder, codebook, obj, obj_id: int, renderer
         if source["kind"] == "noisy_gt":
             pose_source = NoisyGroundTruthSource(obj_id, source["rotation_noise_deg"], source["translation_noise"],
                                                  source["dropout"], source["seed"])
-        else:  # cfg.filter holds every FilterConfig field (its schema); box_fill is resolved here, the rest
-            # build_tracker checks below
-            fill = tracker_box_fill(values["box_fill"], codebook, obj)
-            pose_source = SingleFrameSource(encoder, codebook, fill, values["bf16_encoder"], values["device"])
+        else:  # cfg.filter holds every FilterConfig field (its schema); build_tracker checks them below
+            pose_source = SingleFrameSource(encoder, codebook, values["box_fill"], values["bf16_encoder"],
+                                            values["device"])
     return _build_tracker(values, encoder, codebook, obj, renderer_fn, pose_source)
 
 
