@@ -250,6 +250,45 @@ def test_a_new_symmetry_reuses_the_models_but_measures_their_lookup_again(tmp_pa
     assert third["reused"] is True and "clean" in third["lookup"]
 
 
+
+@pytest.mark.slow
+def test_a_codebook_built_on_its_own_is_calibrated_for_the_tracker(tmp_path):
+    """``trainers.codebook action=build`` (e.g. ``rebuild=true`` after a grid change) evaluates the codebook it
+    builds, so the tracker finds its failure threshold instead of falling back to 0.5 (found 2026-12-25: a
+    rebuilt banana codebook tracked with 0.5 instead of its calibrated 0.95, ADD AUC 35.1 → 3.5)."""
+    from rbpf.filter.rbpf import FALLBACK_LOST_THRESHOLD, resolve_lost_threshold
+    from trainers.codebook import codebook_task
+    from trainers.train import train
+
+    common = ["codebook.grid_step_deg=45", "trainer.max_steps=2", "trainer.val_check_interval=2",
+              "data.batch_size=4", "codebook.eval_n=8"]
+    train(_cfg(tmp_path, *common, "codebook.evaluate=false"), tmp_path / "run")
+    path = tmp_path / "models" / "default" / "smoke" / "codebook.pt"
+    uncalibrated = Codebook.load(path)
+    assert "lost_threshold" not in uncalibrated.meta
+    with pytest.warns(UserWarning, match="codebook.evaluate=false"):
+        assert resolve_lost_threshold(None, uncalibrated) == FALLBACK_LOST_THRESHOLD
+
+    def codebook(*overrides):
+        with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+            cfg = compose("codebook", overrides=["preset=smoke", f"paths.outputs={tmp_path}", *common, *overrides])
+        return codebook_task(cfg, tmp_path / "codebook_run")
+
+    built = codebook("action=build")  # the same key: loaded, then evaluated since it lacks the threshold
+    meta = Codebook.load(path).meta
+    assert built["lookup"]["clean"]["n"] == 8 and meta["lookup"]["clean"]["n"] == 8
+    assert meta["lost_threshold"] == built["lookup"]["lost_threshold"]["lost_threshold"]
+    assert resolve_lost_threshold(None, Codebook.load(path)) == pytest.approx(meta["lost_threshold"])
+    rebuilt = codebook("action=build", "rebuild=true", "codebook.grid_step_deg=30")  # another grid: built anew
+    book = Codebook.load(path)
+    meta = book.meta
+    assert book.grid.step_deg == 30
+    assert "lookup" in rebuilt and meta["lost_threshold"] == rebuilt["lookup"]["lost_threshold"]["lost_threshold"]
+    again = codebook("action=build", "codebook.grid_step_deg=30")  # calibrated and current: nothing to do
+    assert "lookup" not in again
+    skipped = codebook("action=build", "rebuild=true", "codebook.grid_step_deg=45", "codebook.evaluate=false")
+    assert "lookup" not in skipped and "lost_threshold" not in Codebook.load(path).meta
+
 def test_each_job_of_a_training_sweep_has_its_own_models_folder():
     from trainers.train import job_models_dir
 

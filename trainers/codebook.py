@@ -1,6 +1,7 @@
 """Hydra entry point for codebooks: build on demand, evaluate rotation lookup, benchmark.
 
     python -m trainers.codebook object=default preset=cpu action=build [rebuild=true] [codebook.grid_step_deg=5]
+        # a codebook it builds is evaluated too (its lookup and failure threshold), unless codebook.evaluate=false
     python -m trainers.codebook object=default preset=cpu action=evaluate   # → lookup.json beside the codebook
     python -m trainers.codebook object=default preset=cpu action=bench      # → outputs/bench/autoencoder.json
 
@@ -38,7 +39,7 @@ from trainers.jobs import build_object, run_task
 log = logging.getLogger(__name__)
 
 __all__ = ["main", "pair_renderer", "build_and_save", "heldout_renderer", "lookup_sets", "evaluate",
-           "evaluate_and_save", "symmetry_tag", "lookup_is_current", "bench", "HELDOUT_AUGMENT"]
+           "evaluate_and_save", "needs_calibration", "symmetry_tag", "lookup_is_current", "bench", "HELDOUT_AUGMENT"]
 
 
 def pair_renderer(cfg: DictConfig, obj, view: CanonicalView, seed_offset: int = 200_000) -> tuple[PairRenderer, np.random.Generator]:
@@ -234,8 +235,10 @@ ACTIONS = ("build", "evaluate", "bench")
 
 
 def codebook_task(cfg: DictConfig, run_dir: str | Path) -> dict:
-    """``cfg.action`` on the object's codebook: ``build`` it (if missing or stale), ``evaluate`` its lookup
-    accuracy (building it first if needed), or ``bench`` the render / encode costs of building one.
+    """``cfg.action`` on the object's codebook: ``build`` it (if missing or stale; then also evaluated, as
+    ``evaluate``, while its meta lacks the calibrated failure threshold and ``codebook.evaluate`` is true),
+    ``evaluate`` its lookup accuracy (building it first if needed), or ``bench`` the render / encode costs of
+    building one.
 
     Returns:
         ``bench``: its timings; else ``codebook`` (path), ``grid_step_deg``, ``key`` and, for ``evaluate``, ``lookup``.
@@ -261,10 +264,20 @@ def codebook_task(cfg: DictConfig, run_dir: str | Path) -> dict:
     book, pr = build_and_save(cfg, obj, view, encoder, rebuild=bool(cfg.rebuild))  # CodebookMismatchError: one line
     log.info(f"codebook {cfg.codebook.path}: {book.grid}, key {book.key[:12]}…")
     out = {"codebook": str(cfg.codebook.path), "grid_step_deg": book.grid.step_deg, "key": book.key}
-    if cfg.action == "evaluate":
+    if cfg.action == "evaluate" or (needs_calibration(book) and cfg.codebook.evaluate):
+        if cfg.action == "build":  # a new codebook is no use to the tracker without its own failure threshold
+            log.info("codebook %s has no calibrated lost_threshold: evaluating it (codebook.evaluate=false skips "
+                     "this)", cfg.codebook.path)
         out["lookup"] = evaluate_and_save(cfg, obj, view, encoder, book, pr)
         log.info("lookup\n%s", json.dumps(out["lookup"], indent=2))
     return out
+
+
+def needs_calibration(book: Codebook) -> bool:
+    """Whether ``book`` lacks the failure threshold that :func:`evaluate_and_save` calibrates (a codebook just
+    built, or one built with ``codebook.evaluate=false``): the tracker would fall back to
+    :data:`rbpf.filter.rbpf.FALLBACK_LOST_THRESHOLD`."""
+    return book.meta.get("lost_threshold") is None
 
 
 @hydra.main(config_path="../conf", config_name="codebook", version_base="1.3")

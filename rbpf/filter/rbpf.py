@@ -192,7 +192,8 @@ class FilterConfig:
         return asdict(self)
 
 
-#: Failure threshold of a codebook without a calibrated one (built before calibration was stored).
+#: Failure threshold of a codebook without a calibrated one (built with ``codebook.evaluate=false``, or before
+#: calibration was stored).
 FALLBACK_LOST_THRESHOLD = 0.5
 
 
@@ -205,9 +206,10 @@ def resolve_lost_threshold(value: float | None, codebook) -> float:
     if stored is None:
         import warnings
 
-        warnings.warn(f"codebook of {codebook.meta.get('object', '?')} has no calibrated lost_threshold (built "
-                      f"before calibration; re-run trainers.codebook action=evaluate); using "
-                      f"{FALLBACK_LOST_THRESHOLD}", stacklevel=3)
+        warnings.warn(f"codebook of {codebook.meta.get('object', '?')} has no calibrated lost_threshold (built with "
+                      f"codebook.evaluate=false or by an older version; run python -m trainers.codebook "
+                      f"action=evaluate with the settings it was built with); using {FALLBACK_LOST_THRESHOLD}",
+                      stacklevel=3)
         return FALLBACK_LOST_THRESHOLD
     return float(stored)
 
