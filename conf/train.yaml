@@ -17,7 +17,8 @@ threads: null             # torch intra-op threads of the training process; null
                           # auto → 1 when a CPU trains in bf16, else all cores (trainers.train.training_threads)
 resume: true              # continue from <run dir>/checkpoints/last.ckpt when it exists (same config; more steps
                           # too under a constant schedule: trainers.train.train_key)
-reuse: true               # skip training when paths.models/encoder.pt has this config's train key and the codebook loads
+reuse: true               # skip training when paths.models/encoder.pt has this config's train key (a missing,
+                          # unreadable or stale codebook beside it is built anew from it)
 
 paths:
   outputs: outputs

@@ -289,6 +289,44 @@ def test_a_codebook_built_on_its_own_is_calibrated_for_the_tracker(tmp_path):
     skipped = codebook("action=build", "rebuild=true", "codebook.grid_step_deg=45", "codebook.evaluate=false")
     assert "lookup" not in skipped and "lost_threshold" not in Codebook.load(path).meta
 
+
+@pytest.mark.slow
+def test_a_diverged_training_exports_nothing(tmp_path):
+    """NaN weights are refused in one line before they become an encoder and a codebook of NaN codes (found
+    2026-12-25: ``loss.code_weight=nan`` exported both and exited 0; the tracker then failed in an eigensolver)."""
+    from trainers.train import train
+
+    cfg = _cfg(tmp_path, "optim.lr=1e30", "trainer.max_steps=4", "trainer.val_check_interval=4",
+               "codebook.grid_step_deg=45", "codebook.evaluate=false", "data.batch_size=4")
+    with pytest.raises(FloatingPointError, match=r"training diverged by step 4: \d+ weight tensors .* nothing exported"):
+        train(cfg, tmp_path / "run")
+    assert not (tmp_path / "models" / "default" / "smoke" / "encoder.pt").exists()
+
+
+@pytest.mark.slow
+def test_a_bad_codebook_beside_a_matching_encoder_rebuilds_only_the_codebook(tmp_path):
+    """An unreadable ``codebook.pt`` (its error says "delete it and rebuild it") no longer makes a matching
+    encoder train again from step 0: the encoder is reused and only its codebook built and evaluated anew."""
+    from trainers.train import train
+
+    common = ["codebook.grid_step_deg=45", "trainer.max_steps=2", "trainer.val_check_interval=2",
+              "data.batch_size=4", "codebook.eval_n=8"]
+    first = train(_cfg(tmp_path, *common), tmp_path / "run")
+    models = tmp_path / "models" / "default" / "smoke"
+    stamp = (models / "encoder.pt").stat().st_mtime_ns
+    good = Codebook.load(models / "codebook.pt")
+    (models / "codebook.pt").write_bytes((models / "codebook.pt").read_bytes()[:5000])  # truncated
+    again = train(_cfg(tmp_path, *common), tmp_path / "run")
+    assert again["reused"] is True and again["train_key"] == first["train_key"]
+    assert "not a readable" in again["codebook_rebuilt"] and (models / "encoder.pt").stat().st_mtime_ns == stamp
+    book = Codebook.load(models / "codebook.pt")
+    assert book.key == good.key and torch.equal(book.codes, good.codes)  # the same encoder's codes
+    assert book.meta["lost_threshold"] == pytest.approx(good.meta["lost_threshold"])
+    assert json.loads((models / "metrics.json").read_text())["codebook_rebuilt"] == again["codebook_rebuilt"]
+    third = train(_cfg(tmp_path, *common), tmp_path / "run")  # all well again: plain reuse (the record stays)
+    assert third["reused"] is True and third["codebook"] == str(models / "codebook.pt")
+    assert (models / "encoder.pt").stat().st_mtime_ns == stamp and Codebook.load(models / "codebook.pt").key == good.key
+
 def test_each_job_of_a_training_sweep_has_its_own_models_folder():
     from trainers.train import job_models_dir
 

@@ -286,8 +286,10 @@ def final_val_loss(trainer: pl.Trainer, module: AAEModule, dm) -> float:
 
 
 def reusable(cfg: DictConfig, obj, view: CanonicalView, key: str) -> dict | None:
-    """The saved metrics (with ``reused: True``) when ``paths.models/encoder.pt`` has train key ``key`` and
-    (with ``codebook.build``) the codebook at ``codebook.path`` loads with its provenance key; else None."""
+    """The saved metrics (with ``reused: True``) when ``paths.models/encoder.pt`` has train key ``key``, else
+    None. With ``codebook.build``, ``codebook`` is the codebook at ``codebook.path`` when it loads with its
+    provenance key; when it is missing, unreadable or of another key, ``codebook_problem`` says why instead
+    (the encoder is still good: :func:`train` rebuilds only the codebook)."""
     models = Path(cfg.paths.models)
     path = models / "encoder.pt"
     if not path.is_file():
@@ -304,9 +306,9 @@ def reusable(cfg: DictConfig, obj, view: CanonicalView, key: str) -> dict | None
         book_key = codebook_key(obj, view, EulerGrid(float(cfg.codebook.grid_step_deg)), encoder)
         try:
             Codebook.load(cfg.codebook.path, expected_key=book_key)
-        except (FileNotFoundError, ValueError):  # missing, another key (CodebookMismatchError), or unreadable
-            return None
-        out["codebook"] = str(cfg.codebook.path)
+            out["codebook"] = str(cfg.codebook.path)
+        except (FileNotFoundError, ValueError) as err:  # missing, another key (CodebookMismatchError), or unreadable
+            out["codebook_problem"] = str(err).splitlines()[0] if str(err) else type(err).__name__
     saved = models / "metrics.json"
     metrics = json.loads(saved.read_text()) if saved.is_file() else {}
     if metrics.get("train_key") != key:
@@ -404,6 +406,20 @@ def _resume_checkpoint(ckpt_dir: Path, resume_key: str, max_steps: int | None = 
 def validate(cfg: DictConfig) -> None:
     """Check the settings read after training (codebook grid, evaluation sizes) before any work starts, so a
     bad value fails in a second, not after hours of training."""
+    finite = lambda lo: (lambda v: lo <= float(v) < math.inf)
+    check_settings((
+            ("codebook.grid_step_deg", cfg.codebook.grid_step_deg, lambda v: 0 < float(v) < math.inf,
+             "a number of degrees > 0 that divides 360 and 180"),
+            ("seed", cfg.seed, lambda v: str(int(v)) == str(v).strip(), "an integer"),
+            ("model.code_dim", cfg.model.code_dim, lambda v: int(v) >= 1, ">= 1"),
+            ("trainer.val_check_interval", cfg.trainer.get("val_check_interval", 1), lambda v: int(v) >= 1,
+             ">= 1 (steps between validations)"),
+            ("data.pool_size", cfg.data.get("pool_size"), lambda v: v is None or int(v) >= 1, "null or >= 1"),
+            ("data.pool_refresh", cfg.data.get("pool_refresh"), lambda v: v is None or int(v) >= 0, "null or >= 0"),
+            ("data.augment.shift_px", cfg.data.augment.get("shift_px", 0), finite(0), "a finite number of pixels >= 0"),
+            ("loss.code_weight", cfg.loss.get("code_weight", 0.0), finite(0), "a finite number >= 0"),
+            ("loss.code_temperature", cfg.loss.get("code_temperature", 0.1), lambda v: 0 < float(v) < math.inf,
+             "a finite number > 0")))
     EulerGrid(float(cfg.codebook.grid_step_deg))  # raises for a step that does not divide 360° and 180°
     check_settings((
             ("codebook.eval_n", cfg.codebook.get("eval_n", 1), lambda v: int(v) >= 1, ">= 1"),
@@ -432,6 +448,8 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     key = train_key(cfg, obj)
     if cfg.reuse:
         reused = reusable(cfg, obj, view, key)
+        if reused is not None and "codebook_problem" in reused:
+            return _rebuild_codebook(cfg, obj, view, reused)
         if reused is not None:
             log.info(f"reused {reused['encoder']} and {reused.get('codebook', '(no codebook)')}: "
                   f"train key {key[:12]}… matches; pass reuse=false to retrain")
@@ -506,6 +524,19 @@ def _with_current_lookup(cfg: DictConfig, obj, view: CanonicalView, reused: dict
     return reused
 
 
+def _rebuild_codebook(cfg: DictConfig, obj, view: CanonicalView, reused: dict) -> dict:
+    """``reused`` (an encoder whose train key matches) with its codebook built and evaluated anew, because the
+    one at ``codebook.path`` is missing, unreadable or of another key (``reused["codebook_problem"]``): the
+    encoder's training is not lost to a bad codebook file."""
+    problem = reused.pop("codebook_problem")
+    log.warning("reused %s (its train key matches), but %s: building its codebook anew", reused["encoder"], problem)
+    encoder = load_autoencoder(reused["encoder"])
+    with models_lock(Path(cfg.paths.models)):
+        reused = reused | _codebook_of(cfg, obj, view, encoder) | {"codebook_rebuilt": problem}
+    write_json(Path(cfg.paths.models) / "metrics.json", {k: v for k, v in reused.items() if k != "reused"})
+    return reused
+
+
 def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir: Path) -> dict:
     import lightning.pytorch as pl
     from lightning.pytorch.utilities.exceptions import SIGTERMException
@@ -548,6 +579,7 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
                          "to resume") from exc
     fit_s = time.perf_counter() - t
     final = final_val_loss(trainer, module, dm)
+    _check_finite(module, final, int(trainer.global_step))
     initial = module.heldout_loss_initial  # restored from the checkpoint on resume
     metrics = {
         "object": obj.name, "preset": cfg.preset_name, "run_dir": str(run_dir), "resumed_from": ckpt_path,
@@ -566,10 +598,23 @@ def _fit_and_export(cfg: DictConfig, obj, view: CanonicalView, key: str, run_dir
     return metrics
 
 
+def _check_finite(module: AAEModule, heldout_loss: float, step: int) -> None:
+    """Refuse to export a diverged training: every weight and BatchNorm statistic of the network, and the final
+    held-out loss, must be finite (NaN weights would become an encoder and a codebook of NaN codes, and the
+    tracker would fail far from the cause).
+
+    Raises:
+        FloatingPointError: in one line, naming the step and what is not finite; nothing is exported.
+    """
+    bad = [name for name, v in module.model.state_dict().items() if v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad or not math.isfinite(heldout_loss):
+        what = f"{len(bad)} weight tensors ({bad[0]}, …) are not finite" if bad else f"the held-out loss is {heldout_loss}"
+        raise FloatingPointError(f"training diverged by step {step}: {what}; nothing exported (lower optim.lr, "
+                                 "check the loss weights; the run's checkpoints hold the diverged weights)")
+
+
 def _export(cfg: DictConfig, obj, view: CanonicalView, module: AAEModule, run_dir: Path, key: str) -> dict:
     """Save the encoder and (when configured) build + evaluate the codebook in ``paths.models``."""
-    from trainers.codebook import build_and_save, evaluate_and_save
-
     models = Path(cfg.paths.models)
     archive_replaced(models, key)
     encoder = module.model.float().to(memory_format=torch.contiguous_format).eval()
@@ -577,11 +622,21 @@ def _export(cfg: DictConfig, obj, view: CanonicalView, module: AAEModule, run_di
              "run_dir": str(run_dir), "global_step": int(module.global_step), "train_key": key}
     out = {"encoder": str(save_autoencoder(encoder, models / "encoder.pt", extra))}
     if cfg.codebook.build:
-        t = time.perf_counter()
-        book, pair_renderer = build_and_save(cfg, obj, view, encoder, rebuild=True)
-        out["codebook"] = str(cfg.codebook.path)
-        out["codebook_build_s"] = time.perf_counter() - t
-        out["codebook_build"] = {k: book.meta[k] for k in ("render_s", "encode_s", "renders_per_s", "encodes_per_s")}
+        out |= _codebook_of(cfg, obj, view, encoder)
+    return out
+
+
+def _codebook_of(cfg: DictConfig, obj, view: CanonicalView, encoder) -> dict:
+    """Build the codebook of ``encoder`` at ``codebook.path`` (replacing what is there) and, with
+    ``codebook.evaluate``, evaluate it (lookup, spread, failure threshold); else only its spread. Returns the
+    metrics' ``codebook``, ``codebook_build_s``, ``codebook_build``, ``spread`` and ``lookup`` entries."""
+    from trainers.codebook import build_and_save, evaluate_and_save
+
+    t = time.perf_counter()
+    book, pair_renderer = build_and_save(cfg, obj, view, encoder, rebuild=True)
+    out = {"codebook": str(cfg.codebook.path), "codebook_build_s": time.perf_counter() - t,
+           "codebook_build": {k: book.meta[k] for k in ("render_s", "encode_s", "renders_per_s", "encodes_per_s")}}
+    try:
         if cfg.codebook.evaluate:
             out["lookup"] = evaluate_and_save(cfg, obj, view, encoder, book, pair_renderer)
             out["spread"] = out["lookup"]["spread"]
@@ -592,6 +647,8 @@ def _export(cfg: DictConfig, obj, view: CanonicalView, module: AAEModule, run_di
                 log.warning(warning)
             book.meta.update(spread=out["spread"], collapsed=warning is not None)
             book.save(cfg.codebook.path)
+    finally:
+        pair_renderer.renderer.close()
     return out
 
 
