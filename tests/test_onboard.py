@@ -3,6 +3,7 @@ lookup, rgb + rgbd check tracking, one report; and the origin check on a shifted
 
 import json
 import shlex
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,12 +14,17 @@ import trimesh
 def test_onboard_the_builtin_object_end_to_end(tmp_path):
     from trainers.onboard import main
 
+    repo_sequences = Path(__file__).resolve().parents[1] / "outputs" / "sequences" / "onboard_check"
+    listing = lambda: sorted(repo_sequences.iterdir()) if repo_sequences.is_dir() else []
+    before = listing()  # an older version's leftovers, if any
     code = main(["mesh=default", "name=onboard_check", "preset=smoke", "frames=12", f"paths.outputs={tmp_path}",
-                 "codebook.grid_step_deg=30", "codebook.eval_n=16", "--out", str(tmp_path / "onboard"),
-                 "--object-dir", str(tmp_path / "objects")])
+                 "codebook.grid_step_deg=30", "codebook.eval_n=16", "--object-dir", str(tmp_path / "objects")])
     assert code == 0
-    out = tmp_path / "onboard" / "onboard_check"
+    out = tmp_path / "onboard" / "onboard_check"  # under paths.outputs without --out
     summary = json.loads((out / "onboard.json").read_text())
+    assert summary["report"] == str(out / "report.md")
+    # the check sequences follow paths.outputs too (found 2026-12-25: they went into the repo's outputs/)
+    assert any((tmp_path / "sequences" / "onboard_check").iterdir()) and listing() == before
     assert set(summary["tracking"]) == {"rgb", "rgbd"} and summary["lookup"]["clean"] is not None
     assert all(np.isfinite(m["add_auc"]) for m in summary["tracking"].values())
     report = (out / "report.md").read_text()
@@ -44,16 +50,21 @@ def test_onboard_the_builtin_object_end_to_end(tmp_path):
     assert tracker.object.name == "onboard_check"
 
 
-def test_a_shifted_mesh_is_recentred_and_said_so(tmp_path):
+def test_a_shifted_mesh_is_recentred_and_said_so(tmp_path, caplog):
+    import logging
+
     from trainers.onboard import object_spec
 
     box = trimesh.creation.box((0.1, 0.06, 0.04))
     box.apply_translation((0.06, 0.0, 0.0))  # the origin 6 cm from the box centre (> 0.1 × the 12.9 cm diameter)
     path = tmp_path / "shifted.ply"
     box.export(path)
-    spec, notes = object_spec({"mesh": str(path), "missing_texture": "uniform"})
+    with caplog.at_level(logging.INFO):
+        spec, notes = object_spec({"mesh": str(path), "missing_texture": "uniform"})
     assert spec["recentre"] is True and any("re-centred: the origin lay 6.0 cm" in n for n in notes)
     assert not any("set `object.recentre=true`" in n for n in notes)  # done, so not suggested as well
+    assert "mesh check: re-centred: the origin lay 6.0 cm" in caplog.text
+    assert "object.recentre=true" not in caplog.text  # nor printed while the mesh was checked
     kept, _ = object_spec({"mesh": str(path), "recentre": "false", "missing_texture": "uniform"})
     assert kept["recentre"] is False
     with pytest.raises(ValueError, match="recentre must be auto, true or false"):

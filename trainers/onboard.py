@@ -8,7 +8,7 @@ write one report that ends with the command to track a real video of it.
 ``recentre=auto`` (default) moves the mesh origin to its bounding-box centre when it lies more than a tenth of
 the diameter away (poses are still reported in the mesh's own frame). Writes ``conf/object/<name>.yaml``
 (``--object-dir`` elsewhere; an existing different file is kept unless ``overwrite=true``) and
-``outputs/onboard/<name>/``: ``report.md``, ``contact_sheet.png`` (codebook views; training inputs | targets),
+``<paths.outputs>/onboard/<name>/`` (``--out`` elsewhere): ``report.md``, ``contact_sheet.png`` (codebook views; training inputs | targets),
 ``error_over_frames.png``, ``onboard.json``. ``mesh=default`` onboards the built-in object.
 """
 
@@ -71,11 +71,14 @@ def object_spec(args: dict) -> tuple[dict, list[str]]:
     records: list[logging.LogRecord] = []
     handler = logging.Handler()
     handler.emit = records.append
-    logging.getLogger("rbpf.objects").addHandler(handler)
+    objects_log = logging.getLogger("rbpf.objects")
+    objects_log.addHandler(handler)
+    objects_log.propagate = False  # they become the report's notes (a suggestion it acts on is left out)
     try:
         model = load_object(spec)
     finally:
-        logging.getLogger("rbpf.objects").removeHandler(handler)
+        objects_log.removeHandler(handler)
+        objects_log.propagate = True
     notes += [r.getMessage() for r in records]
     recentre = str(args.get("recentre", "auto")).lower()
     offset = 0.0 if builtin else float(np.linalg.norm(0.5 * (model.bbox[0] + model.bbox[1])))
@@ -86,6 +89,8 @@ def object_spec(args: dict) -> tuple[dict, list[str]]:
                      f"({100 * offset / model.diameter:.0f} % of the diameter); poses stay in the mesh's frame")
     elif recentre not in ("auto", "false"):
         raise ValueError(f"recentre must be auto, true or false, got {recentre!r}")
+    for note in notes:
+        log.warning("mesh check: %s", note)
     return spec, notes
 
 
@@ -149,8 +154,16 @@ def _error_plot(runs: dict, diameter: float, path: Path) -> Path:
     return path
 
 
-def onboard(args: dict, overrides: list[str], out_root: Path, object_dir: Path) -> dict:
-    """Every step of the module docstring; returns the summary written to ``onboard.json``."""
+def onboard(args: dict, overrides: list[str], out_root: Path | None, object_dir: Path) -> dict:
+    """Every step of the module docstring; returns the summary written to ``onboard.json``.
+
+    Args:
+        args: the onboarding settings (``mesh``, ``name``, ``scale``, … : :data:`_KEYS`).
+        overrides: Hydra overrides of the training; those of ``paths.*`` (where things are written) apply to
+            the check sequences' tracking too.
+        out_root: the report's folder (``<out_root>/<name>/``); None → ``<paths.outputs>/onboard``.
+        object_dir: where the object config is written (the config group Hydra reads by default).
+    """
     from rbpf.io import write_json, write_text
     from rbpf.objects import load_object
     from trainers.demo import compose_config
@@ -161,8 +174,6 @@ def onboard(args: dict, overrides: list[str], out_root: Path, object_dir: Path) 
     frames = _number(args, "frames", 60, int, 1)  # checked before the minutes of training
     spec, notes = object_spec(args)
     name, preset = spec["name"], str(args.get("preset", "cpu"))
-    out = out_root / name
-    out.mkdir(parents=True, exist_ok=True)
     conf_path = object_dir / f"{name}.yaml"
     text = f"# written by python -m trainers.onboard\n{yaml.safe_dump(spec, sort_keys=False)}"
     if conf_path.is_file() and conf_path.read_text() != text and str(args.get("overwrite", "false")) != "true":
@@ -176,6 +187,9 @@ def onboard(args: dict, overrides: list[str], out_root: Path, object_dir: Path) 
     by_name = conf_path.parent.resolve() == OBJECT_DIR
     track_object = [f"object={name}"] if by_name else ["object=default"] + obj_overrides
     cfg = compose_config("train", common + overrides)
+    out = (Path(cfg.paths.outputs) / "onboard" if out_root is None else out_root) / name
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [o for o in overrides if o.lstrip("+~").startswith("paths.")]
     obj = load_object(spec)
     sheet = contact_sheet(cfg, obj, out / "contact_sheet.png")
     t = time.perf_counter()
@@ -185,8 +199,8 @@ def onboard(args: dict, overrides: list[str], out_root: Path, object_dir: Path) 
     runs, tracked = {}, {}
     for variant in ("rgb", "rgbd"):
         occlusion = f"data.full_occlusion=[[{int(frames * 2 / 3)},{max(1, frames // 8)}]]"  # as the default's 40/60
-        tcfg = compose_config("track", common + [f"filter={variant}", "data=synthetic", f"data.n_frames={frames}",
-                                                 occlusion,
+        tcfg = compose_config("track", common + paths + [f"filter={variant}", "data=synthetic",
+                                                         f"data.n_frames={frames}", occlusion,
                                                  f"paths.models={cfg.paths.models}", "track.progress=false",
                                                  "evaluation.coverage=false", "output.plots=false"])
         runs[variant] = out / "track" / variant
@@ -201,7 +215,7 @@ def onboard(args: dict, overrides: list[str], out_root: Path, object_dir: Path) 
                "lookup": {k: lookup.get(k, {}).get("share_within") for k in ("clean", "augmented", "heldout")},
                "lookup_threshold_deg": float(lookup.get("clean", {}).get("threshold_deg", cfg.codebook.eval_threshold_deg)),
                "spread_p01": metrics.get("spread", {}).get("cosine_p01"), "tracking": tracked,
-               "wall_s": round(time.perf_counter() - t_start, 1)}
+               "wall_s": round(time.perf_counter() - t_start, 1), "report": str(out / "report.md")}
     write_json(out / "onboard.json", summary)
     write_text(out / "report.md", report(summary, sheet, plot))
     return summary
@@ -241,8 +255,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m trainers.onboard", description=__doc__.splitlines()[0])
     parser.add_argument("settings", nargs="*", help="mesh=… name=… scale=… recentre=… preset=… and KEY=VALUE "
                         "training overrides")
-    parser.add_argument("--out", default="outputs/onboard")
-    parser.add_argument("--object-dir", default=str(OBJECT_DIR))
+    parser.add_argument("--out", default=None, help="the report's folder (default: <paths.outputs>/onboard)")
+    parser.add_argument("--object-dir", default=str(OBJECT_DIR), help="where <name>.yaml is written (default: "
+                        "conf/object, where Hydra finds it as object=<name>)")
     ns = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     args, overrides = {}, []
@@ -252,13 +267,13 @@ def main(argv: list[str] | None = None) -> int:
             parser.exit(2, f"onboard: expected KEY=VALUE, got {item!r}\n")
         (args.__setitem__(key, value) if key in _KEYS else overrides.append(item))
     try:
-        summary = onboard(args, overrides, Path(ns.out), Path(ns.object_dir))
+        summary = onboard(args, overrides, None if ns.out is None else Path(ns.out), Path(ns.object_dir))
     except Exception as err:  # one line, as every entry point
         from trainers.jobs import one_line
 
         print(f"onboard: {one_line(err)}", file=sys.stderr)
         return 1
-    print(f"wrote {Path(ns.out) / summary['object'] / 'report.md'}")
+    print(f"wrote {summary['report']}")
     return 0
 
 
