@@ -310,6 +310,27 @@ def test_rgbd_runs_with_the_mesh_renderer():
     renderer.close()
 
 
+@pytest.mark.parametrize("scale, warned", [(1.0, None), (10.0, "too far"), (0.1, "too near")])
+def test_a_depth_image_in_another_unit_is_named_at_the_first_box(caplog, scale, warned):
+    """The depth in the start box (0.5 m, × ``scale``) against the depths the 60 px box allows the 14 cm object
+    (0.24–0.75 m): 0.1 mm PNGs read as millimetres are 10× too far, and the 0.05–20 m plausibility check
+    passes them (found 2026-12-25: tz 4.8 m for 0.53 m, no warning). Warned once, with the scale to set."""
+    import logging
+
+    f, renderer = _rgbd_filter()
+    frames = _frames(2, depth=True)
+    for fr in frames:
+        fr.depth = fr.depth * scale
+    with caplog.at_level(logging.WARNING, logger="rbpf.filter.variants"):
+        f.step(frames[0], BOX)
+        f.initialize(frames[1], BOX)  # checked once per filter
+    unit = [r.getMessage() for r in caplog.records if "another unit" in r.getMessage()]
+    renderer.close()
+    if warned is None:
+        assert unit == []
+    else:
+        assert len(unit) == 1 and warned in unit[0] and "data.depth_scale" in unit[0] and "image 0" in unit[0]
+
 def test_depth_stages_are_timed_apart_from_the_box_likelihood(monkeypatch):
     """A depth render that takes 1000 s on a fake clock is booked to ``depth_render`` alone, at initialisation
     (two rounds of hypotheses) and in an update: the stages after it start their own clock (the box likelihood,

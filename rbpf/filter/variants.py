@@ -25,9 +25,10 @@ from rbpf.rotations import allocentric_to_egocentric, egocentric_to_allocentric
 from rbpf.filter.estimate import rotation_summary
 from rbpf.filter.motion import rotation_prior_blur
 from rbpf.filter.observation import crop_rois, depth_likelihood, free_space_violation, image_tensor
-from rbpf.filter.sources import matched_box_translation
+from rbpf.filter.sources import box_depth_range, matched_box_translation
 
-__all__ = ["ObservationModel", "DepthLikelihood", "BoxTranslation", "PoseInjection", "observation_models"]
+__all__ = ["ObservationModel", "DepthLikelihood", "BoxTranslation", "PoseInjection", "observation_models",
+           "check_depth_unit", "DEPTH_UNIT_TOLERANCE"]
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +90,27 @@ def _check_observed_depth(observed: Tensor, im_id: int) -> bool:
     return False
 
 
+#: How far beyond the depths a box allows (:func:`~rbpf.filter.sources.box_depth_range`) the depth measured in it
+#: may lie before :func:`check_depth_unit` warns: a factor of 2 either way (a depth image in another unit is off
+#: by 10× or 1000×; an occluder in front of the object by less).
+DEPTH_UNIT_TOLERANCE = 2.0
+
+
+def check_depth_unit(measured: float, box_range: tuple[float, float], im_id: int) -> bool:
+    """Warn when the depth measured in the object's box (its median, metres) lies outside the depths the box's
+    size allows for the object (``box_range``, any rotation) by more than :data:`DEPTH_UNIT_TOLERANCE` either
+    way: a depth image in another unit (e.g. 0.1 mm PNGs read as millimetres: 10× too far), which the 0.05–20 m
+    plausibility check of :func:`_check_observed_depth` cannot tell. Returns True when it warned."""
+    lo, hi = box_range
+    if lo / DEPTH_UNIT_TOLERANCE <= measured <= hi * DEPTH_UNIT_TOLERANCE:
+        return False
+    log.warning("rgbd: the depth in the object's box of image %d reads %.3g m, but the box's size puts the object "
+                "at %.3g-%.3g m (%.1f× %s): is the depth image in another unit? (its scale: data.depth_scale on "
+                "the command line, e.g. 0.0001 for 0.1 mm PNGs; metres in the Python API)", im_id, measured, lo, hi,
+                measured / hi if measured > hi else lo / measured, "too far" if measured > hi else "too near")
+    return True
+
+
 class DepthLikelihood(ObservationModel):
     """RGB-D: depth rendered at each particle's most likely rotation vs the measured depth
     (:func:`rbpf.filter.observation.depth_likelihood`); warns once when the measured depth is missing or in
@@ -104,11 +126,12 @@ class DepthLikelihood(ObservationModel):
     def __init__(self, renderer) -> None:
         if renderer is None:
             raise ValueError("filter variant 'rgbd' needs a depth_renderer")
-        self.renderer, self.checked = renderer, False
+        self.renderer, self.checked, self.unit_checked = renderer, False, False
         self._violation: Tensor | None = None  # the particles' free-space violation in the last update
 
     def depth_prior(self, filt, frame: Frame, box: Tensor) -> tuple[float, float] | None:
-        """10th and 50th percentile of the valid (> 0) depth in the central half of the box, or None."""
+        """10th and 50th percentile of the valid (> 0) depth in the central half of the box, or None. The first
+        one of a run is checked against the depths the box allows (:func:`check_depth_unit`)."""
         if frame.depth is None:
             return None
         depth = np.asarray(frame.depth)
@@ -121,7 +144,12 @@ class DepthLikelihood(ObservationModel):
         valid = patch[np.isfinite(patch) & (patch > 0)]
         if valid.size < 10:
             return None
-        return float(np.quantile(valid, 0.1)), float(np.median(valid))
+        prior = float(np.quantile(valid, 0.1)), float(np.median(valid))
+        if not self.unit_checked:
+            self.unit_checked = True
+            K = frame.intrinsics.tensor(torch.float32, box.device)
+            check_depth_unit(prior[1], box_depth_range(box, K, filt.codebook, filt.box_fill), frame.im_id)
+        return prior
 
     def likelihood(self, filt, frame, boxes, best_bins, K, t0, translations=None, initializing=False):
         if frame.depth is None:
