@@ -25,6 +25,25 @@ VARIANTS = ("rgb", "rgbd", "plusplus", "gt_box", "single_frame")
 EXPERIMENTS = sorted(p.stem for p in (Path(CONF_DIR) / "experiment").glob("*.yaml"))
 
 
+@pytest.mark.parametrize("variant", ["rgb", "rgbd", "gt_box", "single_frame"])
+def test_preset_filter_gives_the_python_api_the_command_line_s_settings(variant):
+    """``Tracker.load(models, variant, **preset_filter("cpu", variant))`` tracks with what ``trainers.track
+    preset=cpu filter=<variant>`` does; FilterConfig's own defaults are the paper's filter (found 2026-12-25:
+    the README's API example silently left out the cpu preset's box checks and re-detection)."""
+    from rbpf.api import SINGLE_FRAME_KEYS
+    from trainers.track import preset_filter
+
+    values, _ = filter_settings(compose("track", ["preset=cpu", f"filter={variant}"]))
+    settings = preset_filter("cpu", variant)
+    assert "variant" not in settings and "device" not in settings
+    if variant == "single_frame":
+        assert set(settings) == set(SINGLE_FRAME_KEYS) and all(settings[k] == values[k] for k in settings)
+        return
+    assert FilterConfig.from_dict({**settings, "variant": variant, "device": "cpu"}) == FilterConfig.from_dict(values)
+    assert settings["box_check_iou"] == 0.7 and settings["redetect_every"] == 5 and settings["num_particles"] == 100
+    assert FilterConfig().box_check_iou is None  # what the dataclass alone would have left out
+    assert preset_filter("cpu", variant, ["filter.num_particles=50"])["num_particles"] == 50
+
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_every_variant_composes_into_a_valid_filter_config(variant):
     cfg = compose("track", [f"filter={variant}", "preset=cpu"])

@@ -54,7 +54,7 @@ from trainers.jobs import build_object, check_settings, log_to_loggers, make_log
 
 log = logging.getLogger(__name__)
 
-__all__ = ["track", "run_job", "main", "load_models", "sequence_config", "open_sequence", "filter_settings",
+__all__ = ["track", "run_job", "main", "load_models", "sequence_config", "open_sequence", "filter_settings", "preset_filter",
            "build_tracker", "TrackError"]
 
 _SOURCE_KINDS = ("noisy_gt", "single_frame")
@@ -176,6 +176,26 @@ def filter_settings(cfg: DictConfig) -> tuple[dict, dict | None]:
     values = OmegaConf.to_container(cfg.filter, resolve=True)
     source = values.pop("source", None)
     return values, source
+
+
+def preset_filter(preset: str = "cpu", variant: str = "rgb", overrides: list[str] | tuple = ()) -> dict:
+    """The filter settings ``python -m trainers.track preset=<preset> filter=<variant> [overrides]`` tracks with,
+    as keyword arguments of :meth:`rbpf.Tracker.load` (``variant`` and ``device`` left out: they are its own
+    arguments). :class:`rbpf.filter.FilterConfig`'s defaults are the paper's filter; a preset adds its numbers
+    (the ``cpu`` preset: 100 particles, the start-box and depth checks, re-detection, the box likelihood), so
+    this is how the Python API tracks as the command line does.
+
+    Example: ``Tracker.load(models, variant="rgb", **preset_filter("cpu", "rgb"))``
+    """
+    from rbpf.api import SINGLE_FRAME_KEYS
+    from trainers.demo import compose_config
+
+    values, _ = filter_settings(compose_config("track", [f"preset={preset}", f"filter={variant}", *overrides]))
+    values.pop("variant", None)
+    values.pop("device", None)
+    if variant == "single_frame":  # the baseline takes only its own few settings
+        values = {k: v for k, v in values.items() if k in SINGLE_FRAME_KEYS}
+    return values
 
 
 #: Where boxes come from: the options of the ``boxes`` config group (conf/boxes), as ``boxes.source``.
