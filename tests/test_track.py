@@ -288,6 +288,29 @@ def test_a_logger_without_its_package_names_the_extra(monkeypatch):
         make_loggers(cfg, "/tmp/unused")
 
 
+def test_a_search_without_its_sweeper_plugin_names_the_extra(monkeypatch):
+    """Without the optional extra, ``hparams_search=optuna_sigmas`` fails in one line naming it (Hydra's own
+    error is five lines, "Could not find 'hydra/sweeper/optuna'", and names no extra)."""
+    import importlib.util
+
+    from trainers.track import missing_sweeper
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "hydra_plugins.hydra_optuna_sweeper" else real(name, *a))
+    assert missing_sweeper(["-m", "hparams_search=optuna_sigmas", "preset=cpu"]) == (
+        "track: hparams_search=optuna_sigmas needs Hydra's optuna sweeper, which is not installed: "
+        "pip install 'rbpf[optuna]'")
+    assert missing_sweeper(["preset=cpu", "filter=rgb"]) is None
+    assert missing_sweeper(["hparams_search=no_such_search"]) is None  # Hydra's own error names the options
+    monkeypatch.setattr(importlib.util, "find_spec", real)
+    if real("hydra_plugins.hydra_optuna_sweeper") is not None:
+        assert missing_sweeper(["hparams_search=optuna_sigmas"]) is None
+    else:  # as the command line meets it
+        run = _run_cli(["-m", "hparams_search=optuna_sigmas", "preset=smoke"], REPO)
+        assert run.returncode == 1 and run.stderr.strip().splitlines()[-1].endswith("pip install 'rbpf[optuna]'")
+
+
 def test_the_optuna_search_composes_and_the_objective_is_returned():
     pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="the optional extra rbpf[optuna] is not installed")
     cfg = compose("track", ["hparams_search=optuna_sigmas"], hydra_config=True)

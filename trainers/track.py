@@ -547,5 +547,30 @@ def main(cfg: DictConfig) -> float | None:
     return float(value) if isinstance(value, (int, float)) and value is not None else float("nan")
 
 
+def missing_sweeper(argv: list[str]) -> str | None:
+    """The one-line error for an ``hparams_search=<name>`` on the command line whose Hydra sweeper plugin (the
+    ``override /hydra/sweeper: <kind>`` of ``conf/hparams_search/<name>.yaml``) is not installed, else None: Hydra
+    would say it in several lines, without the extra that installs it."""
+    import importlib.util
+
+    import yaml
+
+    for arg in argv:
+        key, _, name = arg.lstrip("+").partition("=")
+        path = Path(__file__).resolve().parents[1] / "conf" / "hparams_search" / f"{name}.yaml"
+        if key != "hparams_search" or not path.is_file():
+            continue
+        defaults = (yaml.safe_load(path.read_text()) or {}).get("defaults") or []
+        kinds = [v for d in defaults if isinstance(d, dict) for k, v in d.items() if k == "override /hydra/sweeper"]
+        for kind in kinds:
+            if importlib.util.find_spec(f"hydra_plugins.hydra_{kind}_sweeper") is None:
+                return (f"track: hparams_search={name} needs Hydra's {kind} sweeper, which is not installed: "
+                        f"pip install 'rbpf[{kind}]'")
+    return None
+
+
 if __name__ == "__main__":
+    if (problem := missing_sweeper(sys.argv[1:])) is not None:
+        print(problem, file=sys.stderr)
+        sys.exit(1)
     main()
