@@ -45,6 +45,9 @@ _MAX_EXTENT_M = 3.0  # above: refused (almost surely millimetres)
 _LARGE_EXTENT_M = 1.0  # above (up to _MAX_EXTENT_M): a warning
 _SMALL_EXTENT_M = 0.005  # below: a warning (a metre mesh scaled by 0.001?)
 _ORIGIN_WARN_SHARE = 0.1  # warn when the origin lies farther than this share of the diameter from the box centre
+_ORIGIN_REFUSE_SHARE = 1.0  # and refuse beyond this share without recentre: the canonical view (the diameter filling
+                            # 0.8 of its side, centred on the origin) then misses the object (most offset shipped:
+                            # the fuze bottle's 0.51)
 #: File suffixes read as an object config (``conf/object/*.yaml``) rather than as a mesh.
 OBJECT_CONFIG_SUFFIXES = (".yaml", ".yml", ".json")
 _SPEC_KEYS = {"name", "path", "scale", "missing_texture", "uniform_color", "symmetry", "textured", "recentre"}
@@ -462,6 +465,11 @@ class ObjectModel:
             mesh.apply_translation(-centre)
             symmetry = None if symmetry is None else symmetry.shifted(centre)
         model = cls.from_mesh(mesh, name, textured, symmetry, n_points, seed, scale, centre if recentre else None)
+        if not recentre and np.linalg.norm(centre) > _ORIGIN_REFUSE_SHARE * model.diameter:
+            raise ValueError(f"{path}: mesh origin lies {100 * np.linalg.norm(centre):.1f} cm from its bounding-box "
+                             f"centre, more than its {100 * model.diameter:.1f} cm diameter: the codebook views, "
+                             "centred on the origin, would miss the object; set `object.recentre=true` (poses stay "
+                             "in the mesh's frame)")
         if not recentre and np.linalg.norm(centre) > _ORIGIN_WARN_SHARE * model.diameter:
             log.warning("%s: mesh origin lies %.1f cm from its bounding-box centre (%.0f%% of the %.1f cm "
                         "diameter), so every codebook view sits off-centre in its RoI; set `object.recentre=true` "

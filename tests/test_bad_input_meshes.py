@@ -195,3 +195,22 @@ def test_well_formed_symmetry_specs_still_load():
     sym = Symmetry.from_spec({"kind": "discrete", "axis": [0, 0, 1], "order": 3, "centre": [0.0, 0.01, 0.0]})
     assert sym.transforms.shape == (3, 4, 4)
     assert Symmetry.from_spec({"kind": "continuous", "axis": (1, 0, 0)}).kind == "continuous"
+
+
+def test_a_mesh_far_off_its_origin_is_refused_without_recentre(tmp_path):
+    """An origin farther from the mesh than its diameter (here 1 m off a 12.3 cm box) puts the object outside
+    every codebook view (centred on the origin): refused in one line naming the fix, instead of a warning and
+    a codebook of black views (found 2026-12-25); ``recentre`` loads it."""
+    path = tmp_path / "far.ply"
+    box = trimesh.creation.box(extents=(0.1, 0.06, 0.04))
+    box.apply_translation((1.0, 0.0, 0.0))
+    box.export(path)
+    with pytest.raises(ValueError, match=r"far\.ply: mesh origin lies 100\.0 cm .* more than its 12\.3 cm "
+                                         r"diameter.*set `object\.recentre=true`") as e:
+        load_object({"name": "far", "path": str(path)})
+    _one_line(e)
+    model = load_object({"name": "far", "path": str(path), "recentre": True})
+    assert model.diameter == pytest.approx(np.linalg.norm((0.1, 0.06, 0.04)), rel=1e-6)
+    near = tmp_path / "near.ply"  # half its diameter off: loads, with the warning
+    trimesh.creation.box(extents=(0.1, 0.06, 0.04)).apply_translation((0.06, 0.0, 0.0)).export(near)
+    assert load_object({"name": "near", "path": str(near)}).diameter > 0.12
