@@ -566,6 +566,21 @@ def synthetic_scene(config: SequenceConfig, obj, root: str | Path, renderer=None
     return scene
 
 
+def occlusion_spans_for(base: SequenceConfig, n_frames: int) -> tuple[tuple[int, int], ...]:
+    """``base``'s full-occlusion spans at the same relative place in a sequence of ``n_frames`` (the medium
+    preset's frames 40–47 of 60 become 5 of 8, not all 8 frames), at least one frame long; none below 3 frames.
+    """
+    if n_frames < 3:
+        return ()
+    ratio = n_frames / base.n_frames
+    out = []
+    for s, n in base.full_occlusion:
+        length = max(1, round(n * ratio))
+        start = min(round(s * ratio), n_frames - length - 1)
+        out.append((max(start, 1), length))
+    return tuple(out)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Command line: write a synthetic BOP sequence of the default object."""
     parser = argparse.ArgumentParser(description="Write a synthetic BOP-format tracking sequence.")
@@ -579,14 +594,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     try:
         base = SequenceConfig.from_preset(args.difficulty)
         scale = args.width / base.width
-        spans = tuple((min(s, max(args.frames - n, 0)), min(n, args.frames)) for s, n in base.full_occlusion)
+        spans = occlusion_spans_for(base, args.frames)
         config = replace(base, n_frames=args.frames, seed=args.seed, width=args.width, height=args.height,
                          fx=base.fx * scale, fy=base.fy * scale, full_occlusion=spans)
     except ValueError as exc:
         raise SystemExit(f"error: {exc}") from None
     start = time.perf_counter()
     scene = generate_sequence(args.out, config=config)
-    print(f"{scene} ({args.frames} frames, {time.perf_counter() - start:.1f} s)")
+    hidden = ", ".join(f"{s}-{s + n - 1}" for s, n in spans)
+    print(f"{scene} ({args.frames} frames, {time.perf_counter() - start:.1f} s"
+          + (f"; fully occluded in frames {hidden})" if spans else ")"))
 
 
 if __name__ == "__main__":

@@ -146,6 +146,22 @@ def test_cli_writes_a_sequence(tmp_path, capsys):
     assert len(BopSequence(tmp_path, "test", 0)) == 3
 
 
+def test_cli_keeps_the_occlusion_where_the_preset_has_it_in_a_short_sequence(tmp_path, capsys):
+    """``--frames 8``: the medium preset's frames 40–47 of 60 become frame 5 of 8 (they were clamped to all 8
+    frames, the object never visible, silently: found 2026-12-25)."""
+    from datamodules.synthetic import occlusion_spans_for
+
+    medium = SequenceConfig.from_preset("medium")
+    assert medium.full_occlusion == ((40, 8),) and medium.n_frames == 60
+    assert occlusion_spans_for(medium, 8) == ((5, 1),) and occlusion_spans_for(medium, 60) == ((40, 8),)
+    assert occlusion_spans_for(medium, 120) == ((80, 16),) and occlusion_spans_for(medium, 2) == ()
+    main(["--out", str(tmp_path), "--frames", "8", "--seed", "0", "--width", "160", "--height", "120"])
+    assert "fully occluded in frames 5-5" in capsys.readouterr().out
+    seq = BopSequence(tmp_path, "test", 0)
+    visible = [seq[k].objects[0].visib_fract > 0.2 for k in range(8)]  # the panel slides in and out around it
+    assert all(visible[:4]) and not visible[5]
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="full_occlusion"):
         SequenceConfig(n_frames=10, full_occlusion=((8, 5),))
