@@ -285,6 +285,7 @@ class BopSequence:
         self.origin_offset = origin_offset_of(origin_offset, self.obj_id, "BopSequence")
         self.load_depth, self.load_masks, self.box = bool(load_depth), bool(load_masks), box
         self.scene_dir = self.root / self.split / f"{self.scene_id:06d}"
+        self._size: tuple[int, int, Path] | None = None  # (width, height, file) of the scene's first RGB image
         if not self.scene_dir.is_dir():
             raise FileNotFoundError(
                 f"missing {self.scene_dir}: expected a BOP scene folder <root>/<split>/<scene_id:06d>"
@@ -345,17 +346,39 @@ class BopSequence:
         stem = self.scene_dir / folder / f"{im_id:06d}"
         raise FileNotFoundError(f"missing {stem}{{{','.join(extensions)}}}: expected the {folder} image")
 
+    def _check_size(self, path: Path, width: int, height: int) -> None:
+        """Refuse an RGB image of another size than the scene's first (as :class:`~datamodules.video.VideoSequence`
+        refuses one in a folder): one camera, one ``cam_K`` resolution per scene — an image of another size would
+        otherwise get intrinsics for its own size, a far-off-centre warning and a wrong pose. The first image's
+        size is read once, from its header, when needed (no image is read up front)."""
+        if self._size is None:
+            first = self._image_path("rgb", self.im_ids[0])
+            if first == path:
+                self._size = (width, height, first)
+            else:
+                try:
+                    h, w = iio.improps(first).shape[:2]
+                except Exception:  # unreadable: named when that frame is read
+                    return
+                self._size = (int(w), int(h), first)
+        w, h, first = self._size
+        if (width, height) != (w, h):
+            raise DatasetFormatError(f"{path} is {width}x{height} but the scene's images are {w}x{h} (as "
+                                     f"{first.parent.name}/{first.name}); expected one image size per scene")
+
     def __getitem__(self, index: int) -> Frame:
         if not -len(self) <= index < len(self):
             raise IndexError(f"frame index {index} out of range for {len(self)} frames in {self.scene_dir}")
         index %= len(self)
         im_id = self.im_ids[index]
         key = str(im_id)
-        image = read_image(self._image_path("rgb", im_id), "an 8-bit RGB or grey image", dtypes=(np.uint8,))
+        rgb_path = self._image_path("rgb", im_id)
+        image = read_image(rgb_path, "an 8-bit RGB or grey image", dtypes=(np.uint8,))
         if image.ndim == 2:  # T-LESS Canon/Primesense grey images → RGB
             image = np.repeat(image[..., None], 3, axis=2)
         image = np.ascontiguousarray(image[..., :3])
         height, width = image.shape[:2]
+        self._check_size(rgb_path, width, height)
         depth = None
         if self.load_depth:
             cam_path = self.scene_dir / "scene_camera.json"

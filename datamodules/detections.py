@@ -9,18 +9,54 @@
 - BOP detections JSON (the BOP challenge's default detections): a list of ``{scene_id, image_id, category_id,
   bbox: [x, y, w, h], score}``, COCO boxes (top-left corner, pixel edges at integers), filtered by scene and
   object; the highest score per image wins.
+
+Scores and box coordinates must be finite numbers: a NaN, an infinity or a word is refused naming the file, its
+line (CSV) or entry (JSON) and the field — a NaN score would otherwise drop its row silently.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 
 __all__ = ["read_detections_csv", "read_detections_csv_all", "read_bop_detections", "read_bop_detections_all",
            "read_best_detections"]
+
+
+def _number(value, where: str, field: str) -> float:
+    """``value`` of ``field`` as a finite float, or a one-line ValueError naming ``where`` (the file and its line
+    or entry) and the field."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = math.nan
+    if not math.isfinite(number):
+        raise ValueError(f"{where}: {field} {value!r} must be a finite number")
+    return number
+
+
+def _csv_row(row: dict, where: str, ids: tuple[str, ...]) -> tuple[tuple[int, ...], np.ndarray, float]:
+    """The integer ``ids`` columns, the box and the score (1.0 when absent or empty) of a detections CSV row,
+    checked; one-line ValueErrors naming ``where`` (the file and line) and the column.
+
+    Returns:
+        ``(ids, box, score)``, the box ``(x0, y0, x1, y1)`` float64 with x1 > x0 and y1 > y0.
+    """
+    values = []
+    for key in ids:
+        try:
+            values.append(int(row.get(key)))
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: {key} {row.get(key)!r} must be an integer") from None
+    box = np.array([_number(row.get(k), where, k) for k in ("x0", "y0", "x1", "y1")])
+    score = _number(row.get("score") or 1.0, where, "score")
+    if box[2] <= box[0] or box[3] <= box[1]:
+        raise ValueError(f"{where}: box {box.tolist()} needs x1 > x0 and y1 > y0")
+    return tuple(values), box, score
 
 
 def _keep_best(table: dict, im_id: int, box: np.ndarray, score: float) -> None:
@@ -47,13 +83,7 @@ def read_detections_csv(path: str | Path, min_score: float = 0.0) -> dict[int, n
         if missing:
             raise ValueError(f"{path}: missing columns {sorted(missing)}; expected im_id,x0,y0,x1,y1[,score]")
         for line, row in enumerate(reader, start=2):
-            try:
-                box = np.array([float(row[k]) for k in ("x0", "y0", "x1", "y1")])
-                im_id, score = int(row[key]), float(row.get("score") or 1.0)
-            except (TypeError, ValueError):
-                raise ValueError(f"{path}: line {line} must hold numbers, got {dict(row)}") from None
-            if not np.isfinite(box).all() or box[2] <= box[0] or box[3] <= box[1]:
-                raise ValueError(f"{path}: line {line}: box {box.tolist()} needs x1 > x0 and y1 > y0")
+            (im_id,), box, score = _csv_row(row, f"{path}: line {line}", (key,))
             if score >= float(min_score):
                 _keep_best(table, im_id, box, score)
     return {k: v[0] for k, v in table.items()}
@@ -81,14 +111,7 @@ def read_detections_csv_all(path: str | Path, scene_id: int, obj_id: int,
         if missing:
             raise ValueError(f"{path}: missing columns {sorted(missing)}; expected {expected}")
         for line, row in enumerate(reader, start=2):
-            try:
-                box = np.array([float(row[k]) for k in ("x0", "y0", "x1", "y1")])
-                scene, im_id, obj = (int(row[k]) for k in ("scene_id", "im_id", "obj_id"))
-                score = float(row.get("score") or 1.0)
-            except (TypeError, ValueError):
-                raise ValueError(f"{path}: line {line} must hold numbers, got {dict(row)}") from None
-            if not np.isfinite(box).all() or box[2] <= box[0] or box[3] <= box[1]:
-                raise ValueError(f"{path}: line {line}: box {box.tolist()} needs x1 > x0 and y1 > y0")
+            (scene, im_id, obj), box, score = _csv_row(row, f"{path}: line {line}", ("scene_id", "im_id", "obj_id"))
             if scene == int(scene_id) and obj == int(obj_id) and score >= float(min_score):
                 table.setdefault(im_id, []).append((box, score))
     return {k: sorted(v, key=lambda bs: -bs[1]) for k, v in table.items()}
@@ -133,7 +156,7 @@ def read_bop_detections_all(path: str | Path, scene_id: int, obj_id: int,
     first: ``{im_id: [(box, score), ...]}`` (several instances of one object, false positives included).
 
     Raises:
-        FileNotFoundError / ValueError: in one line, naming the file.
+        FileNotFoundError / ValueError: in one line, naming the file (and a bad entry's index and field).
     """
     path = Path(path)
     if not path.is_file():
@@ -151,10 +174,13 @@ def read_bop_detections_all(path: str | Path, scene_id: int, obj_id: int,
                 raise TypeError
             if int(e["scene_id"]) != int(scene_id) or int(e["category_id"]) != int(obj_id):
                 continue
-            x, y, w, h = (float(v) for v in e["bbox"])
-            im_id, score = int(e["image_id"]), float(e.get("score", 1.0))
+            bbox, im_id = e["bbox"], int(e["image_id"])
+            if not isinstance(bbox, list) or len(bbox) != 4:
+                raise TypeError
         except (KeyError, TypeError, ValueError):
             raise ValueError(f"{path}: entry {i} must have scene_id, image_id, category_id, bbox [x, y, w, h]") from None
+        x, y, w, h = (_number(v, f"{path}: entry {i}", f"bbox {k}") for k, v in zip("xywh", bbox))
+        score = _number(e.get("score", 1.0), f"{path}: entry {i}", "score")
         if w > 0 and h > 0 and score >= float(min_score):  # COCO edges at integers → pixel centres at integers
             table.setdefault(im_id, []).append((np.array([x - 0.5, y - 0.5, x + w - 0.5, y + h - 0.5]), score))
     return {k: sorted(v, key=lambda bs: -bs[1]) for k, v in table.items()}

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from rbpf.autoencoder import AutoEncoder, load_autoencoder
 from rbpf.camera import Intrinsics
@@ -100,6 +101,7 @@ def build_tracker(settings, encoder, codebook, obj: ObjectModel, renderer_fn=Non
     if settings.get("variant") == "single_frame":
         defaults = FilterConfig()
         s = {k: settings.get(k, getattr(defaults, k)) for k in SINGLE_FRAME_KEYS}
+        FilterConfig(**s)  # the baseline's settings, checked as the filter's (one line: similarity_sigma=inf …)
         return SingleFrameEstimator(encoder, codebook, s["similarity_sigma"], s["lost_threshold"], s["box_fill"],
                                     s["bf16_encoder"], settings.get("device", "cpu"))
     config = FilterConfig.from_dict(settings)
@@ -109,6 +111,23 @@ def build_tracker(settings, encoder, codebook, obj: ObjectModel, renderer_fn=Non
         raise ValueError("variant plusplus needs a pose_source (rbpf.filter.sources)")
     depth_renderer = MeshDepthRenderer(renderer_fn(), obj) if config.variant == "rgbd" else None
     return PoseRBPF(config, encoder, codebook, depth_renderer=depth_renderer, pose_source=pose_source)
+
+
+def _box(box):
+    """``box`` unchanged when it is None or numbers (their count and values are checked by the tracker:
+    :func:`rbpf.camera.check_box`); a string, a mapping or other objects are refused in one line naming ``box``."""
+    if box is None or isinstance(box, torch.Tensor):
+        return box
+    try:
+        if isinstance(box, (str, bytes, dict)):
+            raise TypeError
+        np.asarray(box, dtype=np.float64)
+    except (TypeError, ValueError):
+        shown = " ".join(repr(box).split())
+        shown = shown if len(shown) <= 80 else shown[:77] + "..."
+        raise ValueError(f"box must be 4 numbers x0, y0, x1, y1 (pixels), e.g. box=(38, 35, 78, 64), got "
+                         f"{type(box).__name__} {shown}") from None
+    return box
 
 
 @dataclass
@@ -183,6 +202,7 @@ class Tracker:
             if unknown:
                 raise ValueError(f"single_frame settings: unknown keys {unknown}; expected a subset of "
                                  f"{sorted(SINGLE_FRAME_KEYS)}")
+            FilterConfig.from_dict({**settings, "device": device})  # bad values fail first, as the filter's
         else:
             FilterConfig.from_dict({**settings, "variant": variant, "device": device})  # bad settings fail first
         usable_device(device, "device")  # before the models are moved to it: one line, not torch's
@@ -213,11 +233,15 @@ class Tracker:
             depth: ``(H, W)`` float metres (0 / NaN = missing), for ``rgbd``.
             box: ``(x0, y0, x1, y1)`` pixels of the object: needed on the first frame and to re-start after a
                 failure; ``gt_box`` and ``single_frame`` need it every frame.
+
+        Raises:
+            ValueError: in one line, a ``box`` that is not 4 numbers (a string such as ``"38,35,78,64"``, a
+                mapping), or a bad image, ``K``, depth or box (:func:`rbpf.camera.check_box`).
         """
         image = np.asarray(image)
         if not isinstance(K, Intrinsics):
             K = Intrinsics.from_matrix(K, image.shape[1], image.shape[0])
-        est = self.tracker.step(Frame(image, K, depth), box)
+        est = self.tracker.step(Frame(image, K, depth), _box(box))
         if est is None:
             return TrackResult(None, None, bool(self.tracker.lost), None)
         T = np.eye(4)

@@ -528,7 +528,19 @@ def _train_cfg(tmp_path, *overrides):
                                               ("codebook.batch_size=0", "codebook.batch_size must be >= 1"),
                                               ("view.fill=0", r"view.fill must be in \(0, 1\]"),
                                               ("view.fill=80", r"view.fill must be in \(0, 1\].*got 80"),
-                                              ("codebook.device=gpu", "codebook.device='gpu' is not a device")])
+                                              ("codebook.device=gpu", "codebook.device='gpu' is not a device"),
+                                              # found 2026-12-25 (a ZeroDivisionError, a failed float() or int(),
+                                              # a negative tensor size after Lightning loaded, a NaN encoder)
+                                              ("codebook.grid_step_deg=0", "codebook.grid_step_deg must be a number"),
+                                              ("codebook.grid_step_deg=nan", "codebook.grid_step_deg must be a number"),
+                                              ("seed=abc", "seed must be an integer, got 'abc'"),
+                                              ("model.code_dim=-4", "model.code_dim must be >= 1, got -4"),
+                                              ("data.pool_size=0", "data.pool_size must be null or >= 1"),
+                                              ("data.pool_refresh=-1", "data.pool_refresh must be null or >= 0"),
+                                              ("data.augment.shift_px=-3", "data.augment.shift_px must be a finite"),
+                                              ("trainer.val_check_interval=0", "trainer.val_check_interval must be >= 1"),
+                                              ("loss.code_weight=nan", "loss.code_weight must be a finite number >= 0"),
+                                              ("loss.code_temperature=0", "loss.code_temperature must be a finite")])
 def test_bad_training_settings_fail_before_any_work(tmp_path, override, match):
     from trainers.train import train
 
@@ -648,3 +660,170 @@ def test_json_safe_writes_strict_json_from_numpy_and_non_finite_values():
     safe = json_safe(value)
     assert safe == {"auc": 61.5, "n": 3, "err": None, "curve": [1.0, None], "nested": [{"x": 2.0}]}
     assert type(safe["n"]) is int and json.loads(json.dumps(safe, allow_nan=False)) == safe
+
+
+# -- detections files ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("header, row, match", [
+    ("im_id,x0,y0,x1,y1,score", "0,50,30,110,90,nan", r"line 3: score 'nan' must be a finite number"),
+    ("im_id,x0,y0,x1,y1,score", "0,50,30,110,90,inf", r"line 3: score 'inf' must be a finite number"),
+    ("im_id,x0,y0,x1,y1,score", "0,50,30,110,90,high", r"line 3: score 'high' must be a finite number"),
+    ("im_id,x0,y0,x1,y1,score", "0,nan,30,110,90,0.5", r"line 3: x0 'nan' must be a finite number"),
+    ("im_id,x0,y0,x1,y1,score", "0,50,30,110,-inf,0.5", r"line 3: y1 '-inf' must be a finite number"),
+    ("scene_id,im_id,obj_id,x0,y0,x1,y1,score", "3,0,1,50,30,110,90,nan", r"line 3: score 'nan' must be a finite"),
+    ("scene_id,im_id,obj_id,x0,y0,x1,y1,score", "3,0,1,50,30,NaN,90,0.5", r"line 3: x1 'NaN' must be a finite"),
+])
+def test_a_non_finite_score_or_box_in_a_detections_csv_names_its_line_and_field(tmp_path, header, row, match):
+    """A NaN score dropped the row silently (the tracker started from a worse box, or from none)."""
+    from datamodules.detections import read_best_detections
+
+    good = "0,40,20,100,80,0.3" if header.startswith("im_id") else "3,0,1,40,20,100,80,0.3"
+    path = tmp_path / "dets.csv"
+    path.write_text(f"{header}\n{good}\n{row}\n")
+    with pytest.raises(ValueError, match=rf"dets\.csv: {match}") as e:
+        read_best_detections(path, "csv", 3, 1)
+    _one_line(e)
+
+
+@pytest.mark.parametrize("edit, match", [
+    (dict(score=float("nan")), "entry 1: score nan must be a finite number"),
+    (dict(score=float("inf")), "entry 1: score inf must be a finite number"),
+    (dict(score="0.9x"), "entry 1: score '0.9x' must be a finite number"),
+    (dict(bbox=[50, float("nan"), 60, 60]), "entry 1: bbox y nan must be a finite number"),
+    (dict(bbox=[50, 30, "wide", 60]), "entry 1: bbox w 'wide' must be a finite number"),
+])
+def test_a_non_finite_score_or_box_in_bop_detections_names_its_entry_and_field(tmp_path, edit, match):
+    from datamodules.detections import read_bop_detections, read_bop_detections_all
+
+    good = {"scene_id": 3, "image_id": 0, "category_id": 1, "bbox": [40, 20, 60, 60], "score": 0.3}
+    path = tmp_path / "dets.json"
+    path.write_text(json.dumps([good, good | {"bbox": [50, 30, 60, 60], "score": 0.9} | edit]))  # NaN / Infinity tokens
+    for read in (read_bop_detections, read_bop_detections_all):
+        with pytest.raises(ValueError, match=rf"dets\.json: {re.escape(match)}") as e:
+            read(path, 3, 1)
+        _one_line(e)
+
+
+def test_an_rgb_image_of_another_size_in_a_bop_scene_is_named_when_read(tmp_path):
+    """One image of another size got intrinsics for its own size: a far-off-centre warning and a wrong pose."""
+    from datamodules.bop import BopSequence
+    from test_bop import write_scene
+
+    scene = write_scene(tmp_path)  # images 0 and 5, 80x60
+    iio.imwrite(scene / "rgb" / "000005.png", np.full((120, 160, 3), 100, np.uint8))
+    seq = BopSequence(tmp_path, "test", 3, obj_id=1, load_depth=False)  # no image read up front
+    with pytest.raises(ValueError, match=r"rgb/000005\.png is 160x120 but the scene's images are 80x60 "
+                                         r"\(as rgb/000000\.png\)") as e:
+        seq[1]  # before frame 0 was read: its size from the file
+    _one_line(e)
+    assert seq[0].image.shape == (60, 80, 3)
+    with pytest.raises(ValueError, match=r"rgb/000005\.png is 160x120"):
+        seq[1]
+
+
+# -- filter settings: alpha's range, non-finite values, the variants, the API's box (review of FilterConfig) -----
+INF, NAN = float("inf"), float("nan")
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(alpha=3.0), r"alpha must be in \[0, 1\]"),
+    (dict(alpha=5), r"alpha must be in \[0, 1\].*got 5"),
+    (dict(alpha=-0.5), r"alpha must be in \[0, 1\]"),
+    (dict(alpha=NAN), r"alpha must be in \[0, 1\].*got nan"),
+    (dict(alpha="0.5"), r"alpha must be in \[0, 1\].*got '0.5'"),
+    (dict(similarity_sigma=INF), "similarity_sigma and depth_sigma must be > 0 and finite"),
+    (dict(depth_sigma=INF), "similarity_sigma and depth_sigma must be > 0 and finite"),
+    (dict(translation_sigma=[INF, 0, 0]), r"translation_sigma must be 3 finite stds >= 0 \(m\), got \[inf, 0.0, 0.0\]"),
+    (dict(translation_sigma=[0.01, NAN, 0.02]), "translation_sigma must be 3 finite stds >= 0"),
+    (dict(translation_sigma=0.01), "translation_sigma must be 3 finite stds >= 0"),
+    (dict(plusplus_translation_sigma=(0.0, 0.0, INF)), "plusplus_translation_sigma must be 3 finite stds >= 0"),
+    (dict(rotation_sigma_deg=INF), "rotation_sigma_deg must be >= 0 and finite"),
+    (dict(blur_truncate=INF), "blur_truncate must be > 0 and finite"),
+    (dict(neighbourhood_deg=INF), "neighbourhood_deg must be > 0 and finite"),
+    (dict(init_z_range=(0.3, INF)), r"init_z_range must be \[z_min, z_max\] with 0 < z_min <= z_max < inf"),
+    (dict(depth_margin=INF), "depth_margin and depth_tau must be > 0 and finite"),
+    (dict(depth_tau=INF), "depth_margin and depth_tau must be > 0 and finite"),
+    (dict(init_centre_jitter=INF), "init_centre_jitter must be >= 0 and finite"),
+    (dict(redetect_gain=INF), "redetect_gain must be > 0 and finite"),
+    (dict(init_box_sigma=INF), r"init_box_sigma must be null \(codebook score alone\) or a finite number > 0"),
+    (dict(box_sigma=INF), r"box_sigma must be null \(no box likelihood\) or a finite number > 0"),
+    (dict(num_particles=INF), r"num_particles must be >= 1 \(an integer\), got inf"),
+    (dict(init_hypotheses=2.5), r"init_hypotheses and depth_size must be >= 1 \(integers\), got 2.5"),
+    (dict(variant="rgbx"), r"variant must be one of \('rgb', 'rgbd', 'plusplus', 'gt_box', 'single_frame'\), "
+                           r"got 'rgbx'"),
+    (dict(variant="single_frame"), r"variant 'single_frame' is the single-frame baseline.*rbpf.api.build_tracker"),
+])
+def test_out_of_range_and_non_finite_filter_settings_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match) as e:
+        FilterConfig(**kwargs)
+    assert _one_line(e).startswith("filter config: ")
+
+
+def test_the_documented_sentinels_and_alpha_s_ends_are_still_accepted():
+    for alpha in (0, 0.0, 1, 1.0, np.float32(0.25)):  # conf/experiment/ablate_alpha sweeps 0,0.25,...,1
+        FilterConfig(alpha=alpha)
+    FilterConfig(lost_threshold=None, box_check_iou=None, depth_check=None, redetect_every=None,
+                 init_box_sigma=None, box_sigma=None, box_fill=None, rotation_sigma_deg=0.0,
+                 translation_sigma=[0, 0, 0], num_particles=np.int64(3))
+
+
+@pytest.mark.parametrize("override, match", [
+    ("filter.alpha=3.0", r"filter config: alpha must be in \[0, 1\]"),
+    ("filter.similarity_sigma=inf", "filter config: similarity_sigma and depth_sigma must be > 0 and finite"),
+    ("filter.translation_sigma=[inf,0,0]", "filter config: translation_sigma must be 3 finite stds >= 0"),
+    ("filter.variant=rgbx", "filter config: variant must be one of .*'single_frame'"),
+])
+def test_bad_filter_settings_of_a_track_job_fail_before_any_work(tmp_path, override, match):
+    from trainers.track import track
+
+    with pytest.raises(ValueError, match=match) as e:
+        track(_track_cfg(override), tmp_path / "run")  # before the models are looked for
+    _one_line(e)
+    assert not any((tmp_path / "run").iterdir())
+
+
+def test_a_bad_alpha_reaches_the_command_line_in_one_line(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "trainers.track", "preset=smoke", f"paths.outputs={tmp_path}",
+                           "filter.alpha=3.0"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("track: ValueError: filter config: alpha must be in [0, 1]") and "3.0" in last, last
+
+
+@pytest.mark.parametrize("settings, match", [
+    (dict(alpha=5), r"filter config: alpha must be in \[0, 1\].*got 5"),
+    (dict(variant="rgbx"), r"variant must be one of .*'single_frame'"),
+    (dict(variant="single_frame", similarity_sigma=INF), "similarity_sigma and depth_sigma must be > 0 and finite"),
+])
+def test_bad_api_settings_are_refused_before_any_model_loads(tmp_path, settings, match):
+    from rbpf.api import Tracker
+
+    with pytest.raises(ValueError, match=match) as e:
+        Tracker.load(tmp_path / "no-models", **settings)  # not FileNotFoundError: the settings are checked first
+    _one_line(e)
+
+
+def test_a_single_frame_tracker_built_from_bad_settings_is_refused():
+    from types import SimpleNamespace
+
+    from rbpf.api import build_tracker
+
+    ae, book = _parts()
+    obj = SimpleNamespace(name="obj", diameter=book.meta["diameter"])
+    with pytest.raises(ValueError, match="similarity_sigma and depth_sigma must be > 0 and finite") as e:
+        build_tracker({"variant": "single_frame", "similarity_sigma": INF}, ae, book, obj)  # rot err 147°, rc 0
+    _one_line(e)
+
+
+@pytest.mark.parametrize("box", ["38,35,78,64", {"x0": 38, "y0": 35, "x1": 78, "y1": 64}, ["a", 35, 78, 64],
+                                 object()])
+def test_a_box_that_is_not_numbers_is_refused_by_the_api_naming_box(box):
+    from types import SimpleNamespace
+
+    from rbpf.api import Tracker
+
+    ae, book = _parts()
+    tracker = Tracker(SingleFrameEstimator(ae, book), SimpleNamespace(origin_offset=np.zeros(3)))
+    with pytest.raises(ValueError, match=r"box must be 4 numbers x0, y0, x1, y1 \(pixels\)") as e:
+        tracker.step(IMAGE, K, box=box)
+    _one_line(e)
+    assert tracker.step(IMAGE, K, box=BOX).R is not None  # the same tracker with a box of numbers

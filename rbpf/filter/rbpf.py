@@ -19,6 +19,7 @@ Convention:
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, fields
@@ -56,12 +57,47 @@ _CHUNK_ELEMENTS = 1 << 22
 BOX_BINS = 64
 
 
+
+def _real(value) -> float:
+    """``value`` as a float when it is a finite real number (not a string, not a bool), else NaN: every range
+    check of :class:`FilterConfig` is written so that NaN fails it, which refuses ±inf, NaN and non-numbers."""
+    if isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value):
+        return float(value)
+    return math.nan
+
+
+def _count(value) -> int:
+    """``value`` when it is an integer (not a bool), else 0 (which every ``>= 1`` check refuses)."""
+    return int(value) if isinstance(value, numbers.Integral) and not isinstance(value, bool) else 0
+
+
+def _floats(value):
+    """A sequence of numbers as a tuple of floats; anything else (a scalar, a string, ``[a, 0, 0]``) unchanged, for
+    its check to refuse in one line."""
+    if isinstance(value, (str, bytes)):
+        return value
+    try:
+        return tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        return value
+
+
+def _finite_tuple(value, n: int) -> bool:
+    """``value`` is a tuple of ``n`` finite floats (as :func:`_floats` makes them)."""
+    return isinstance(value, tuple) and len(value) == n and all(math.isfinite(v) for v in value)
+
+
+def _shown(value) -> str:
+    """``value`` for an error message: a list of floats, a scalar's repr, on one line."""
+    return " ".join(repr(list(value) if isinstance(value, tuple) else value).split())
+
+
 @dataclass
 class FilterConfig:
     """Filter settings (degrees and metres as in the Hydra ``conf/filter`` files).
 
-    Groups: variant/size (``variant``, ``num_particles``, ``seed``, ``device``); motion (``alpha``,
-    ``translation_sigma`` m per axis, ``rotation_sigma_deg``, ``blur_truncate`` in σ); observation
+    Groups: variant/size (``variant``, ``num_particles``, ``seed``, ``device``); motion (``alpha``: the velocity
+    factor α in [0, 1], ``translation_sigma`` m per axis, ``rotation_sigma_deg``, ``blur_truncate`` in σ); observation
     (``similarity_sigma``, ``bf16_encoder``, ``channels_last``, ``fused_encoder``: on CPU run an
     :class:`~rbpf.autoencoder.AutoEncoder` through :class:`~rbpf.filter.observation.FusedEncoder`,
     ``encoder_batch``: the most RoIs cropped and encoded at once, ``match_dtype``); resampling
@@ -132,47 +168,81 @@ class FilterConfig:
     sync_timings: bool = True
 
     def __post_init__(self) -> None:
-        self.translation_sigma = tuple(float(s) for s in self.translation_sigma)
-        self.plusplus_translation_sigma = tuple(float(s) for s in self.plusplus_translation_sigma)
-        self.init_z_range = tuple(float(z) for z in self.init_z_range)
+        self.translation_sigma = _floats(self.translation_sigma)
+        self.plusplus_translation_sigma = _floats(self.plusplus_translation_sigma)
+        self.init_z_range = _floats(self.init_z_range)
+        ts, pts, zr = self.translation_sigma, self.plusplus_translation_sigma, self.init_z_range
+        # every float must be finite (``_real``: ±inf / NaN / a string → NaN, which fails each check); None only
+        # where it is documented (a check off, the codebook's value)
         checks = [
-            (self.variant in VARIANTS, f"variant must be one of {VARIANTS}"),
-            (self.num_particles >= 1, "num_particles must be >= 1"),
-            (self.resample_method in _RESAMPLERS, f"resample_method must be one of {tuple(_RESAMPLERS)}"),
-            (self.match_dtype in _DTYPES, f"match_dtype must be one of {tuple(_DTYPES)}"),
-            (len(self.translation_sigma) == 3 and min(self.translation_sigma) >= 0,
-             "translation_sigma must be 3 non-negative stds (m)"),
-            (len(self.plusplus_translation_sigma) == 3 and min(self.plusplus_translation_sigma) >= 0,
-             "plusplus_translation_sigma must be 3 non-negative stds (m)"),
-            (len(self.init_z_range) == 2 and 0 < self.init_z_range[0] <= self.init_z_range[1],
-             "init_z_range must be [z_min, z_max] with 0 < z_min <= z_max (m)"),
-            (self.init_depth in ("box", "range"), "init_depth must be 'box' or 'range'"),
-            (0 <= self.init_depth_margin < 1, "init_depth_margin must be in [0, 1)"),
-            (self.lost_threshold is None or -1.0 <= self.lost_threshold <= 1.0,
-             "lost_threshold must be null (the codebook's calibrated value) or a cosine in [-1, 1]"),
-            (self.box_check_iou is None or 0.0 < self.box_check_iou < 1.0,
-             "box_check_iou must be null (no check) or an IoU in (0, 1)"),
-            (self.depth_check is None or 0.0 < self.depth_check < 1.0,
-             "depth_check must be null (no check) or a share of pixels in (0, 1)"),
-            (self.redetect_every is None or (isinstance(self.redetect_every, int) and self.redetect_every >= 1),
-             "redetect_every must be null (no re-detection) or a number of frames with a box >= 1"),
-            (self.redetect_gain > 0, "redetect_gain must be > 0 (a log-likelihood ratio)"),
-            (self.similarity_sigma > 0 and self.depth_sigma > 0, "similarity_sigma and depth_sigma must be > 0"),
-            (self.rotation_sigma_deg >= 0, "rotation_sigma_deg must be >= 0"),
-            (self.blur_truncate > 0, "blur_truncate must be > 0 (the blur's radius in σ)"),
-            (self.depth_margin > 0 and self.depth_tau > 0, "depth_margin and depth_tau must be > 0 (m)"),
-            (self.init_centre_jitter >= 0, "init_centre_jitter must be >= 0"),
-            (self.init_box_sigma is None or self.init_box_sigma > 0,
-             "init_box_sigma must be null (codebook score alone) or > 0 (std of 1 - IoU)"),
-            (self.box_sigma is None or self.box_sigma > 0,
-             "box_sigma must be null (no box likelihood) or > 0 (std of 1 - IoU)"),
-            (0.0 <= self.plusplus_fraction <= 1.0, "plusplus_fraction must be in [0, 1]"),
-            (0.0 <= self.ess_threshold <= 1.0, "ess_threshold must be in [0, 1]"),
-            (self.init_hypotheses >= 1 and self.depth_size >= 1, "init_hypotheses and depth_size must be >= 1"),
-            (self.encoder_batch >= 1, "encoder_batch must be >= 1 (RoIs encoded at once)"),
-            (self.box_fill is None or 0.0 < self.box_fill <= 1.0,
-             "box_fill must be null (the codebook's view fill) or in (0, 1]"),
-            (self.neighbourhood_deg > 0, "neighbourhood_deg must be > 0"),
+            (self.variant in VARIANTS,
+             "variant 'single_frame' is the single-frame baseline, not a PoseRBPF filter: build it with "
+             "rbpf.api.build_tracker or rbpf.api.Tracker.load (trainers.track filter=single_frame)"
+             if self.variant == "single_frame" else
+             f"variant must be one of {VARIANTS + ('single_frame',)}, got {_shown(self.variant)}"),
+            (_count(self.num_particles) >= 1,
+             f"num_particles must be >= 1 (an integer), got {_shown(self.num_particles)}"),
+            (self.resample_method in tuple(_RESAMPLERS),
+             f"resample_method must be one of {tuple(_RESAMPLERS)}, got {_shown(self.resample_method)}"),
+            (self.match_dtype in tuple(_DTYPES),
+             f"match_dtype must be one of {tuple(_DTYPES)}, got {_shown(self.match_dtype)}"),
+            (0.0 <= _real(self.alpha) <= 1.0,
+             "alpha must be in [0, 1] (the share of the mean translation's last velocity the motion model carries "
+             f"on: 0 = none, 1 = constant velocity), got {_shown(self.alpha)}"),
+            (_finite_tuple(ts, 3) and min(ts) >= 0,
+             f"translation_sigma must be 3 finite stds >= 0 (m), got {_shown(ts)}"),
+            (_finite_tuple(pts, 3) and min(pts) >= 0,
+             f"plusplus_translation_sigma must be 3 finite stds >= 0 (m), got {_shown(pts)}"),
+            (_finite_tuple(zr, 2) and 0 < zr[0] <= zr[1],
+             f"init_z_range must be [z_min, z_max] with 0 < z_min <= z_max < inf (m), got {_shown(zr)}"),
+            (self.init_depth in ("box", "range"),
+             f"init_depth must be 'box' or 'range', got {_shown(self.init_depth)}"),
+            (0 <= _real(self.init_depth_margin) < 1,
+             f"init_depth_margin must be in [0, 1), got {_shown(self.init_depth_margin)}"),
+            (self.lost_threshold is None or -1.0 <= _real(self.lost_threshold) <= 1.0,
+             "lost_threshold must be null (the codebook's calibrated value) or a cosine in [-1, 1], "
+             f"got {_shown(self.lost_threshold)}"),
+            (self.box_check_iou is None or 0.0 < _real(self.box_check_iou) < 1.0,
+             f"box_check_iou must be null (no check) or an IoU in (0, 1), got {_shown(self.box_check_iou)}"),
+            (self.depth_check is None or 0.0 < _real(self.depth_check) < 1.0,
+             f"depth_check must be null (no check) or a share of pixels in (0, 1), got {_shown(self.depth_check)}"),
+            (self.redetect_every is None or _count(self.redetect_every) >= 1,
+             "redetect_every must be null (no re-detection) or a number of frames with a box >= 1, "
+             f"got {_shown(self.redetect_every)}"),
+            (_real(self.redetect_gain) > 0,
+             "redetect_gain must be > 0 and finite (a log-likelihood ratio; redetect_every=null turns re-detection "
+             f"off), got {_shown(self.redetect_gain)}"),
+            (_real(self.similarity_sigma) > 0 and _real(self.depth_sigma) > 0,
+             "similarity_sigma and depth_sigma must be > 0 and finite, got "
+             f"{_shown(self.similarity_sigma)} and {_shown(self.depth_sigma)}"),
+            (_real(self.rotation_sigma_deg) >= 0,
+             f"rotation_sigma_deg must be >= 0 and finite (degrees), got {_shown(self.rotation_sigma_deg)}"),
+            (_real(self.blur_truncate) > 0,
+             f"blur_truncate must be > 0 and finite (the blur's radius in σ), got {_shown(self.blur_truncate)}"),
+            (_real(self.depth_margin) > 0 and _real(self.depth_tau) > 0,
+             f"depth_margin and depth_tau must be > 0 and finite (m), got {_shown(self.depth_margin)} and "
+             f"{_shown(self.depth_tau)}"),
+            (_real(self.init_centre_jitter) >= 0,
+             f"init_centre_jitter must be >= 0 and finite, got {_shown(self.init_centre_jitter)}"),
+            (self.init_box_sigma is None or _real(self.init_box_sigma) > 0,
+             "init_box_sigma must be null (codebook score alone) or a finite number > 0 (std of 1 - IoU), "
+             f"got {_shown(self.init_box_sigma)}"),
+            (self.box_sigma is None or _real(self.box_sigma) > 0,
+             "box_sigma must be null (no box likelihood) or a finite number > 0 (std of 1 - IoU), "
+             f"got {_shown(self.box_sigma)}"),
+            (0.0 <= _real(self.plusplus_fraction) <= 1.0,
+             f"plusplus_fraction must be in [0, 1], got {_shown(self.plusplus_fraction)}"),
+            (0.0 <= _real(self.ess_threshold) <= 1.0,
+             f"ess_threshold must be in [0, 1], got {_shown(self.ess_threshold)}"),
+            (_count(self.init_hypotheses) >= 1 and _count(self.depth_size) >= 1,
+             f"init_hypotheses and depth_size must be >= 1 (integers), got {_shown(self.init_hypotheses)} and "
+             f"{_shown(self.depth_size)}"),
+            (_count(self.encoder_batch) >= 1,
+             f"encoder_batch must be >= 1 (an integer: RoIs encoded at once), got {_shown(self.encoder_batch)}"),
+            (self.box_fill is None or 0.0 < _real(self.box_fill) <= 1.0,
+             f"box_fill must be null (the codebook's view fill) or in (0, 1], got {_shown(self.box_fill)}"),
+            (_real(self.neighbourhood_deg) > 0,
+             f"neighbourhood_deg must be > 0 and finite (degrees), got {_shown(self.neighbourhood_deg)}"),
         ]
         for ok, message in checks:
             if not ok:
