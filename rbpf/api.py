@@ -33,10 +33,27 @@ from rbpf.objects import (OBJECT_CONFIG_SUFFIXES, ObjectModel, default_object, l
                           read_object_config)
 from rbpf.render import LazyRenderer
 
-__all__ = ["Tracker", "TrackResult", "load_models", "build_tracker", "SINGLE_FRAME_KEYS"]
+__all__ = ["Tracker", "TrackResult", "load_models", "build_tracker", "check_filter_settings", "SINGLE_FRAME_KEYS"]
 
 #: The :class:`rbpf.filter.FilterConfig` fields the single-frame baseline reads.
 SINGLE_FRAME_KEYS = ("similarity_sigma", "lost_threshold", "box_fill", "bf16_encoder")
+
+
+def check_filter_settings(settings: dict) -> dict:
+    """``settings`` (a ``filter`` config: :class:`~rbpf.filter.FilterConfig` fields and ``variant``) checked as
+    the tracker they build will check them, before any model loads: a filter's all, the single-frame baseline's
+    :data:`SINGLE_FRAME_KEYS` (its other fields unused). Returns the settings the tracker reads.
+
+    Raises:
+        ValueError: in one line, naming the field (``filter config: alpha must be in [0, 1] …``).
+    """
+    if settings.get("variant") == "single_frame":
+        defaults = FilterConfig()
+        s = {k: settings.get(k, getattr(defaults, k)) for k in SINGLE_FRAME_KEYS}
+        FilterConfig(**s)  # the same checks as the filter's (similarity_sigma=inf, …)
+        return s
+    FilterConfig.from_dict(settings)
+    return dict(settings)
 
 log = logging.getLogger(__name__)
 
@@ -63,9 +80,9 @@ def load_models(models_dir: str | Path, obj: ObjectModel, device="cpu") -> tuple
                          f"{encoder.hparams()['input_size']}²")
     if book.key != codebook_key(obj, book.view, book.grid, encoder):
         built_for = book.meta.get("object")
-        which = (f"it was built for object {built_for!r}, this is {obj.name!r}" if built_for not in (None, obj.name)
-                 else f"the mesh of {obj.name!r} (its file, scale or recentre) or the encoder differ from the ones "
-                      "it was built with")
+        differ = "its mesh file, scale or recentre, or the encoder, differ from the ones it was built with"
+        which = (f"it was built for object {built_for!r} and this is {obj.name!r}: the name does not count, but "
+                 f"{differ}" if built_for not in (None, obj.name) else f"for {obj.name!r}, {differ}")
         raise CodebookMismatchError(f"{book_path} does not belong to {enc_path} and this object ({which}): pass "
                                     "the object settings the models were trained with, or rebuild the codebook "
                                     "with python -m trainers.codebook object=<its object> preset=<its preset> "
@@ -99,9 +116,7 @@ def build_tracker(settings, encoder, codebook, obj: ObjectModel, renderer_fn=Non
     usable_device(settings.get("device", "cpu"), "filter.device")
     settings["box_fill"] = resolve_box_fill(settings.get("box_fill"), codebook, obj.diameter, obj.name)
     if settings.get("variant") == "single_frame":
-        defaults = FilterConfig()
-        s = {k: settings.get(k, getattr(defaults, k)) for k in SINGLE_FRAME_KEYS}
-        FilterConfig(**s)  # the baseline's settings, checked as the filter's (one line: similarity_sigma=inf …)
+        s = check_filter_settings(settings)
         return SingleFrameEstimator(encoder, codebook, s["similarity_sigma"], s["lost_threshold"], s["box_fill"],
                                     s["bf16_encoder"], settings.get("device", "cpu"))
     config = FilterConfig.from_dict(settings)

@@ -652,6 +652,9 @@ def load_object(spec: Mapping) -> ObjectModel:
         if recentre:
             raise ValueError("object config: recentre applies to a mesh file (path); the built-in object "
                              "(path: null) keeps its origin at its surface centroid")
+        if scale != 1.0:
+            raise ValueError(f"object config: scale applies to a mesh file (path); the built-in object (path: null) "
+                             f"is in metres already, got scale={spec.get('scale')!r}")
         model = default_object()
         model.name = str(spec["name"])
         model.symmetry = symmetry

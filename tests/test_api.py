@@ -92,3 +92,20 @@ def test_load_models_gives_an_older_codebook_its_object_s_diameter(trained_model
     encoder, loaded = load_models(tmp_path, default_object())
     assert loaded.meta["diameter"] == default_object().diameter and loaded.view_fill == pytest.approx(0.8)
     assert PoseRBPF(FilterConfig(num_particles=4), encoder, loaded).box_fill == pytest.approx(0.8)
+
+
+def test_models_of_another_mesh_name_the_mesh_not_the_name(trained_models, tmp_path):
+    """The codebook's key holds the mesh (file, scale, recentre) and the encoder, not the object's name: another
+    name alone loads; another mesh is refused saying so (the message blamed the name: found 2026-12-25)."""
+    import trimesh
+
+    from rbpf.api import load_models
+    from rbpf.codebook import CodebookMismatchError
+    from rbpf.objects import load_object
+
+    load_models(trained_models, load_object({"name": "renamed", "path": None}))
+    trimesh.creation.box(extents=(0.1, 0.06, 0.04)).export(tmp_path / "box.ply")
+    box = load_object({"name": "box", "path": str(tmp_path / "box.ply"), "missing_texture": "uniform"})
+    with pytest.raises(CodebookMismatchError, match=r"built for object 'default' and this is 'box': the name "
+                                                    r"does not count, but its mesh file, scale or recentre"):
+        load_models(trained_models, box)

@@ -827,3 +827,18 @@ def test_a_box_that_is_not_numbers_is_refused_by_the_api_naming_box(box):
         tracker.step(IMAGE, K, box=box)
     _one_line(e)
     assert tracker.step(IMAGE, K, box=BOX).R is not None  # the same tracker with a box of numbers
+
+
+@pytest.mark.parametrize("entry", ["track", "evaluate"])
+def test_bad_single_frame_settings_fail_before_any_model_loads(tmp_path, entry):
+    """The single-frame baseline's settings are checked with the filter's, before any model is loaded (they were
+    refused only once the models had loaded)."""
+    from conftest import compose
+    from trainers.evaluate import _validate
+    from trainers.track import validate
+
+    cfg = compose(entry, ["filter=single_frame", "filter.similarity_sigma=inf", f"paths.outputs={tmp_path}"])
+    with pytest.raises(ValueError, match=r"similarity_sigma and depth_sigma must be > 0 and finite") as e:
+        (validate if entry == "track" else _validate)(cfg)
+    _one_line(e)
+    (validate if entry == "track" else _validate)(compose(entry, ["filter=single_frame", f"paths.outputs={tmp_path}"]))

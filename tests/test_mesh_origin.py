@@ -119,6 +119,9 @@ def test_recentre_config_key(off_centre):
         load_object({"name": "b", "path": str(off_centre), "recentre": "yes"})
     with pytest.raises(ValueError, match="recentre applies to a mesh file"):
         load_object({"name": "default", "path": None, "recentre": True})
+    with pytest.raises(ValueError, match=r"scale applies to a mesh file .* got scale=2\.0"):  # it was ignored
+        load_object({"name": "default", "path": None, "scale": 2.0})
+    assert load_object({"name": "default", "path": None, "scale": 1.0}).diameter > 0
 
 
 def test_models_built_in_code_have_a_zero_offset():

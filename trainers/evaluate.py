@@ -44,7 +44,7 @@ from datamodules.bop import BopSequence, bop_box_to_xyxy, bop_object, json_field
 from datamodules.bop_protocol import (Job, ScoredFrames, bop_results_name, check_bop_results_csv,
                                       scene_instances, split_jobs, write_dataset_csv)
 from rbpf.evaluation import FrameRecord, match_below_threshold, match_instances, vsd_errors
-from rbpf.filter import FilterConfig
+from rbpf.api import check_filter_settings
 from rbpf.precision import usable_device
 from rbpf.io import atomic_path, json_safe, write_json
 from rbpf.metrics import VSD_CORRECT, VSD_MIN_VISIB, add, adds, rotation_error_sym
@@ -81,8 +81,7 @@ def _validate(cfg: DictConfig) -> None:
         raise EvaluateError(f"action must be one of {ACTIONS}, got {cfg.action!r}")
     validate_boxes(cfg.boxes, BOX_SOURCES, EvaluateError)
     values, _ = filter_settings(cfg)
-    if values.get("variant") != "single_frame":
-        FilterConfig.from_dict(values)  # a bad filter setting fails here, not in every job
+    check_filter_settings(values)  # a bad filter setting fails here (single_frame's too), not after models load
     if cfg.action != "collect":  # collecting reads the jobs' files: a CUDA run is collected on any machine
         try:
             usable_device(values.get("device", "cpu"), "filter.device")

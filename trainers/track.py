@@ -40,9 +40,10 @@ from datamodules.bop import BopSequence, write_estimates
 from datamodules.synthetic import SequenceConfig, synthetic_scene
 from rbpf import viz
 from rbpf.api import build_tracker as _build_tracker
+from rbpf.api import check_filter_settings
 from rbpf.api import load_models as _load_models
 from rbpf.evaluation import CoverageSpec, evaluate_sequence, vsd_errors
-from rbpf.filter import FilterConfig, NoisyGroundTruthSource, SingleFrameSource
+from rbpf.filter import NoisyGroundTruthSource, SingleFrameSource
 from rbpf.filter.sources import resolve_box_fill
 from rbpf.io import atomic_path, json_safe, write_json, write_text
 from rbpf.precision import usable_device
@@ -315,8 +316,7 @@ def validate_boxes(bx, sources=BOX_SOURCES, error=None) -> None:
 def validate(cfg: DictConfig) -> None:
     """Check the filter and box settings before any model is loaded or frame read (one-line errors)."""
     values, _ = filter_settings(cfg)
-    if values.get("variant") != "single_frame":
-        FilterConfig.from_dict(values)
+    check_filter_settings(values)  # a bad filter setting fails here (single_frame's too), not after models load
     try:
         usable_device(values.get("device", "cpu"), "filter.device")  # single_frame too
     except ValueError as exc:
