@@ -570,14 +570,16 @@ def occlusion_spans_for(base: SequenceConfig, n_frames: int) -> tuple[tuple[int,
     """``base``'s full-occlusion spans at the same relative place in a sequence of ``n_frames`` (the medium
     preset's frames 40–47 of 60 become 5 of 8, not all 8 frames), at least one frame long; none below 3 frames.
     """
+    if n_frames == base.n_frames:
+        return tuple(base.full_occlusion)
     if n_frames < 3:
         return ()
     ratio = n_frames / base.n_frames
     out = []
     for s, n in base.full_occlusion:
-        length = max(1, round(n * ratio))
-        start = min(round(s * ratio), n_frames - length - 1)
-        out.append((max(start, 1), length))
+        length = min(max(1, round(n * ratio)), n_frames - 2)  # a visible frame before and after it
+        start = min(max(round(s * ratio), 1), n_frames - length - 1)
+        out.append((start, length))
     return tuple(out)
 
 

@@ -25,6 +25,7 @@ from PIL import Image
 
 __all__ = [
     "MissingTextureError",
+    "FarOriginError",
     "Symmetry",
     "ObjectModel",
     "default_object",
@@ -55,6 +56,11 @@ _SPEC_KEYS = {"name", "path", "scale", "missing_texture", "uniform_color", "symm
 
 class MissingTextureError(FileNotFoundError):
     """A mesh names a texture image (e.g. an .obj's ``map_Kd``) that does not exist."""
+
+
+class FarOriginError(ValueError):
+    """A mesh loaded without ``recentre`` whose origin lies farther than its diameter from it (the codebook views,
+    centred on the origin, would miss the object)."""
 
 
 def _rotation_about(axis: np.ndarray, angle: float, centre: np.ndarray) -> np.ndarray:
@@ -466,7 +472,7 @@ class ObjectModel:
             symmetry = None if symmetry is None else symmetry.shifted(centre)
         model = cls.from_mesh(mesh, name, textured, symmetry, n_points, seed, scale, centre if recentre else None)
         if not recentre and np.linalg.norm(centre) > _ORIGIN_REFUSE_SHARE * model.diameter:
-            raise ValueError(f"{path}: mesh origin lies {100 * np.linalg.norm(centre):.1f} cm from its bounding-box "
+            raise FarOriginError(f"{path}: mesh origin lies {100 * np.linalg.norm(centre):.1f} cm from its bounding-box "
                              f"centre, more than its {100 * model.diameter:.1f} cm diameter: the codebook views, "
                              "centred on the origin, would miss the object; set `object.recentre=true` (poses stay "
                              "in the mesh's frame)")

@@ -83,3 +83,19 @@ def test_bad_numbers_are_refused_before_any_training(tmp_path, monkeypatch, caps
         object_spec({"mesh": "default", "scale": "abc"})
     with pytest.raises(ValueError, match=r"scale= must be a number > 0.0, got '-1'"):
         object_spec({"mesh": "default", "scale": "-1"})
+
+
+def test_a_mesh_far_off_its_origin_is_recentred_not_refused(tmp_path):
+    """An origin farther than the diameter is refused by load_object without recentre; onboarding measures the
+    mesh re-centred then, and re-centres it (``recentre=auto``) unless told not to."""
+    from rbpf.objects import FarOriginError
+    from trainers.onboard import object_spec
+
+    box = trimesh.creation.box((0.1, 0.06, 0.04))
+    box.apply_translation((0.5, 0.0, 0.0))  # 50 cm off a 12.3 cm box
+    path = tmp_path / "far.ply"
+    box.export(path)
+    spec, notes = object_spec({"mesh": str(path), "missing_texture": "uniform"})
+    assert spec["recentre"] is True and any("re-centred: the origin lay 50.0 cm" in n for n in notes)
+    with pytest.raises(FarOriginError, match="more than its 12.3 cm diameter"):
+        object_spec({"mesh": str(path), "recentre": "false", "missing_texture": "uniform"})

@@ -241,7 +241,8 @@ def codebook_task(cfg: DictConfig, run_dir: str | Path) -> dict:
     building one.
 
     Returns:
-        ``bench``: its timings; else ``codebook`` (path), ``grid_step_deg``, ``key`` and, for ``evaluate``, ``lookup``.
+        ``bench``: its timings; else ``codebook`` (path), ``grid_step_deg``, ``key`` and, when it evaluated
+        (``evaluate``, or ``build`` of a codebook without its threshold), ``lookup``.
     """
     from trainers.train import build_view, resolve_threads, validate
 

@@ -53,7 +53,7 @@ def object_spec(args: dict) -> tuple[dict, list[str]]:
     Raises:
         FileNotFoundError / ValueError: the mesh cannot be used (one line, naming the file and the fix).
     """
-    from rbpf.objects import load_object
+    from rbpf.objects import FarOriginError, load_object
 
     mesh = args.get("mesh")
     if mesh is None:
@@ -74,14 +74,20 @@ def object_spec(args: dict) -> tuple[dict, list[str]]:
     objects_log = logging.getLogger("rbpf.objects")
     objects_log.addHandler(handler)
     objects_log.propagate = False  # they become the report's notes (a suggestion it acts on is left out)
+    recentre = str(args.get("recentre", "auto")).lower()
     try:
-        model = load_object(spec)
+        try:
+            model = load_object(spec)
+            offset = 0.0 if builtin else float(np.linalg.norm(0.5 * (model.bbox[0] + model.bbox[1])))
+        except FarOriginError:  # refused as it is; measured re-centred, unless re-centring is off
+            if recentre == "false":
+                raise
+            model = load_object({**spec, "recentre": True})
+            offset = float(np.linalg.norm(model.origin_offset))
     finally:
         objects_log.removeHandler(handler)
         objects_log.propagate = True
     notes += [r.getMessage() for r in records]
-    recentre = str(args.get("recentre", "auto")).lower()
-    offset = 0.0 if builtin else float(np.linalg.norm(0.5 * (model.bbox[0] + model.bbox[1])))
     if recentre == "true" or (recentre == "auto" and not builtin and offset > 0.1 * model.diameter):
         spec["recentre"] = True
         notes = [n for n in notes if "object.recentre=true" not in n]  # done, not to be suggested
@@ -189,7 +195,8 @@ def onboard(args: dict, overrides: list[str], out_root: Path | None, object_dir:
     cfg = compose_config("train", common + overrides)
     out = (Path(cfg.paths.outputs) / "onboard" if out_root is None else out_root) / name
     out.mkdir(parents=True, exist_ok=True)
-    paths = [o for o in overrides if o.lstrip("+~").startswith("paths.")]
+    track_paths = tuple(f"paths.{k}=" for k in compose_config("track", []).paths)  # not e.g. paths.bench
+    paths = [o for o in overrides if o.lstrip("+~").startswith(track_paths)]
     obj = load_object(spec)
     sheet = contact_sheet(cfg, obj, out / "contact_sheet.png")
     t = time.perf_counter()

@@ -435,8 +435,8 @@ def validate(cfg: DictConfig) -> None:
 
 
 def train(cfg: DictConfig, run_dir: str | Path) -> dict:
-    """Train (or resume, or with ``reuse`` skip when the saved encoder and codebook match), save the encoder,
-    build + evaluate the codebook. Returns the metrics dict (also written to ``<run_dir>/metrics.json`` and
+    """Train (or resume, or with ``reuse`` skip when the saved encoder's train key matches: a missing, unreadable
+    or stale codebook beside it is then built anew), save the encoder, build + evaluate the codebook. Returns the metrics dict (also written to ``<run_dir>/metrics.json`` and
     ``paths.models/metrics.json``); ``reused`` tells whether training was skipped."""
     run_dir = Path(run_dir)
     validate(cfg)
@@ -449,7 +449,14 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     if cfg.reuse:
         reused = reusable(cfg, obj, view, key)
         if reused is not None and "codebook_problem" in reused:
-            return _rebuild_codebook(cfg, obj, view, reused)
+            threads = torch.get_num_threads()
+            wanted = resolve_threads(cfg)
+            if wanted is not None:
+                torch.set_num_threads(wanted)  # as the codebook a fit ends with is built
+            try:
+                return _rebuild_codebook(cfg, obj, view, reused)
+            finally:
+                torch.set_num_threads(threads)
         if reused is not None:
             log.info(f"reused {reused['encoder']} and {reused.get('codebook', '(no codebook)')}: "
                   f"train key {key[:12]}… matches; pass reuse=false to retrain")
@@ -529,6 +536,8 @@ def _rebuild_codebook(cfg: DictConfig, obj, view: CanonicalView, reused: dict) -
     one at ``codebook.path`` is missing, unreadable or of another key (``reused["codebook_problem"]``): the
     encoder's training is not lost to a bad codebook file."""
     problem = reused.pop("codebook_problem")
+    for stale in ("lookup", "spread", "codebook_build", "codebook_build_s"):  # the old codebook's
+        reused.pop(stale, None)
     log.warning("reused %s (its train key matches), but %s: building its codebook anew", reused["encoder"], problem)
     encoder = load_autoencoder(reused["encoder"])
     with models_lock(Path(cfg.paths.models)):

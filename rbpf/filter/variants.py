@@ -105,8 +105,10 @@ def check_depth_unit(measured: float, box_range: tuple[float, float], im_id: int
     if lo / DEPTH_UNIT_TOLERANCE <= measured <= hi * DEPTH_UNIT_TOLERANCE:
         return False
     log.warning("rgbd: the depth in the object's box of image %d reads %.3g m, but the box's size puts the object "
-                "at %.3g-%.3g m (%.1f× %s): is the depth image in another unit? (its scale: data.depth_scale on "
-                "the command line, e.g. 0.0001 for 0.1 mm PNGs; metres in the Python API)", im_id, measured, lo, hi,
+                "at %.3g-%.3g m (%.1f× %s): is the depth image in another unit? (its scale: data.depth_scale of "
+                "a video or image folder, e.g. 0.0001 for 0.1 mm PNGs; scene_camera.json's depth_scale, in mm, of "
+                "a BOP scene; metres in the Python API), or is something in front of the object in the box?",
+                im_id, measured, lo, hi,
                 measured / hi if measured > hi else lo / measured, "too far" if measured > hi else "too near")
     return True
 
