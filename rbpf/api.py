@@ -217,9 +217,7 @@ class Tracker:
             if unknown:
                 raise ValueError(f"single_frame settings: unknown keys {unknown}; expected a subset of "
                                  f"{sorted(SINGLE_FRAME_KEYS)}")
-            FilterConfig.from_dict({**settings, "device": device})  # bad values fail first, as the filter's
-        else:
-            FilterConfig.from_dict({**settings, "variant": variant, "device": device})  # bad settings fail first
+        check_filter_settings({**settings, "variant": variant, "device": device})  # bad settings fail first
         usable_device(device, "device")  # before the models are moved to it: one line, not torch's
         model = cls._object(obj)
         encoder, book = load_models(models_dir, model, device)

@@ -449,27 +449,28 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     if cfg.reuse:
         reused = reusable(cfg, obj, view, key)
         if reused is not None and "codebook_problem" in reused:
-            threads = torch.get_num_threads()
-            wanted = resolve_threads(cfg)
-            if wanted is not None:
-                torch.set_num_threads(wanted)  # as the codebook a fit ends with is built
-            try:
+            with _training_threads(cfg):  # as the codebook a fit ends with is built
                 return _rebuild_codebook(cfg, obj, view, reused)
-            finally:
-                torch.set_num_threads(threads)
         if reused is not None:
             log.info(f"reused {reused['encoder']} and {reused.get('codebook', '(no codebook)')}: "
                   f"train key {key[:12]}… matches; pass reuse=false to retrain")
             return _with_current_lookup(cfg, obj, view, reused)
+    with _training_threads(cfg), models_lock(Path(cfg.paths.models)):
+        return _fit_and_export(cfg, obj, view, key, run_dir)
+
+
+@contextmanager
+def _training_threads(cfg: DictConfig) -> Iterator[None]:
+    """torch's intra-op threads at :func:`resolve_threads` of ``cfg`` inside, the caller's again after (e.g. the
+    demo's tracking keeps its own)."""
     threads = torch.get_num_threads()
     wanted = resolve_threads(cfg)
     if wanted is not None:
         torch.set_num_threads(wanted)
     try:
-        with models_lock(Path(cfg.paths.models)):
-            return _fit_and_export(cfg, obj, view, key, run_dir)
+        yield
     finally:
-        torch.set_num_threads(threads)  # the caller (e.g. the demo's tracking) keeps its threads
+        torch.set_num_threads(threads)
 
 
 def resolve_threads(cfg: DictConfig) -> int | None:
